@@ -278,6 +278,26 @@ class ExposureBelief:
         """Var[lambda(x, t)] including threat amplification: k_tau^2 Var."""
         return self._k_tau**2 * lognormal_var(self._mu, self._sigma)
 
+    def lambda_risk_floor(self, *, margin_sigmas: float = 4.0) -> NDArray[np.float64]:
+        """A per-cell lower bound of the lambda_risk later observations can produce.
+
+        Threats only raise lambda_risk (k_tau >= 1); sigma falls no lower than
+        ``max((1 - kappa_sigma) sigma_ln, sigma_min)``; the log-mean moves toward the observed
+        log-rate by at most ``kappa_mu (mu_obs - mu_ln)``, and the bound assumes observations
+        no more than ``margin_sigmas`` prior standard deviations below the prior (and never
+        below what was already observed). The UGV planner's cost-to-go heuristic is built on
+        it and checks it against the live costs, so a violated assumption costs search time,
+        never optimality.
+        """
+        p = self.params
+        sigma_lo = np.minimum(
+            np.maximum((1.0 - p.kappa_sigma) * self._sigma_prior, p.sigma_min), self._sigma
+        )
+        mu_lo = np.minimum(
+            self._mu_prior - p.kappa_mu * margin_sigmas * self._sigma_prior, self._mu
+        )
+        return risk_surrogate(mu_lo, sigma_lo, np.ones_like(mu_lo), p.alpha)
+
     # ---- updates -------------------------------------------------------------------------
     def _refresh(self, rs: slice, cs: slice) -> None:
         """Recompute the derived layers over one window from cov, mu_obs and k_tau."""

@@ -196,6 +196,16 @@ class TerrainMap:
         """mu_ln(x) = mu_0 + Delta mu_l(x)."""
         return mu0 + (table or TerrainTable()).delta_mu[self.classes]
 
+    def nearest_cell(
+        self, row: float, col: float, mask: NDArray[np.bool_]
+    ) -> tuple[int, int] | None:
+        """The cell of ``mask`` nearest to ``(row, col)`` (Euclidean, in cells); None if empty."""
+        rr, cc = np.nonzero(mask)
+        if rr.size == 0:
+            return None
+        i = int(np.argmin((rr - row) ** 2 + (cc - col) ** 2))
+        return (int(rr[i]), int(cc[i]))
+
     def prior_log_sigma(self, table: TerrainTable | None = None) -> NDArray[np.float64]:
         """sigma_ln(x) = sigma_l(x)."""
         return (table or TerrainTable()).sigma[self.classes]

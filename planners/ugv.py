@@ -10,12 +10,14 @@ is allowed only when both cells it passes between are passable (no squeezing bet
 Search. :func:`astar` is exact for any admissible heuristic; the two shipped ones are
 
 * octile distance times the cheapest per-metre cost on the grid (cold query, no precompute);
-* :class:`CostToGo`: the exact cost-to-go to the goal on a *cost floor*, built once per goal
-  by a backward Dijkstra. The floor follows the costs down (observations lower lambda_risk; the
-  cost-to-go is repaired by a Dijkstra seeded at the lowered cells) but not up: a detected
-  threat raises costs, and the old, lower floor stays an admissible, consistent heuristic that
-  is exact everywhere the threat did not change. A replan after a threat detection therefore
-  expands little more than the cells the threat made costlier.
+* :class:`CostToGo`: the exact cost-to-go to the goal on a *cost floor*, a per-cell lower
+  bound of every cost the belief can reach (:meth:`ExposureBelief.lambda_risk_floor`: no
+  threat, sigma fully reduced, log-mean at the low end of what an observation can move it to),
+  built once per goal by a backward Dijkstra. Threats only raise costs and observations cannot
+  push a cell below its floor, so the heuristic stays admissible and consistent for the whole
+  mission; it is tightest where UAVs have already observed, which is where the corridor is. If
+  a cost ever falls below the floor, the heuristic is scaled down until it is a floor again, so
+  optimality never rests on the floor's assumption.
 """
 
 from __future__ import annotations
@@ -218,8 +220,8 @@ def _astar_kernel(
     cell: float,
     start: int,
     goal: int,  # padded flat indices
-    h_arr: NDArray[np.float64],  # padded flat exact heuristic, or size 0 for octile
-    h_scale: float,  # per-metre floor for the octile heuristic
+    h_arr: NDArray[np.float64],  # padded flat heuristic, or size 0 for octile
+    h_scale: float,  # factor on h_arr, or the per-metre floor of the octile heuristic
     off: NDArray[np.int64],
     side_a: NDArray[np.int64],
     side_b: NDArray[np.int64],
@@ -261,7 +263,7 @@ def _astar_kernel(
                 g[v] = nd
                 parent[v] = u
                 if use_arr:
-                    h = h_arr[v]
+                    h = h_scale * h_arr[v]
                 else:
                     ar = abs(v // w - gr)
                     ac = abs(v % w - gc)
@@ -343,57 +345,6 @@ def _cost_to_go_kernel(
     return h
 
 
-@numba.njit(cache=True, nogil=True)
-def _lower_floor_kernel(
-    pfloor: NDArray[np.float64],
-    h: NDArray[np.float64],
-    pcost: NDArray[np.float64],
-    cell: float,
-    off: NDArray[np.int64],
-    side_a: NDArray[np.int64],
-    side_b: NDArray[np.int64],
-) -> tuple[int, int]:
-    """Lower ``pfloor`` to ``pcost`` where that is lower and repair the exact cost-to-go ``h``
-    in place (costs only decrease, so a Dijkstra seeded at the lowered cells is exact).
-    Returns (cells lowered, cells settled)."""
-    diag = SQRT2 * cell
-    n = pfloor.size
-    hp = np.empty(16 * n, dtype=np.float64)
-    size = 0
-    low = np.empty(n, dtype=np.int64)
-    lowered = 0
-    for u in range(n):
-        if pcost[u] < pfloor[u]:
-            pfloor[u] = pcost[u]
-            low[lowered] = u
-            lowered += 1
-    if lowered == 0:
-        return 0, 0
-    for i in range(lowered):
-        # only the edges out of a lowered cell got cheaper: re-evaluate them to seed the repair
-        u = low[i]
-        best = h[u]
-        fu = pfloor[u]
-        for k in range(8):
-            v = u + off[k]
-            if pfloor[v] == np.inf or h[v] == np.inf:
-                continue
-            if k >= 4:
-                if pfloor[u + side_a[k]] == np.inf or pfloor[u + side_b[k]] == np.inf:
-                    continue
-                cand = h[v] + diag * fu
-            else:
-                cand = h[v] + cell * fu
-            if cand < best:
-                best = cand
-        if best < h[u]:
-            h[u] = best
-            hp = _grow(hp, size)
-            size = _heap_push(hp, size, best, u)
-    settled = _relax_backward(pfloor, h, hp, size, cell, off, side_a, side_b)
-    return lowered, settled
-
-
 # ---- public search API --------------------------------------------------------------------
 
 
@@ -413,53 +364,66 @@ def _check_cost(cost: NDArray[np.float64]) -> NDArray[np.float64]:
     return cost
 
 
-class CostToGo:
-    """Exact cost-to-go to one goal on a cost floor: an admissible, consistent A* heuristic.
+@numba.njit(cache=True, nogil=True)
+def _min_ratio_kernel(cost: NDArray[np.float64], floor: NDArray[np.float64]) -> float:
+    """min(cost / floor) over cells passable on the floor; inf if a floor-impassable cell is
+    passable in ``cost``."""
+    rho = np.inf
+    for i in range(cost.size):
+        f = floor[i]
+        if f == np.inf:
+            if cost[i] != np.inf:
+                return np.inf
+            continue
+        r = cost[i] / f
+        if r < rho:
+            rho = r
+    return rho
 
-    The floor starts as the costs it is built on. :meth:`lower_to` lowers it wherever newer
-    costs are lower (observations) and repairs the cost-to-go incrementally; where costs rose
-    (threats) it keeps the old, lower values, which stay admissible. So after every
-    :meth:`lower_to` the heuristic is exact except where costs rose since.
+
+class CostToGo:
+    """Exact cost-to-go to one goal on a per-metre cost floor: an admissible, consistent A*
+    heuristic for every cost grid at or above the floor.
+
+    Costs below the floor (an observation beyond what the floor assumed) do not break
+    optimality: :meth:`admit` scales the heuristic by ``rho = min(cost / floor) < 1``, which is
+    again a floor of the new costs (``rho * h`` is the exact cost-to-go on ``rho * floor``).
     """
 
-    def __init__(self, cost: NDArray[np.float64], goal: tuple[int, int], cell_size_m: float):
-        cost = _check_cost(cost)
-        self.shape = cost.shape
-        self.goal = _check_cell("goal", goal, cost.shape)
+    def __init__(self, floor: NDArray[np.float64], goal: tuple[int, int], cell_size_m: float):
+        floor = _check_cost(floor)
+        self.shape = floor.shape
+        self.goal = _check_cell("goal", goal, floor.shape)
         self.cell_size_m = float(cell_size_m)
-        self._w = cost.shape[1] + 2
-        self._off = _offsets(cost.shape[1])
-        self._pfloor = _pad(cost)
+        self._w = floor.shape[1] + 2
+        self._floor = floor.copy()
         self._h = _cost_to_go_kernel(
-            self._pfloor, self.cell_size_m, self._padded(self.goal), *self._off
+            _pad(floor), self.cell_size_m, (self.goal[0] + 1) * self._w + self.goal[1] + 1,
+            *_offsets(floor.shape[1]),
         )
-        self.last_lowered = 0
-        self.last_settled = 0
-
-    def _padded(self, cell: tuple[int, int]) -> int:
-        return (cell[0] + 1) * self._w + cell[1] + 1
+        self.scale = 1.0
 
     @property
     def floor(self) -> NDArray[np.float64]:
-        """The per-metre cost floor the cost-to-go is exact on."""
-        return self._pfloor.reshape(self.shape[0] + 2, self._w)[1:-1, 1:-1]
+        """The per-metre cost floor the heuristic is exact on (already scaled)."""
+        return self.scale * self._floor
 
     @property
     def h(self) -> NDArray[np.float64]:
-        """Cost-to-go per cell [s] (+inf where the goal cannot be reached)."""
-        return self._h.reshape(self.shape[0] + 2, self._w)[1:-1, 1:-1]
+        """Heuristic cost-to-go per cell [s] (+inf where the goal cannot be reached)."""
+        return self.scale * self._h.reshape(self.shape[0] + 2, self._w)[1:-1, 1:-1]
 
-    def lower_to(self, cost: NDArray[np.float64]) -> int:
-        """Lower the floor to ``cost`` where lower and repair the cost-to-go; returns the
-        number of cells lowered."""
-        cost = _check_cost(cost)
+    def admit(self, cost: NDArray[np.float64]) -> float:
+        """Make the heuristic admissible for ``cost``: scale it down if some cell's cost fell
+        below the floor. Returns the factor applied (1.0 when nothing fell below)."""
         if cost.shape != self.shape:
             raise ValidationError(f"cost grid {cost.shape} != heuristic grid {self.shape}")
-        lowered, settled = _lower_floor_kernel(
-            self._pfloor, self._h, _pad(cost), self.cell_size_m, *self._off
-        )
-        self.last_lowered, self.last_settled = int(lowered), int(settled)
-        return int(lowered)
+        rho = _min_ratio_kernel(np.ascontiguousarray(cost, dtype=np.float64).ravel(), self._floor.ravel())
+        if not np.isfinite(rho):
+            raise ValidationError("cells impassable on the heuristic's floor are passable now")
+        rho = min(rho / self.scale, 1.0)
+        self.scale *= rho
+        return rho
 
 
 def astar(
@@ -473,8 +437,8 @@ def astar(
     """Optimal 8-connected path from ``start`` to ``goal`` on a per-metre cost grid.
 
     Returns ``(cells (K+1, 2), cost, expanded)`` or :class:`NoPath`. Without ``heuristic`` the
-    octile distance times the cheapest finite cost is used. A ``heuristic`` must have been
-    built (and lowered) on costs at or below ``cost`` to keep the result optimal.
+    octile distance times the cheapest finite cost is used. A ``heuristic`` must be admissible
+    for ``cost`` (see :meth:`CostToGo.admit`) to keep the result optimal.
     """
     cost = _check_cost(cost)
     sr, sc = _check_cell("start", start, cost.shape)
@@ -488,7 +452,7 @@ def astar(
     if heuristic is not None:
         if heuristic.goal != (gr, gc) or heuristic.shape != cost.shape:
             raise ValidationError("heuristic was computed for another goal or grid")
-        h_arr, h_scale = heuristic._h, 0.0
+        h_arr, h_scale = heuristic._h, heuristic.scale
         if not np.isfinite(h_arr[pstart]):
             return NoPath(f"goal {(gr, gc)} is not reachable from start {(sr, sc)}")
     else:
@@ -674,13 +638,21 @@ class UgvPlanner:
     """Exposure-aware routing on one terrain for one goal, with a cached cost-to-go floor.
 
     speed_fraction : v(x) per cell (0 = impassable). cell_size_m : delta [m].
-    It keeps one :class:`CostToGo` heuristic for the current goal across queries.
+    lambda_floor : a per-cell lower bound of every lambda_risk the planner will be asked
+        about (:meth:`ExposureBelief.lambda_risk_floor` of the prior belief); the heuristic is
+        built on its costs. Without it, on the costs of the first query for a goal.
+    It keeps one :class:`CostToGo` heuristic for the current goal across queries, and
+    rebuilds it when costs fell so far below its floor that it had to be scaled below
+    ``rebuild_below_scale``.
     """
 
     speed_fraction: NDArray[np.float64]
     cell_size_m: float
     params: UgvParams = field(default_factory=UgvParams)
+    lambda_floor: NDArray[np.float64] | None = None
+    rebuild_below_scale: float = 0.5
     _ctg: CostToGo | None = field(default=None, init=False, repr=False)
+    rebuilds: int = field(default=0, init=False)
 
     def cost(self, lambda_risk: NDArray[np.float64]) -> NDArray[np.float64]:
         return cost_per_metre(self.speed_fraction, lambda_risk, self.params)
@@ -701,10 +673,16 @@ class UgvPlanner:
     def _heuristic(self, goal: tuple[int, int], cost: NDArray[np.float64]) -> CostToGo:
         ctg = self._ctg
         if ctg is None or ctg.goal != goal:
-            ctg = CostToGo(cost, goal, self.cell_size_m)
+            floor = cost
+            if self.lambda_floor is not None:
+                floor = np.minimum(self.cost(self.lambda_floor), cost)
+            ctg = CostToGo(floor, goal, self.cell_size_m)
             self._ctg = ctg
-        else:
-            ctg.lower_to(cost)
+        elif ctg.admit(cost) < 1.0 and ctg.scale < self.rebuild_below_scale:
+            # the costs fell far below the floor it assumed: rebuild on a floor that holds now
+            self.rebuilds += 1
+            ctg = CostToGo(np.minimum(ctg.floor, cost), goal, self.cell_size_m)
+            self._ctg = ctg
         return ctg
 
     def plan(
@@ -717,12 +695,15 @@ class UgvPlanner:
     ) -> Route | NoPath:
         """Optimal route from ``start`` to ``goal`` under ``lambda_risk``.
 
-        ``warm`` (default) searches with the planner's cost-to-go heuristic for the goal: built
-        by one backward Dijkstra on the first query, then repaired incrementally where costs
-        fell. ``warm=False`` is a cold octile-heuristic search that keeps no state.
+        ``warm`` (default) searches with the planner's cost-to-go heuristic for the goal, built
+        by one backward Dijkstra on the first query for that goal, on the costs of
+        ``lambda_floor`` or, without one, on the current costs. ``warm=False`` is a cold
+        octile-heuristic search that keeps no state. Both return an optimal route.
         """
         cost = self.cost(lambda_risk)
-        heuristic = self._heuristic(_check_cell("goal", goal, cost.shape), cost) if warm else None
+        heuristic = None
+        if warm:
+            heuristic = self._heuristic(_check_cell("goal", goal, cost.shape), cost)
         result = astar(cost, start, goal, cell_size_m=self.cell_size_m, heuristic=heuristic)
         if isinstance(result, NoPath):
             return result

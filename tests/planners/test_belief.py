@@ -194,3 +194,20 @@ def test_invalid_inputs(terrain: TerrainMap) -> None:
     np.testing.assert_array_equal(b.coverage, 0.0)
     with pytest.raises(ValueError):
         b.lambda_risk[0, 0] = 1.0  # read-only views
+
+
+def test_risk_floor_bounds_every_later_state(terrain: TerrainMap) -> None:
+    b = ExposureBelief.from_terrain(terrain)
+    floor = b.lambda_risk_floor()
+    g = terrain.grid
+    rng = np.random.default_rng(2)
+    truth = b.mu_prior + rng.normal(0.0, 1.0, g.shape) * b.sigma_prior  # within 4 sigma here
+    truth = np.clip(truth, b.mu_prior - 4 * b.sigma_prior, None)
+    for i in range(50):
+        fp = Footprint.disc(g, *centre(g, rng.uniform(0, 120), rng.uniform(0, 100)), 300.0)
+        assert fp is not None
+        b.observe(fp, truth[fp.rows, fp.cols])
+        if i % 10 == 0:
+            b.add_threat(Threat(i, *centre(g, rng.uniform(0, 120), rng.uniform(0, 100)), 200.0, 5.0))
+        assert np.all(b.lambda_risk >= floor * (1 - 1e-12))
+    assert np.all(b.lambda_risk_floor() <= b.lambda_risk)

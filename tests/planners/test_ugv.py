@@ -11,7 +11,10 @@ import scipy.sparse.csgraph as csgraph
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from planners.belief import ExposureBelief, Footprint, Threat
 from planners.errors import ValidationError
+from planners.grid import Grid
+from planners.terrain import TerrainMap
 from planners.ugv import (
     CostToGo,
     NoPath,
@@ -73,7 +76,7 @@ def test_astar_is_optimal_against_dijkstra(seed: int, p_block: float) -> None:
         assert path_cost(cost, cells) == pytest.approx(ref, rel=1e-9)
 
 
-def test_cost_to_go_is_exact_and_repairs_after_cost_drops() -> None:
+def test_cost_to_go_is_exact_and_stays_admissible_when_costs_drop() -> None:
     rng = np.random.default_rng(4)
     cost = random_costs(rng, (60, 70), 0.2)
     goal = (30, 35)
@@ -83,17 +86,15 @@ def test_cost_to_go_is_exact_and_repairs_after_cost_drops() -> None:
     graph_t = grid_graph(cost, CELL).T.tocsr()  # reverse edges: distance *to* the goal
     ref = csgraph.dijkstra(graph_t, indices=goal[0] * n + goal[1])
     np.testing.assert_allclose(ctg.h.ravel(), ref, rtol=1e-12)
-    # lower costs in a window (observations) and raise elsewhere (a threat)
+    # raise costs in one window (a threat): still admissible, nothing to do
     newer = cost.copy()
-    newer[10:25, 5:30] *= 0.5
     newer[40:50, 40:60] *= 5.0
-    assert ctg.lower_to(newer) == int(np.isfinite(cost[10:25, 5:30]).sum())
-    floor = np.minimum(cost, newer)
-    np.testing.assert_array_equal(ctg.floor, floor)
-    ref = csgraph.dijkstra(grid_graph(floor, CELL).T.tocsr(), indices=goal[0] * n + goal[1])
-    np.testing.assert_allclose(ctg.h.ravel(), ref, rtol=1e-12)
-    # and it is still an admissible heuristic for the newer costs: A* stays optimal
-    for start in [(0, 0), (59, 69), (5, 60)]:
+    assert ctg.admit(newer) == 1.0
+    # lower costs in another window below the floor: the heuristic is scaled down
+    newer[10:25, 5:30] *= 0.5
+    assert ctg.admit(newer) == pytest.approx(0.5)
+    assert np.all(ctg.floor <= newer)
+    for start in [(0, 0), (59, 69), (5, 60), (12, 10)]:
         if not np.isfinite(newer[start]):
             continue
         result = astar(newer, start, goal, cell_size_m=CELL, heuristic=ctg)
@@ -101,6 +102,35 @@ def test_cost_to_go_is_exact_and_repairs_after_cost_drops() -> None:
         if np.isfinite(ref_cost):
             assert not isinstance(result, NoPath)
             assert result[1] == pytest.approx(ref_cost, rel=1e-9)
+
+
+def test_planner_with_belief_floor_is_optimal_through_a_mission() -> None:
+    """Warm planner on the belief's floor: optimal after observations and threats, including
+    observations far below the prior that break the floor's assumption."""
+    g = Grid(80, 90, CELL, "EPSG:32632", 600000.0, 5400000.0)
+    rng = np.random.default_rng(8)
+    classes = rng.choice([0, 1, 2, 4, 5, 6], size=g.shape, p=[0.2, 0.3, 0.2, 0.1, 0.15, 0.05])
+    classes[0, 0] = classes[-1, -1] = 0
+    terrain = TerrainMap(g, classes.astype(np.uint8))
+    belief = ExposureBelief.from_terrain(terrain)
+    planner = UgvPlanner(terrain.speed_fraction(), CELL, lambda_floor=belief.lambda_risk_floor())
+    start, goal = (0, 0), (79, 89)
+    for step in range(12):
+        route = planner.plan(start, goal, belief.lambda_risk)
+        ref = dijkstra_cost(planner.cost(belief.lambda_risk), start, goal)
+        assert isinstance(route, Route)
+        assert route.cost == pytest.approx(ref, rel=1e-9)
+        x, y = g.cell_to_world(rng.uniform(0, 80), rng.uniform(0, 90))
+        fp = Footprint.disc(g, float(x), float(y), 150.0)
+        assert fp is not None
+        # at step 6 a spot observed again and again far below the prior: below the floor
+        dev, repeats = (-6.0, 6) if step == 6 else (0.0, 1)
+        obs = belief.mu_prior[fp.rows, fp.cols] + dev + rng.normal(0, 0.3, fp.mask.shape)
+        for _ in range(repeats):
+            belief.observe(fp, obs)
+        if step % 3 == 1:
+            belief.add_threat(Threat(step, float(x), float(y), 200.0, 6.0))
+    assert planner.rebuilds + (planner._ctg.scale < 1.0) >= 1  # the low observation was noticed
 
 
 def test_corner_cutting_between_blocked_cells_is_forbidden() -> None:

@@ -1,0 +1,1 @@
+"""The ground-control process: mission controller, MAVLink link layer, logs, view, CLI."""

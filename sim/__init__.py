@@ -1,0 +1,1 @@
+"""The bundled simulator: ground truth, kinematic vehicles, MAVLink vehicles, lockstep fleet."""
