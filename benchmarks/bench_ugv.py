@@ -5,14 +5,15 @@ For each world (procedural default, and the Liechtenstein window when the extrac
 * cold query: :func:`planners.ugv.astar` with its octile heuristic, no precomputation, vs
   scipy's Dijkstra from the same start on the same cost graph (:func:`grid_graph`; building that
   graph is not timed). Median over several far-apart start/goal pairs.
-* replan after a threat detection: a mission-like sequence, for 3 start/goal pairs. The route is planned on the
-  prior (warm planner: builds its cost-to-go once, not timed), then for each of 10 threats (the
-  first 4 on the route): a UAV sweeps 20 footprints (200 m radius) along the route ahead, the
-  threat is detected, and the UGV replans from the end of its committed prefix. Timed: the
-  replan (its heuristic is the cost-to-go on the belief's floor, built once when the route was
-  first planned), vs scipy's Dijkstra from the same cell on the same graph. The observed
-  log-rates are a smooth random field (300 m correlation, std sigma_l) around the prior. ``replan_no_obs`` repeats it without
-  the observations in between (the threat is then the only change).
+* replan after a threat detection: a mission-like sequence, for 3 start/goal pairs. The route
+  is planned on the prior (warm planner: builds its cost-to-go once, not timed), then for
+  each of 10 threats (the first 4 on the route): a UAV sweeps 20 footprints (200 m radius)
+  along the route ahead, the threat is detected, and the UGV replans from the end of its
+  committed prefix. Timed: the replan (its heuristic is the cost-to-go on the belief's floor,
+  built once when the route was first planned), vs scipy's Dijkstra from the same cell on the
+  same graph. The observed log-rates are a smooth random field (300 m correlation, std
+  sigma_l) around the prior. ``replan_no_obs`` repeats it without the observations in
+  between (the threat is then the only change).
 * every query's cost is checked against scipy's (``cost_rel_diff`` is the largest relative
   difference seen).
 * belief: one 200 m footprint update (disc + observe), and a full-grid lambda_risk recompute.
@@ -53,7 +54,9 @@ class _Acc:
         return statistics.median(self.ours) / statistics.median(self.ref)
 
 
-def _scipy_cost(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int]) -> tuple[float, float]:
+def _scipy_cost(
+    cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int]
+) -> tuple[float, float]:
     graph = grid_graph(cost, 10.0)
     cols = cost.shape[1]
     t, d = time_call(
@@ -62,14 +65,16 @@ def _scipy_cost(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int])
     return t, float(d[goal[0] * cols + goal[1]])
 
 
-def _smooth_field(shape: tuple[int, int], corr_cells: float, rng: np.random.Generator) -> np.ndarray:
+def _smooth_field(
+    shape: tuple[int, int], corr_cells: float, rng: np.random.Generator
+) -> np.ndarray:
     """Unit-variance Gaussian random field with a Gaussian correlation of ``corr_cells``."""
     f = scipy.ndimage.gaussian_filter(rng.standard_normal(shape), corr_cells / 2, mode="wrap")
     return np.asarray(f / f.std())
 
 
 def _largest_component(passable: np.ndarray) -> np.ndarray:
-    labels, n = scipy.ndimage.label(passable, structure=EIGHT)
+    labels, _n = scipy.ndimage.label(passable, structure=EIGHT)
     sizes = np.bincount(labels.ravel())
     sizes[0] = 0
     return np.asarray(labels == int(np.argmax(sizes)))
@@ -90,7 +95,9 @@ def bench_world(
     cold = _Acc([], [], [])
     cost = planner.cost(belief.lambda_risk)
     for start, goal in endpoints:
-        t, res = time_call(lambda s=start, g=goal: astar(cost, s, g, cell_size_m=grid.cell_size_m), repeat=3)
+        t, res = time_call(
+            lambda s=start, g=goal: astar(cost, s, g, cell_size_m=grid.cell_size_m), repeat=3
+        )
         assert not isinstance(res, NoPath), res
         t_ref, c_ref = _scipy_cost(cost, start, goal)
         cold.ours.append(t)
@@ -157,7 +164,9 @@ def bench_world(
         "replan_ms": 1e3 * statistics.median(replan.ours),
         "replan_scipy_ms": 1e3 * statistics.median(replan.ref),
         "replan_ratio_vs_scipy": replan.ratio(),
-        "replan_p90_ratio_vs_scipy": float(np.percentile(np.array(replan.ours) / np.array(replan.ref), 90)),
+        "replan_p90_ratio_vs_scipy": float(
+            np.percentile(np.array(replan.ours) / np.array(replan.ref), 90)
+        ),
         "replan_no_obs_ratio_vs_scipy": replan_quiet.ratio(),
         "cost_rel_diff": max(cold.rel_diff + replan.rel_diff + replan_quiet.rel_diff),
         "belief_footprint_ms": 1e3 * t_fp,

@@ -42,7 +42,11 @@ def time_call(fn: Callable[[], Any], *, repeat: int, warmup: int = 1) -> tuple[f
 
 
 def sample_threats(
-    grid: Grid, rng: np.random.Generator, n: int, *, near_cells: NDArray[np.intp] | None = None,
+    grid: Grid,
+    rng: np.random.Generator,
+    n: int,
+    *,
+    near_cells: NDArray[np.intp] | None = None,
     n_near: int = 0,
 ) -> list[Threat]:
     """``n`` threat zones with PARAMETERS.md's radius (150-350 m) and multiplier (log-uniform
@@ -62,8 +66,11 @@ def sample_threats(
 
 
 def far_apart_cells(
-    terrain: TerrainMap, passable_component: NDArray[np.bool_], rng: np.random.Generator,
-    n_pairs: int, min_dist_m: float,
+    terrain: TerrainMap,
+    passable_component: NDArray[np.bool_],
+    rng: np.random.Generator,
+    n_pairs: int,
+    min_dist_m: float,
 ) -> list[tuple[tuple[int, int], tuple[int, int]]]:
     """Random (start, goal) pairs of road cells in one connected component, far apart."""
     from planners.terrain import TerrainClass

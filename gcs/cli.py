@@ -41,10 +41,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     route_cmd.add_parser(sub)
 
-    bench = sub.add_parser("bench", help="run a performance benchmark",
-                           description="Benchmarks compare against a reference in the same run.")
-    bench.add_argument("name", choices=sorted(BENCHMARKS),
-                       help="; ".join(f"{k}: {v[1]}" for k, v in BENCHMARKS.items()))
+    bench = sub.add_parser(
+        "bench",
+        help="run a performance benchmark",
+        description="Benchmarks compare against a reference in the same run.",
+    )
+    bench.add_argument(
+        "name",
+        choices=sorted(BENCHMARKS),
+        help="; ".join(f"{k}: {v[1]}" for k, v in BENCHMARKS.items()),
+    )
     bench.add_argument("--json", action="store_true", help="print one JSON object only")
     bench.set_defaults(func=_bench)
     return parser

@@ -8,15 +8,15 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.colors import ListedColormap, LogNorm  # noqa: E402
-from matplotlib.patches import Circle, Patch  # noqa: E402
-from numpy.typing import NDArray  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.colors import ListedColormap, LogNorm
+from matplotlib.patches import Circle, Patch
+from numpy.typing import NDArray
 
-from planners.belief import Threat  # noqa: E402
-from planners.grid import Grid  # noqa: E402
-from planners.terrain import TerrainClass, TerrainMap  # noqa: E402
+from planners.belief import Threat
+from planners.grid import Grid
+from planners.terrain import TerrainClass, TerrainMap
 
 TERRAIN_COLORS: dict[TerrainClass, str] = {
     TerrainClass.ROAD: "#4a4a4a",
@@ -39,7 +39,9 @@ def _extent_km(grid: Grid) -> tuple[float, float, float, float]:
     return (0.0, grid.width_m / 1e3, 0.0, grid.height_m / 1e3)
 
 
-def _cells_to_km(grid: Grid, cells: NDArray[np.intp]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def _cells_to_km(
+    grid: Grid, cells: NDArray[np.intp]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Cell centres in km from the grid's south-west corner (x east, y north)."""
     c = np.asarray(cells, dtype=np.float64)
     x = (c[:, 1] + 0.5) * grid.cell_size_m / 1e3
@@ -67,13 +69,20 @@ def plot_route_map(
     fig, axes = plt.subplots(1, 2, figsize=(14, 7), constrained_layout=True)
     ext = _extent_km(grid)
     axes[0].imshow(
-        terrain.classes, cmap=terrain_cmap(), vmin=-0.5, vmax=len(TerrainClass) - 0.5,
-        extent=ext, interpolation="nearest",
+        terrain.classes,
+        cmap=terrain_cmap(),
+        vmin=-0.5,
+        vmax=len(TerrainClass) - 0.5,
+        extent=ext,
+        interpolation="nearest",
     )
     lam = np.asarray(lambda_risk)
     im = axes[1].imshow(
-        lam, cmap="magma", norm=LogNorm(vmin=max(float(lam.min()), 1e-6), vmax=float(lam.max())),
-        extent=ext, interpolation="nearest",
+        lam,
+        cmap="magma",
+        norm=LogNorm(vmin=max(float(lam.min()), 1e-6), vmax=float(lam.max())),
+        extent=ext,
+        interpolation="nearest",
     )
     fig.colorbar(im, ax=axes[1], shrink=0.8, label="lambda_risk [1/s]")
     x0, _, _, y1 = grid.bounds_xy
@@ -86,8 +95,14 @@ def plot_route_map(
             ax.plot(x, y, "o", ms=4, mfc="white", mec="black", label=f"{len(waypoints)} waypoints")
         for t in threats:
             ax.add_patch(
-                Circle(((t.x_m - x0) / 1e3, (t.y_m - (y1 - grid.height_m)) / 1e3), t.radius_m / 1e3,
-                       fill=False, ec="red", lw=1.5, ls="--")
+                Circle(
+                    ((t.x_m - x0) / 1e3, (t.y_m - (y1 - grid.height_m)) / 1e3),
+                    t.radius_m / 1e3,
+                    fill=False,
+                    ec="red",
+                    lw=1.5,
+                    ls="--",
+                )
             )
         if routes:
             x, y = _cells_to_km(grid, routes[0][1][[0, -1]])

@@ -14,7 +14,8 @@ Per cell ``x`` the latent exposure rate is ``lambda(x) ~ LogNormal(mu(x), sigma(
   cover ``x``, else 1.
 * Closed forms: ``E[lambda] = exp(mu + sigma^2 / 2)``,
   ``Var[lambda] = (exp(sigma^2) - 1) exp(2 mu + sigma^2)``, and the risk-averse surrogate
-  ``lambda_risk = k_tau (E + alpha sqrt(Var)) = k_tau exp(mu + sigma^2/2) (1 + alpha sqrt(exp(sigma^2) - 1))``.
+  ``lambda_risk = k_tau (E + alpha sqrt(Var))``
+  ``= k_tau exp(mu + sigma^2/2) (1 + alpha sqrt(exp(sigma^2) - 1))``.
 
 Every update touches only the window of cells a footprint or threat disc covers and keeps
 ``lambda_risk`` current in that window, so a planner can read :attr:`ExposureBelief.lambda_risk`
@@ -103,7 +104,9 @@ class Threat:
             if not math.isfinite(v):
                 raise ValidationError(f"threat {self.threat_id}: {name} must be finite, got {v}")
         if self.radius_m <= 0:
-            raise ValidationError(f"threat {self.threat_id}: radius must be > 0, got {self.radius_m}")
+            raise ValidationError(
+                f"threat {self.threat_id}: radius must be > 0, got {self.radius_m}"
+            )
         if self.multiplier < 1.0:
             raise ValidationError(
                 f"threat {self.threat_id}: multiplier must be >= 1, got {self.multiplier}"

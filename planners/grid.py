@@ -65,7 +65,9 @@ class Grid:
         if self.rows <= 0 or self.cols <= 0:
             raise GridError(f"grid shape must be positive, got {self.rows} x {self.cols}")
         if not (math.isfinite(self.cell_size_m) and self.cell_size_m > 0):
-            raise GridError(f"cell size must be a positive number of metres, got {self.cell_size_m}")
+            raise GridError(
+                f"cell size must be a positive number of metres, got {self.cell_size_m}"
+            )
         if not (math.isfinite(self.origin_x_m) and math.isfinite(self.origin_y_m)):
             raise GridError("grid origin must be finite")
         try:
@@ -186,9 +188,10 @@ class Grid:
         outside = (r < 0) | (r >= self.rows) | (c < 0) | (c >= self.cols)
         if np.any(outside):
             i = int(np.flatnonzero(np.atleast_1d(outside))[0])
-            px, py = np.atleast_1d(np.broadcast_to(xa, outside.shape))[i], np.atleast_1d(
-                np.broadcast_to(ya, outside.shape)
-            )[i]
+            px, py = (
+                np.atleast_1d(np.broadcast_to(xa, outside.shape))[i],
+                np.atleast_1d(np.broadcast_to(ya, outside.shape))[i],
+            )
             raise GridError(
                 f"point (x={px:.1f}, y={py:.1f}) is outside the grid "
                 f"{self.bounds_xy} ({int(np.count_nonzero(outside))} point(s) outside)"

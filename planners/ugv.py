@@ -22,6 +22,7 @@ Search. :func:`astar` is exact for any admissible heuristic; the two shipped one
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field
 
@@ -398,7 +399,9 @@ class CostToGo:
         self._w = floor.shape[1] + 2
         self._floor = floor.copy()
         self._h = _cost_to_go_kernel(
-            _pad(floor), self.cell_size_m, (self.goal[0] + 1) * self._w + self.goal[1] + 1,
+            _pad(floor),
+            self.cell_size_m,
+            (self.goal[0] + 1) * self._w + self.goal[1] + 1,
             *_offsets(floor.shape[1]),
         )
         self.scale = 1.0
@@ -418,7 +421,9 @@ class CostToGo:
         below the floor. Returns the factor applied (1.0 when nothing fell below)."""
         if cost.shape != self.shape:
             raise ValidationError(f"cost grid {cost.shape} != heuristic grid {self.shape}")
-        rho = _min_ratio_kernel(np.ascontiguousarray(cost, dtype=np.float64).ravel(), self._floor.ravel())
+        rho = _min_ratio_kernel(
+            np.ascontiguousarray(cost, dtype=np.float64).ravel(), self._floor.ravel()
+        )
         if not np.isfinite(rho):
             raise ValidationError("cells impassable on the heuristic's floor are passable now")
         rho = min(rho / self.scale, 1.0)
@@ -511,10 +516,10 @@ def _segment_cost(cost: NDArray[np.float64], r0: float, c0: float, r1: float, c1
     dr = r1 - r0
     dc = c1 - c0
     length = math.sqrt(dr * dr + dc * dc)
-    r = int(round(r0))
-    c = int(round(c0))
-    er = int(round(r1))
-    ec = int(round(c1))
+    r = round(r0)
+    c = round(c0)
+    er = round(r1)
+    ec = round(c1)
     if length == 0.0:
         return 0.0
     sr = 1 if dr > 0 else (-1 if dr < 0 else 0)
@@ -555,7 +560,7 @@ def _segment_cost(cost: NDArray[np.float64], r0: float, c0: float, r1: float, c1
             t_c += t_dc
         if r < 0 or r >= rows or c < 0 or c >= cols:
             return np.inf
-    return total
+    return float(total)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -600,7 +605,7 @@ def polyline_cost(cost: NDArray[np.float64], points_rc: ArrayLike, cell_size_m: 
     pts = np.asarray(points_rc, dtype=np.float64)
     cost = np.ascontiguousarray(cost, dtype=np.float64)
     total = 0.0
-    for a, b in zip(pts[:-1], pts[1:], strict=True):
+    for a, b in itertools.pairwise(pts):
         total += _segment_cost(cost, a[0], a[1], b[0], b[1])
     return float(total * cell_size_m)
 

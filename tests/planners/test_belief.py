@@ -113,7 +113,9 @@ def test_bounds_after_many_observations(terrain: TerrainMap) -> None:
     assert np.all((b.coverage >= 0) & (b.coverage <= 1))
     assert np.all((b.entropy >= 0) & (b.entropy <= 1))
     assert np.all(b.sigma >= p.sigma_min)
-    np.testing.assert_allclose(b.sigma, np.maximum((1 - p.kappa_sigma) * b.sigma_prior, p.sigma_min))
+    np.testing.assert_allclose(
+        b.sigma, np.maximum((1 - p.kappa_sigma) * b.sigma_prior, p.sigma_min)
+    )
     # fully observed: mu moves kappa_mu of the way to the observation
     np.testing.assert_allclose(b.mu, b.mu_prior + p.kappa_mu * 2.0, atol=1e-9)
 
@@ -167,16 +169,18 @@ def test_incremental_equals_full_recompute(terrain: TerrainMap) -> None:
         assert fp is not None
         b.observe(fp, b.mu_prior[fp.rows, fp.cols] + rng.normal(0, 0.3, fp.mask.shape))
         if i % 5 == 0:
-            b.add_threat(Threat(i, *centre(g, rng.uniform(0, 120), rng.uniform(0, 100)), 200.0, 5.0))
+            b.add_threat(
+                Threat(i, *centre(g, rng.uniform(0, 120), rng.uniform(0, 100)), 200.0, 5.0)
+            )
     incremental = b.lambda_risk.copy()
     b.recompute()
     np.testing.assert_allclose(b.lambda_risk, incremental, rtol=1e-14)
 
 
 def test_invalid_inputs(terrain: TerrainMap) -> None:
-    with pytest.raises(ValidationError, match="belief.kappa_sigma"):
+    with pytest.raises(ValidationError, match=r"belief\.kappa_sigma"):
         BeliefParams(kappa_sigma=1.5)
-    with pytest.raises(ValidationError, match="belief.gamma_s"):
+    with pytest.raises(ValidationError, match=r"belief\.gamma_s"):
         BeliefParams(gamma_s=0.0)
     with pytest.raises(ValidationError, match="multiplier must be >= 1"):
         Threat(3, 0.0, 0.0, 100.0, 0.5)
@@ -208,6 +212,8 @@ def test_risk_floor_bounds_every_later_state(terrain: TerrainMap) -> None:
         assert fp is not None
         b.observe(fp, truth[fp.rows, fp.cols])
         if i % 10 == 0:
-            b.add_threat(Threat(i, *centre(g, rng.uniform(0, 120), rng.uniform(0, 100)), 200.0, 5.0))
+            b.add_threat(
+                Threat(i, *centre(g, rng.uniform(0, 120), rng.uniform(0, 100)), 200.0, 5.0)
+            )
         assert np.all(b.lambda_risk >= floor * (1 - 1e-12))
     assert np.all(b.lambda_risk_floor() <= b.lambda_risk)

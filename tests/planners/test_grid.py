@@ -61,7 +61,7 @@ def test_outer_edges_belong_to_the_grid(grid: Grid) -> None:
 
 
 def test_outside_point_raises_or_clips(grid: Grid) -> None:
-    x0, y0, x1, y1 = grid.bounds_xy
+    _x0, y0, x1, y1 = grid.bounds_xy
     with pytest.raises(GridError, match="outside the grid"):
         grid.world_to_cell(x1 + 1.0, y1 - 5.0)
     r, c = grid.world_to_cell(x1 + 100.0, y0 - 100.0, clip=True)

@@ -32,7 +32,10 @@ def test_overrides_change_one_field() -> None:
     [
         ({"lava": {"sigma": 1.0}}, "unknown terrain class 'lava'"),
         ({"forest": {"speed": 0.1}}, r"terrain.forest: unknown parameter\(s\) speed"),
-        ({"forest": {"speed_fraction": 1.5}}, r"terrain.forest: speed_fraction must be in \[0, 1\]"),
+        (
+            {"forest": {"speed_fraction": 1.5}},
+            r"terrain.forest: speed_fraction must be in \[0, 1\]",
+        ),
         ({"forest": {"sigma": "high"}}, "terrain.forest: sigma must be a finite number"),
         ({"forest": 3}, "terrain.forest must be a table"),
     ],

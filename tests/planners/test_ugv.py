@@ -3,6 +3,7 @@ waypoints, and no-path values."""
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -45,7 +46,7 @@ def dijkstra_cost(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int
 def path_cost(cost: np.ndarray, cells: np.ndarray) -> float:
     """Step-model cost of a cell path, checking every step is a legal move."""
     total = 0.0
-    for (r0, c0), (r1, c1) in zip(cells[:-1], cells[1:], strict=True):
+    for (r0, c0), (r1, c1) in itertools.pairwise(cells):
         dr, dc = r1 - r0, c1 - c0
         assert max(abs(dr), abs(dc)) == 1
         assert np.isfinite(cost[r1, c1])
@@ -153,9 +154,14 @@ def test_no_path_is_a_value_with_a_reason() -> None:
     assert isinstance(warm, NoPath) and "not reachable" in warm.reason
     cost[0, 0] = np.inf
     start_blocked = astar(cost, (0, 0), (5, 5), cell_size_m=CELL)
-    assert isinstance(start_blocked, NoPath) and "start cell (0, 0) is impassable" in start_blocked.reason
+    assert (
+        isinstance(start_blocked, NoPath)
+        and "start cell (0, 0) is impassable" in start_blocked.reason
+    )
     goal_blocked = astar(cost, (5, 5), (8, 8), cell_size_m=CELL)
-    assert isinstance(goal_blocked, NoPath) and "goal cell (8, 8) is impassable" in goal_blocked.reason
+    assert (
+        isinstance(goal_blocked, NoPath) and "goal cell (8, 8) is impassable" in goal_blocked.reason
+    )
     with pytest.raises(ValidationError, match="outside the grid"):
         astar(cost, (5, 5), (50, 5), cell_size_m=CELL)
     with pytest.raises(ValidationError, match="NaN"):
@@ -180,7 +186,9 @@ def test_cost_model_is_time_plus_beta_exposure() -> None:
 
 def make_world(seed: int = 2, shape: tuple[int, int] = (120, 120)) -> tuple[np.ndarray, np.ndarray]:
     rng = np.random.default_rng(seed)
-    speed = rng.choice([1.0, 0.5, 0.4, 0.3, 0.15, 0.0], size=shape, p=[0.1, 0.3, 0.2, 0.15, 0.2, 0.05])
+    speed = rng.choice(
+        [1.0, 0.5, 0.4, 0.3, 0.15, 0.0], size=shape, p=[0.1, 0.3, 0.2, 0.15, 0.2, 0.05]
+    )
     lam = 0.003 * np.exp(rng.normal(0.0, 0.5, shape))
     speed[0, 0] = speed[-1, -1] = 1.0
     return speed, lam
@@ -227,7 +235,7 @@ def test_prefix_near_goal_and_bad_index() -> None:
 def sample_polyline_cells(points: np.ndarray) -> set[tuple[int, int]]:
     """Cells a polyline passes through, by dense sampling (independent of the traversal)."""
     cells: set[tuple[int, int]] = set()
-    for a, b in zip(points[:-1], points[1:], strict=True):
+    for a, b in itertools.pairwise(points):
         n = int(np.ceil(np.hypot(*(b - a)) * 200)) + 2
         t = np.linspace(0.0, 1.0, n)[:, None]
         p = a + t * (b - a)
