@@ -1,0 +1,295 @@
+"""The UAV sensing reward conditioned on the UGV route (Sec. III-C), and its ablations.
+
+Layers (all of the grid's shape):
+
+* corridor relevance ``P(x, t) = exp(-d(x)^2 / (2 w_c^2))``, ``d`` the distance from cell
+  ``x`` to the current UGV route (a Euclidean distance transform) [PARAMETERS.md];
+* coverage entropy ``H(x, t)`` in [0, 1] from the belief;
+* normalised exposure ``lambda_bar = clip(lambda_risk / q_99(lambda_risk), 0, 1)``, ``q_99`` the
+  99th percentile of lambda_risk over the grid.
+
+The gated reward of the paper (Eq. 7-10), term by term:
+
+* ``I_base = (w_p P + w_h) H``                                  (base importance)
+* ``I = (delta_f + (1 - delta_f) P^eta_p) I_base``               (priority gate)
+* ``g_exp = sigmoid(kappa (lambda_bar - theta_sigma))``          (exposure gain)
+* ``R = (gamma_0 + sigma_g g_exp) I_bar + w_lambda lambda_bar``,  ``I_bar = I / (w_p + w_h)``
+
+The three ablation rewards of Table III (the paper names them; these are our exact forms):
+
+* weighted entropy: ``R = (delta_f + (1 - delta_f) P^eta_p) H`` (uncertainty scaled by a
+  corridor-priority overlay; no exposure term);
+* additive fusion: ``R = (a_p P + a_h H + a_lambda lambda_bar) / (a_p + a_h + a_lambda)``;
+* multiplicative fusion: ``R = P H (delta_f + (1 - delta_f) lambda_bar)`` (the exposure factor is
+  floored at delta_f so unexposed corridor cells keep some value).
+
+:class:`RewardMap` holds the current reward: the corridor layer is recomputed when the route
+changes, the rest when the belief changes, only over the changed window when the exposure
+normaliser ``q_99`` moved by at most ``renormalise_rel_tol`` (else over the whole grid).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+import scipy.ndimage
+from numpy.typing import NDArray
+
+from planners.errors import ValidationError
+from planners.grid import Grid
+
+__all__ = [
+    "RewardKind",
+    "RewardMap",
+    "RewardParams",
+    "additive_reward",
+    "corridor_relevance",
+    "gated_reward",
+    "multiplicative_reward",
+    "normalised_exposure",
+    "reward",
+    "weighted_entropy_reward",
+]
+
+FloatArray = NDArray[np.float64]
+
+
+class RewardKind(Enum):
+    """Which reward a mission uses (Table III)."""
+
+    GATED = "gated"
+    WEIGHTED_ENTROPY = "weighted_entropy"
+    ADDITIVE = "additive"
+    MULTIPLICATIVE = "multiplicative"
+
+    @classmethod
+    def from_key(cls, key: str) -> RewardKind:
+        try:
+            return cls(key.strip().lower().replace("-", "_").replace(" ", "_"))
+        except ValueError:
+            names = ", ".join(k.value for k in cls)
+            raise ValidationError(f"unknown reward {key!r} (known: {names})") from None
+
+
+@dataclass(frozen=True)
+class RewardParams:
+    """Reward parameters (PARAMETERS.md, "UAV reward").
+
+    kind : which reward (gated is the paper's; the others are the Table III ablations).
+    corridor_width_m : w_c, length scale of the corridor relevance P [m].
+    w_p, w_h : weights of corridor relevance and of the constant in I_base.
+    delta_f : delta_f in [0, 1], reward floor of off-corridor cells in the priority gate.
+    eta_p : eta_p > 0, sharpness of the priority gate.
+    kappa, theta_sigma : slope and threshold of the exposure sigmoid gate.
+    gamma_0, sigma_g : base and exposure-gated gain on the normalised importance.
+    w_lambda : w_lambda, weight of the direct exposure term.
+    lambda_quantile : quantile of lambda_risk over the grid that normalises it (0.99).
+    additive_weights : (a_p, a_h, a_lambda) of the additive ablation.
+    renormalise_rel_tol : window updates keep the exposure normaliser while it moved by at
+        most this fraction; beyond, the whole grid is recomputed. 0 = always exact.
+    """
+
+    kind: RewardKind = RewardKind.GATED
+    corridor_width_m: float = 250.0
+    w_p: float = 1.0
+    w_h: float = 0.5
+    delta_f: float = 0.1
+    eta_p: float = 2.0
+    kappa: float = 10.0
+    theta_sigma: float = 0.5
+    gamma_0: float = 0.5
+    sigma_g: float = 1.0
+    w_lambda: float = 0.1
+    lambda_quantile: float = 0.99
+    additive_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    renormalise_rel_tol: float = 0.02
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.kind, RewardKind):
+            raise ValidationError(f"reward.kind must be a RewardKind, got {self.kind!r}")
+        numbers = {
+            "corridor_width_m": (0.0, math.inf, True),
+            "w_p": (0.0, math.inf, False),
+            "w_h": (0.0, math.inf, False),
+            "delta_f": (0.0, 1.0, False),
+            "eta_p": (0.0, math.inf, True),
+            "kappa": (0.0, math.inf, False),
+            "theta_sigma": (-math.inf, math.inf, False),
+            "gamma_0": (0.0, math.inf, False),
+            "sigma_g": (0.0, math.inf, False),
+            "w_lambda": (0.0, math.inf, False),
+            "lambda_quantile": (0.0, 1.0, True),
+            "renormalise_rel_tol": (0.0, math.inf, False),
+        }
+        for name, (lo, hi, open_lo) in numbers.items():
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
+                raise ValidationError(f"reward.{name} must be a finite number, got {v!r}")
+            if v < lo or v > hi or (open_lo and v == lo):
+                raise ValidationError(f"reward.{name} = {v} is out of range")
+        if self.w_p + self.w_h <= 0:
+            raise ValidationError("reward.w_p + reward.w_h must be > 0")
+        a = self.additive_weights
+        if len(a) != 3 or any(not math.isfinite(x) or x < 0 for x in a) or sum(a) <= 0:
+            raise ValidationError(f"reward.additive_weights must be 3 numbers >= 0, got {a!r}")
+
+
+# ---- layers ------------------------------------------------------------------------------
+
+
+def corridor_relevance(grid: Grid, route_cells: NDArray[np.intp], width_m: float) -> FloatArray:
+    """P(x) = exp(-d^2 / (2 w_c^2)), d the distance from each cell centre to the nearest route
+    cell centre [m]. With no route, P = 0 everywhere."""
+    cells = np.asarray(route_cells, dtype=np.intp).reshape(-1, 2)
+    if cells.size == 0:
+        return np.zeros(grid.shape)
+    if np.any(~grid.contains_cell(cells[:, 0], cells[:, 1])):
+        raise ValidationError("route cells lie outside the grid")
+    off_route = np.ones(grid.shape, dtype=bool)
+    off_route[cells[:, 0], cells[:, 1]] = False
+    d = scipy.ndimage.distance_transform_edt(off_route, sampling=grid.cell_size_m)
+    return np.asarray(np.exp(-(d * d) / (2.0 * width_m * width_m)), dtype=np.float64)
+
+
+def normalised_exposure(
+    lambda_risk: FloatArray, quantile: float = 0.99, *, scale: float | None = None
+) -> tuple[FloatArray, float]:
+    """lambda_bar = clip(lambda_risk / q, 0, 1) with q the ``quantile`` of lambda_risk over the
+    grid (or the given ``scale``). Returns (lambda_bar, q)."""
+    lam = np.asarray(lambda_risk, dtype=np.float64)
+    q = float(np.quantile(lam, quantile)) if scale is None else float(scale)
+    if not q > 0:
+        return np.zeros_like(lam), q
+    return np.clip(lam / q, 0.0, 1.0), q
+
+
+def _sigmoid(z: FloatArray) -> FloatArray:
+    return np.asarray(0.5 * (1.0 + np.tanh(0.5 * z)), dtype=np.float64)  # overflow-free
+
+
+def gated_reward(P: FloatArray, H: FloatArray, lam_bar: FloatArray, p: RewardParams) -> FloatArray:
+    """R of Eq. 10 (see the module docstring for each term)."""
+    i_base = (p.w_p * P + p.w_h) * H
+    gate = p.delta_f + (1.0 - p.delta_f) * P**p.eta_p
+    i_bar = gate * i_base / (p.w_p + p.w_h)
+    g_exp = _sigmoid(p.kappa * (lam_bar - p.theta_sigma))
+    return np.asarray((p.gamma_0 + p.sigma_g * g_exp) * i_bar + p.w_lambda * lam_bar)
+
+
+def weighted_entropy_reward(
+    P: FloatArray, H: FloatArray, lam_bar: FloatArray, p: RewardParams
+) -> FloatArray:
+    """R = (delta_f + (1 - delta_f) P^eta_p) H (no exposure term; lam_bar is ignored)."""
+    return np.asarray((p.delta_f + (1.0 - p.delta_f) * P**p.eta_p) * H)
+
+
+def additive_reward(
+    P: FloatArray, H: FloatArray, lam_bar: FloatArray, p: RewardParams
+) -> FloatArray:
+    """R = (a_p P + a_h H + a_lambda lambda_bar) / (a_p + a_h + a_lambda)."""
+    a_p, a_h, a_l = p.additive_weights
+    return np.asarray((a_p * P + a_h * H + a_l * lam_bar) / (a_p + a_h + a_l))
+
+
+def multiplicative_reward(
+    P: FloatArray, H: FloatArray, lam_bar: FloatArray, p: RewardParams
+) -> FloatArray:
+    """R = P H (delta_f + (1 - delta_f) lambda_bar)."""
+    return np.asarray(P * H * (p.delta_f + (1.0 - p.delta_f) * lam_bar))
+
+
+_REWARDS = {
+    RewardKind.GATED: gated_reward,
+    RewardKind.WEIGHTED_ENTROPY: weighted_entropy_reward,
+    RewardKind.ADDITIVE: additive_reward,
+    RewardKind.MULTIPLICATIVE: multiplicative_reward,
+}
+
+
+def reward(P: FloatArray, H: FloatArray, lam_bar: FloatArray, params: RewardParams) -> FloatArray:
+    """The reward of ``params.kind`` from its three layers."""
+    return _REWARDS[params.kind](P, H, lam_bar, params)
+
+
+# ---- the reward the controller holds ---------------------------------------------------------
+
+
+class RewardMap:
+    """The current reward R(x, t) over a grid, kept up to date with the route and the belief.
+
+    ``version`` increases with every change, so planners can cache on it.
+    """
+
+    def __init__(self, grid: Grid, params: RewardParams | None = None) -> None:
+        self.grid = grid
+        self.params = params or RewardParams()
+        self._P = np.zeros(grid.shape)
+        self._H = np.ones(grid.shape)
+        self._lam_bar = np.zeros(grid.shape)
+        self._scale = 0.0
+        self._lam = np.zeros(grid.shape)
+        self._R = np.zeros(grid.shape)
+        self.version = 0
+        self.full_recomputes = 0
+
+    @staticmethod
+    def _ro(a: FloatArray) -> FloatArray:
+        v = a.view()
+        v.flags.writeable = False
+        return v
+
+    @property
+    def values(self) -> FloatArray:
+        """R(x, t) (read-only)."""
+        return self._ro(self._R)
+
+    @property
+    def corridor(self) -> FloatArray:
+        return self._ro(self._P)
+
+    @property
+    def exposure(self) -> FloatArray:
+        """lambda_bar(x, t) (read-only)."""
+        return self._ro(self._lam_bar)
+
+    def set_route(self, route_cells: NDArray[np.intp]) -> None:
+        """A new UGV route: recompute the corridor layer and the whole reward."""
+        self._P = corridor_relevance(self.grid, route_cells, self.params.corridor_width_m)
+        self._recompute_all()
+
+    def set_belief(
+        self,
+        entropy: FloatArray,
+        lambda_risk: FloatArray,
+        *,
+        window: tuple[slice, slice] | None = None,
+    ) -> None:
+        """New belief layers; ``window`` (row and column slices) says where they changed."""
+        if entropy.shape != self.grid.shape or lambda_risk.shape != self.grid.shape:
+            raise ValidationError("belief layers do not match the reward grid")
+        p = self.params
+        if window is None:
+            self._H = np.array(entropy, dtype=np.float64)
+            self._lam = np.array(lambda_risk, dtype=np.float64)
+            self._recompute_all()
+            return
+        rs, cs = window
+        self._H[rs, cs] = entropy[rs, cs]
+        self._lam[rs, cs] = lambda_risk[rs, cs]
+        q = float(np.quantile(self._lam, p.lambda_quantile))
+        if self._scale <= 0 or abs(q - self._scale) > p.renormalise_rel_tol * self._scale:
+            self._recompute_all(q)
+            return
+        self._lam_bar[rs, cs], _ = normalised_exposure(self._lam[rs, cs], scale=self._scale)
+        self._R[rs, cs] = reward(self._P[rs, cs], self._H[rs, cs], self._lam_bar[rs, cs], p)
+        self.version += 1
+
+    def _recompute_all(self, q: float | None = None) -> None:
+        p = self.params
+        self._lam_bar, self._scale = normalised_exposure(self._lam, p.lambda_quantile, scale=q)
+        self._R = reward(self._P, self._H, self._lam_bar, p)
+        self.version += 1
+        self.full_recomputes += 1

@@ -1,0 +1,146 @@
+"""The route-conditioned reward (Eq. 7-10), its ablations, and incremental updates."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from planners.errors import ValidationError
+from planners.grid import Grid
+from planners.reward import (
+    RewardKind,
+    RewardMap,
+    RewardParams,
+    corridor_relevance,
+    gated_reward,
+    normalised_exposure,
+    reward,
+)
+
+GRID = Grid(60, 80, 10.0, "EPSG:32632", 600000.0, 5400000.0)
+ROUTE = np.array([[30, c] for c in range(5, 75)])
+
+
+def layers(seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    return rng.uniform(0, 1, GRID.shape), 0.003 * np.exp(rng.normal(0, 0.6, GRID.shape))
+
+
+def test_corridor_relevance_decays_with_distance() -> None:
+    P = corridor_relevance(GRID, ROUTE, 250.0)
+    assert P[30, 40] == 1.0
+    d = 25 * 10.0  # 25 rows off the route
+    assert P[5, 40] == pytest.approx(math.exp(-(d * d) / (2 * 250.0**2)))
+    assert np.all(np.diff(P[30:, 40]) <= 0)  # monotone away from the route
+    assert np.all(corridor_relevance(GRID, np.empty((0, 2), dtype=int), 250.0) == 0)
+    with pytest.raises(ValidationError, match="outside the grid"):
+        corridor_relevance(GRID, np.array([[100, 5]]), 250.0)
+
+
+def test_normalised_exposure_uses_the_99th_percentile() -> None:
+    _, lam = layers()
+    lam_bar, q = normalised_exposure(lam)
+    assert q == pytest.approx(np.quantile(lam, 0.99))
+    assert lam_bar.max() == 1.0 and lam_bar.min() >= 0
+    assert np.mean(lam_bar == 1.0) == pytest.approx(0.01, abs=0.002)
+
+
+def test_gated_reward_term_by_term() -> None:
+    p = RewardParams()
+    P, H, lb = 0.6, 0.8, 0.7
+    i_base = (p.w_p * P + p.w_h) * H
+    i = (p.delta_f + (1 - p.delta_f) * P**p.eta_p) * i_base
+    g = 1 / (1 + math.exp(-p.kappa * (lb - p.theta_sigma)))
+    expected = (p.gamma_0 + p.sigma_g * g) * i / (p.w_p + p.w_h) + p.w_lambda * lb
+    got = gated_reward(np.array(P), np.array(H), np.array(lb), p)
+    assert float(got) == pytest.approx(expected, rel=1e-12)
+
+
+def test_gated_reward_properties() -> None:
+    p = RewardParams()
+    z = np.zeros(3)
+    # a fully observed cell keeps only the direct exposure term
+    lb = np.array([0.0, 0.5, 1.0])
+    np.testing.assert_allclose(gated_reward(np.ones(3), z, lb, p), p.w_lambda * lb)
+    # far from the route, reward is low whatever the uncertainty or exposure
+    far = gated_reward(np.zeros(1), np.ones(1), np.ones(1), p)
+    near = gated_reward(np.ones(1), np.ones(1), np.ones(1), p)
+    assert far < 0.2 * near
+    # reward rises with P, H and lambda_bar
+    grid = np.linspace(0, 1, 11)
+    assert np.all(np.diff(gated_reward(grid, np.full(11, 0.7), np.full(11, 0.4), p)) > 0)
+    assert np.all(np.diff(gated_reward(np.full(11, 0.7), grid, np.full(11, 0.4), p)) > 0)
+    assert np.all(np.diff(gated_reward(np.full(11, 0.7), np.full(11, 0.7), grid, p)) > 0)
+    # bounded by gamma_0 + sigma_g + w_lambda
+    assert float(near[0]) <= p.gamma_0 + p.sigma_g + p.w_lambda
+
+
+@pytest.mark.parametrize("kind", list(RewardKind))
+def test_every_reward_is_bounded_and_prefers_the_corridor(kind: RewardKind) -> None:
+    p = RewardParams(kind=kind)
+    H, lam = layers(1)
+    P = corridor_relevance(GRID, ROUTE, p.corridor_width_m)
+    lb, _ = normalised_exposure(lam)
+    R = reward(P, H, lb, p)
+    assert R.shape == GRID.shape and np.all(np.isfinite(R)) and np.all(R >= 0)
+    assert R[25:35].mean() > R[:5].mean()
+
+
+def test_ablation_forms() -> None:
+    P, H, lb = np.array(0.5), np.array(0.4), np.array(0.9)
+    we = reward(P, H, lb, RewardParams(kind=RewardKind.WEIGHTED_ENTROPY))
+    assert float(we) == pytest.approx((0.1 + 0.9 * 0.25) * 0.4)
+    add = reward(P, H, lb, RewardParams(kind=RewardKind.ADDITIVE))
+    assert float(add) == pytest.approx((0.5 + 0.4 + 0.9) / 3)
+    mul = reward(P, H, lb, RewardParams(kind=RewardKind.MULTIPLICATIVE))
+    assert float(mul) == pytest.approx(0.5 * 0.4 * (0.1 + 0.9 * 0.9))
+    assert RewardKind.from_key("Weighted-Entropy") is RewardKind.WEIGHTED_ENTROPY
+    with pytest.raises(ValidationError, match="unknown reward 'greedy'"):
+        RewardKind.from_key("greedy")
+
+
+def test_window_updates_match_a_full_recompute() -> None:
+    H, lam = layers(2)
+    exact = RewardMap(GRID, RewardParams(renormalise_rel_tol=0.0))
+    approx = RewardMap(GRID)
+    for m in (exact, approx):
+        m.set_route(ROUTE)
+        m.set_belief(H, lam)
+    rng = np.random.default_rng(3)
+    for _ in range(30):
+        r0, c0 = int(rng.integers(0, 50)), int(rng.integers(0, 70))
+        win = (slice(r0, r0 + 10), slice(c0, c0 + 10))
+        H[win] *= 0.5
+        lam[win] *= rng.uniform(0.7, 1.3)
+        for m in (exact, approx):
+            m.set_belief(H, lam, window=win)
+    reference = RewardMap(GRID)
+    reference.set_route(ROUTE)
+    reference.set_belief(H, lam)
+    np.testing.assert_allclose(exact.values, reference.values, rtol=1e-12)
+    # the default keeps a stale normaliser within 2%: rewards move by a bounded amount
+    assert np.max(np.abs(approx.values - reference.values)) < 0.05
+    assert approx.full_recomputes < exact.full_recomputes
+
+
+def test_route_change_moves_the_reward() -> None:
+    H, lam = layers(4)
+    m = RewardMap(GRID)
+    m.set_belief(H, lam)
+    m.set_route(ROUTE)
+    before = m.values.copy()
+    v = m.version
+    m.set_route(np.array([[r, 10] for r in range(60)]))
+    assert m.version > v
+    assert m.values[:, 8:12].mean() > before[:, 8:12].mean()
+
+
+def test_invalid_params() -> None:
+    with pytest.raises(ValidationError, match=r"reward\.delta_f"):
+        RewardParams(delta_f=1.5)
+    with pytest.raises(ValidationError, match=r"reward\.eta_p"):
+        RewardParams(eta_p=0.0)
+    with pytest.raises(ValidationError, match="additive_weights"):
+        RewardParams(additive_weights=(1.0, -1.0, 1.0))
