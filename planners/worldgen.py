@@ -3,11 +3,14 @@
 :func:`generate_world` draws a :class:`~planners.terrain.TerrainMap` on a square UTM grid that
 reads like a rasterised OpenStreetMap extract of the countryside around a small town: villages
 with street grids, houses and built-up land, main roads between them and off the map edges, a
-dense net of farm and forest tracks, farmland and meadow parcels with hedgerows and grass
-strips, large forests and small woods, meandering streams with wetland in their floodplains,
-and a few lakes. Every random number comes from one ``numpy.random.default_rng(seed)`` made
-inside the call, so one seed always gives the same raster (bit for bit) and nothing else
-(clock, files, global state) is read.
+dense net of farm tracks, field paths and winding forest roads, farmland and meadow parcels
+with hedgerows and grass strips, parcels with no land use (as much land in OpenStreetMap has
+none), large forests and small woods, meandering streams with a little wetland in their
+floodplains, and a few lakes. The default parameters give class shares in the range of real
+rasterised 5 km x 5 km OpenStreetMap windows (``SHARE_RANGES`` in the tests). Every random
+number comes from one ``numpy.random.default_rng(seed)`` made inside the call, so one seed
+always gives the same raster (bit for bit) and nothing else (clock, files, global state) is
+read.
 
 Guarantees, whatever the seed (checked by ``tests/planners/test_worldgen.py``):
 
@@ -69,20 +72,38 @@ class WorldGenParams:
     n_extra_exits : main roads leaving the map beyond the one per edge every world has.
     main_road_width_cells : width of main roads [cells]; other roads are one cell wide.
     main_road_bend_frac : amplitude of the bends of a main road, as a share of its length.
-    field_block_spacing_m : mean spacing of the field blocks [m]; farm and forest tracks run
-        along block boundaries, so this sets the density of the track network.
+    field_block_spacing_m : mean spacing of the field blocks [m]; the main farm and forest
+        tracks run along block boundaries.
     track_keep_prob : chance that a block boundary in open land carries a farm track.
     forest_track_keep_prob : the same for block boundaries inside forest (forest roads).
+    field_path_spacing_m : range of the spacing of the field paths inside a block of open land
+        [m] (each block draws its own); a field path runs between two rows of parcels from block
+        edge to block edge, as the access lanes of the parcels do.
+    field_path_prob : chance that each of those field paths is there.
+    forest_road_spacing_m : mean spacing of the finer, winding net of forest roads and skid
+        trails inside forests [m].
+    forest_road_keep_prob : chance that a segment of that net is kept.
     parcel_length_m, parcel_width_m : ranges of the long and short side of a field parcel [m];
         each block has its own parcel size and orientation.
-    meadow_prob : base chance that a parcel is grassland (meadow, pasture) instead of farmland;
-        higher in floodplains and next to villages.
+    farmland_fraction : share of farmland (arable fields). The open parcels left after the
+        other land covers are ranked by a random draw, in which those in floodplains and next to
+        villages rank low; farmland takes them from the top down to its share (or all of them
+        where too few are left), and the rest are meadows and pastures (grassland). Real
+        windows differ more in their meadows than in their farmland, so a world with more
+        forest gets fewer meadows.
+    untagged_parcel_prob : base chance that a parcel of open land carries no land use, as much
+        of the countryside in OpenStreetMap does (UNKNOWN); higher next to villages, where
+        gardens, orchards and paddocks are rarely tagged.
     hedgerow_prob, grass_strip_prob : chance that a parcel's border is a hedgerow (woodland) or
         a grass strip (grassland).
     forest_fraction : share of forest (large smooth stands, more often on high ground and away
         from villages).
-    woodland_fraction : share of woodland: hedgerows, trees along streams and small woods.
+    woodland_fraction : share of woodland: hedgerows, trees along streams, scrub and small
+        woods (hedgerows and riparian trees come first, so the share can exceed the target
+        when ``hedgerow_prob`` is high).
     wetland_fraction : share of wetland, in the low parts of floodplains and on lake shores.
+        Rasterised OpenStreetMap windows hold almost none (wetland is rarely mapped there), but
+        the product asks for wetland along streams, so the default keeps a little.
     n_lakes : number of lakes (fewer where the road net leaves no room); each feeds a stream.
     lake_area_fraction : share of the map covered by lakes, split at random among them.
     lake_road_clearance_m : least distance between a lake and any road [m].
@@ -106,28 +127,33 @@ class WorldGenParams:
 
     n_villages: tuple[int, int] = (2, 4)
     village_area_fraction: tuple[float, float] = (0.11, 0.16)
-    village_street_spacing_m: tuple[float, float] = (70.0, 110.0)
-    village_street_drop_prob: float = 0.25
+    village_street_spacing_m: tuple[float, float] = (60.0, 90.0)
+    village_street_drop_prob: float = 0.2
 
     n_extra_exits: tuple[int, int] = (0, 2)
     main_road_width_cells: int = 2
     main_road_bend_frac: float = 0.06
 
     field_block_spacing_m: float = 600.0
-    track_keep_prob: float = 0.8
-    forest_track_keep_prob: float = 0.5
+    track_keep_prob: float = 0.9
+    forest_track_keep_prob: float = 0.7
+    field_path_spacing_m: tuple[float, float] = (150.0, 320.0)
+    field_path_prob: float = 0.8
+    forest_road_spacing_m: float = 220.0
+    forest_road_keep_prob: float = 0.7
     parcel_length_m: tuple[float, float] = (150.0, 450.0)
     parcel_width_m: tuple[float, float] = (40.0, 160.0)
-    meadow_prob: float = 0.35
-    hedgerow_prob: float = 0.15
+    farmland_fraction: tuple[float, float] = (0.17, 0.21)
+    untagged_parcel_prob: float = 0.05
+    hedgerow_prob: float = 0.06
     grass_strip_prob: float = 0.3
 
-    forest_fraction: tuple[float, float] = (0.18, 0.30)
-    woodland_fraction: tuple[float, float] = (0.05, 0.08)
-    wetland_fraction: tuple[float, float] = (0.01, 0.025)
+    forest_fraction: tuple[float, float] = (0.27, 0.36)
+    woodland_fraction: tuple[float, float] = (0.012, 0.022)
+    wetland_fraction: tuple[float, float] = (0.003, 0.007)
 
     n_lakes: tuple[int, int] = (1, 3)
-    lake_area_fraction: tuple[float, float] = (0.008, 0.02)
+    lake_area_fraction: tuple[float, float] = (0.005, 0.01)
     lake_road_clearance_m: float = 30.0
     n_streams: tuple[int, int] = (1, 3)
     stream_width_cells: int = 2
@@ -165,8 +191,9 @@ class WorldGenParams:
             )
         pairs = (
             "n_villages", "village_area_fraction", "village_street_spacing_m", "n_extra_exits",
-            "parcel_length_m", "parcel_width_m", "forest_fraction", "woodland_fraction",
-            "wetland_fraction", "n_lakes", "lake_area_fraction", "n_streams", "n_farmsteads",
+            "field_path_spacing_m", "parcel_length_m", "parcel_width_m", "farmland_fraction",
+            "forest_fraction", "woodland_fraction", "wetland_fraction", "n_lakes",
+            "lake_area_fraction", "n_streams", "n_farmsteads",
         )  # fmt: skip
         for name in pairs:
             lo, hi = getattr(self, name)
@@ -180,7 +207,8 @@ class WorldGenParams:
             raise ValidationError("n_villages must be at least 1")
         probs = (
             "village_street_drop_prob", "track_keep_prob", "forest_track_keep_prob",
-            "meadow_prob", "hedgerow_prob", "grass_strip_prob", "building_keep_prob",
+            "field_path_prob", "forest_road_keep_prob", "untagged_parcel_prob",
+            "hedgerow_prob", "grass_strip_prob", "building_keep_prob",
         )  # fmt: skip
         for name in probs:
             p = getattr(self, name)
@@ -204,9 +232,9 @@ class WorldGenParams:
             if int(w) != w or not 1 <= w <= 3:
                 raise ValidationError(f"{name} must be 1, 2 or 3, got {w}")
         positive = (
-            "village_street_spacing_m", "field_block_spacing_m", "parcel_length_m",
-            "parcel_width_m", "farmstead_radius_m", "building_plot_m",
-            "building_max_street_distance_m",
+            "village_street_spacing_m", "field_block_spacing_m", "field_path_spacing_m",
+            "forest_road_spacing_m", "parcel_length_m", "parcel_width_m", "farmstead_radius_m",
+            "building_plot_m", "building_max_street_distance_m",
         )  # fmt: skip
         for name in positive:
             v = getattr(self, name)
@@ -397,9 +425,11 @@ class _World:
         self.field_blocks()
         self.connect_roads()
         self.lakes()
+        self.minor_tracks()
         self.streams()
         self.land_cover()
         self.settlements()
+        self.fields()
         classes = self.compose()
         self.remove_pockets(classes)
         return classes
@@ -571,15 +601,25 @@ class _World:
         _, parcel = np.unique(parcel_key.ravel(), return_inverse=True)
         parcel = parcel.reshape(n, n).astype(np.int64)
         n_parcels = int(parcel.max()) + 1
+        self.block = block
+        self.stripe = iv
+        self.stripe_width = width
+        self.forest_guess = forest_guess
         self.parcel = parcel
-        self.parcel_u = rng.random(n_parcels)  # meadow draw
+        self.parcel_u = rng.random(n_parcels)  # farmland rank draw
         border_u = rng.random(n_parcels)[parcel]
         pb = _boundaries(parcel) & ~bnd
         self.hedgerow = pb & (border_u < p.hedgerow_prob)
         self.grass_strip = pb & (border_u >= 1.0 - p.grass_strip_prob)
 
     # 6. one road network: link every piece of road to the largest piece
-    def connect_roads(self) -> None:
+    def connect_roads(self, *, avoid: BoolArray | None = None, max_link: float = math.inf) -> None:
+        """Join every piece of road to the largest by a straight link from its nearest cell.
+
+        With ``avoid`` (cells no road may enter) or a finite ``max_link`` [cells], a piece whose
+        link would enter ``avoid`` or be longer is dropped instead, and so is anything that is
+        still cut off afterwards.
+        """
         lab, k = ndimage.label(self.road, structure=_EIGHT)
         if k <= 1:
             return
@@ -589,10 +629,24 @@ class _World:
         dist, (ir, ic) = ndimage.distance_transform_edt(lab != main, return_indices=True)
         self.road[sizes[lab] < 4] = False  # crumbs (before drawing links over them)
         ids = [i for i in range(1, k + 1) if i != main and sizes[i] >= 4]
-        for r, c in ndimage.minimum_position(dist, lab, ids):
+        strict = avoid is not None or math.isfinite(max_link)
+        for i, (r, c) in zip(ids, ndimage.minimum_position(dist, lab, ids), strict=True):
             a = np.array([r, c], dtype=np.float64)
             b = np.array([ir[r, c], ic[r, c]], dtype=np.float64)
-            _paint_path(self.road, _straight_path(a, b))
+            if not strict:
+                _paint_path(self.road, _straight_path(a, b))
+                continue
+            link = np.zeros_like(self.road)
+            _paint_path(link, _straight_path(a, b))
+            if dist[r, c] <= max_link and (avoid is None or not (link & avoid).any()):
+                self.road |= link
+            else:
+                self.road[lab == i] = False
+        if strict:
+            lab, _ = ndimage.label(self.road, structure=_EIGHT)
+            sizes = np.bincount(lab.ravel())
+            sizes[0] = 0
+            self.road &= lab == int(np.argmax(sizes))
 
     # 7. lakes in the road-free gaps, away from villages and the map edge
     def lakes(self) -> None:
@@ -618,8 +672,10 @@ class _World:
             cand = np.flatnonzero(room.ravel() >= min(1.2 * radius, best_room))
             centre = int(cand[rng.integers(cand.size)])
             r0, c0 = divmod(centre, n)
-            d = np.hypot(self.rows - r0, self.cols - c0) / radius
-            blob = (d + 0.3 * shape_noise < 1.0) & (dist_road > clearance) & ~self.builtup
+            # the outline is a noisy circle, trimmed to the lake's area
+            shape = np.hypot(self.rows - r0, self.cols - c0) / radius + 0.3 * shape_noise
+            inside = (shape < 1.0) & (dist_road > clearance) & ~self.builtup
+            blob = _top_cells(-shape, inside, round(math.pi * radius * radius))
             lab, _ = ndimage.label(blob)
             blob = lab == lab[r0, c0] if lab[r0, c0] else np.zeros_like(blob)
             lake |= ndimage.binary_fill_holes(blob)
@@ -627,7 +683,61 @@ class _World:
                 self.lake_centres.append((r0, c0))
         self.lake = lake
 
-    # 8. streams: from each lake, then from spring or edge, meandering to a map edge
+    # 8. minor tracks: field paths between parcel rows and a finer net of forest roads, clear of
+    # villages and lakes, joined to the road network by short links (or left out)
+    def minor_tracks(self) -> None:
+        p, n, rng = self.p, self.n, self.rng
+        lake_zone = _distance(self.lake) <= self.cells(p.lake_road_clearance_m)
+        allowed = ~self.footprint & ~lake_zone & ~self.road
+
+        # field paths: the edge of a row of parcels (stripe) against the next row of its block,
+        # taken on one side only so that the path is one 8-connected line; in each block every
+        # m-th such edge, m set by the block's path spacing and parcel width
+        blk, iv = self.block, self.stripe
+        nb = int(blk.max()) + 1
+        spacing_b = rng.uniform(*p.field_path_spacing_m, nb) / self.m_per_cell
+        every = np.maximum(1, np.rint(spacing_b[blk] / self.stripe_width)).astype(np.int64)
+        phase = rng.integers(0, 1 << 20, nb)[blk]
+        edge = np.zeros((n, n), dtype=bool)
+        edge[:, :-1] |= (blk[:, 1:] == blk[:, :-1]) & (iv[:, 1:] == iv[:, :-1] + 1)
+        edge[:, 1:] |= (blk[:, :-1] == blk[:, 1:]) & (iv[:, :-1] == iv[:, 1:] + 1)
+        edge[:-1, :] |= (blk[1:, :] == blk[:-1, :]) & (iv[1:, :] == iv[:-1, :] + 1)
+        edge[1:, :] |= (blk[:-1, :] == blk[1:, :]) & (iv[:-1, :] == iv[1:, :] + 1)
+        _, line = np.unique((blk * 4096 + iv % 4096).ravel(), return_inverse=True)
+        line_u = rng.random(int(line.max()) + 1)[line.reshape(n, n)]
+        on_grid = (iv + phase) % every == 0
+        paths = edge & on_grid & (line_u < p.field_path_prob) & ~self.forest_guess
+
+        # forest roads: boundaries of a finer warped Voronoi partition inside the forests
+        spacing = self.cells(p.forest_road_spacing_m)
+        k = max(2, round(n / spacing))
+        g = (np.arange(k) + 0.5) * n / k
+        sr, sc = np.meshgrid(g, g, indexing="ij")
+        jitter = rng.uniform(-0.4, 0.4, size=(2, k, k)) * n / k
+        seeds = np.column_stack([(sr + jitter[0]).ravel(), (sc + jitter[1]).ravel()])
+        amp = self.cells(25.0)
+        wr = self.rows + amp * self.noise(150.0)
+        wc = self.cols + amp * self.noise(150.0)
+        _, cell = cKDTree(seeds).query(np.column_stack([wr.ravel(), wc.ravel()]))
+        cell = np.asarray(cell, dtype=np.int64).reshape(n, n)
+        right = np.concatenate([cell[:, 1:], cell[:, -1:]], axis=1)
+        down = np.concatenate([cell[1:, :], cell[-1:, :]], axis=0)
+        other = np.where(right != cell, right, down)
+        pair = np.minimum(cell, other) * len(seeds) + np.maximum(cell, other)
+        _, seg = np.unique(pair.ravel(), return_inverse=True)
+        seg_u = rng.random(int(seg.max()) + 1)[seg.reshape(n, n)]
+        forest_roads = _boundaries(cell) & (seg_u < p.forest_road_keep_prob) & self.forest_guess
+
+        # short stubs (block corners, cut by a village or lake) are left out
+        new = (paths | forest_roads) & allowed
+        lab, _ = ndimage.label(new, structure=_EIGHT)
+        sizes = np.bincount(lab.ravel())
+        sizes[0] = 0
+        new &= sizes[lab] >= self.cells(80.0)
+        self.road |= new
+        self.connect_roads(avoid=lake_zone | self.footprint, max_link=self.cells(120.0))
+
+    # 9. streams: from each lake, then from spring or edge, meandering to a map edge
     def streams(self) -> None:
         p, n, rng = self.p, self.n, self.rng
         k = max(self.integer(p.n_streams), len(self.lake_centres))
@@ -652,7 +762,7 @@ class _World:
             _paint_path(stream, pts, width=width, four_connected=True)
         self.stream = stream & ~self.lake
 
-    # 9. forest, woodland, wetland and meadows
+    # 10. forest, woodland, wetland, meadows and untagged land
     def land_cover(self) -> None:
         p, n = self.p, self.n
         total = n * n
@@ -689,22 +799,31 @@ class _World:
         wood |= _top_cells(wood_score, free & ~self.forest & ~self.wetland & ~wood, target)
         self.woodland = wood
 
-        # meadows: parcels in floodplains and around villages are more often grassland
+        # farmland rank of each parcel: parcels in floodplains and around villages rank low
+        # (they are more often meadows); see fields()
         low = np.exp(-dist_stream / self.cells(150.0)) + 0.6 * np.exp(
             -self.dist_village / self.cells(150.0)
         )
-        p_meadow = np.clip(p.meadow_prob + 0.45 * self.parcel_mean(low), 0.0, 0.95)
-        self.meadow = self.parcel_u[self.parcel] < p_meadow
+        self.farm_rank = self.parcel_u - 0.45 * self.parcel_means(low)
 
-    def parcel_mean(self, field: FloatArray) -> FloatArray:
-        """Each cell's value replaced by the mean over its field parcel."""
+        # untagged land (UNKNOWN): some parcels, more often next to villages
+        near = self.parcel_mean(np.exp(-self.dist_village / self.cells(150.0)))
+        p_untagged = np.clip(p.untagged_parcel_prob + 0.4 * near, 0.0, 0.95)
+        self.untagged = self.rng.random(len(self.parcel_u))[self.parcel] < p_untagged
+
+    def parcel_means(self, field: FloatArray) -> FloatArray:
+        """The mean of ``field`` over each field parcel, indexed by parcel."""
         n_parcels = len(self.parcel_u)
         flat = self.parcel.ravel()
         counts = np.bincount(flat, minlength=n_parcels).astype(np.float64)
         sums = np.bincount(flat, weights=field.ravel(), minlength=n_parcels)
-        return np.asarray((sums / np.maximum(counts, 1.0))[self.parcel], dtype=np.float64)
+        return np.asarray(sums / np.maximum(counts, 1.0), dtype=np.float64)
 
-    # 10. farmsteads, then houses on a plot lattice beside the streets
+    def parcel_mean(self, field: FloatArray) -> FloatArray:
+        """Each cell's value replaced by the mean over its field parcel."""
+        return np.asarray(self.parcel_means(field)[self.parcel], dtype=np.float64)
+
+    # 11. farmsteads, then houses on a plot lattice beside the streets
     def settlements(self) -> None:
         p, n, rng = self.p, self.n, self.rng
         near_water = ndimage.binary_dilation(self.lake | self.stream, structure=_EIGHT)
@@ -767,10 +886,30 @@ class _World:
         )
         self.building = (house & buildable) | farm_bldg
 
-    # 11. paint the layers, later ones over earlier ones
+    # 12. farmland on the best-ranked open parcels up to its share, meadows on the rest
+    def fields(self) -> None:
+        """Split the open parcels (not covered by any other land) into farmland and meadows."""
+        covered = (
+            self.untagged | self.grass_strip | self.woodland | self.forest | self.wetland
+            | self.builtup | self.yard | self.stream | self.lake | self.road | self.building
+        )  # fmt: skip
+        n_parcels = len(self.parcel_u)
+        open_cells = np.bincount(self.parcel[~covered], minlength=n_parcels)
+        order = np.argsort(-self.farm_rank, kind="stable")
+        cum = np.cumsum(open_cells[order])
+        target = self.uniform(self.p.farmland_fraction) * self.n * self.n
+        k = int(np.searchsorted(cum, target))  # parcels order[:k] fall short of the target
+        if k < n_parcels and cum[k] - target < target - (cum[k - 1] if k else 0):
+            k += 1  # the next parcel overshoots by less than we fall short
+        farm = np.zeros(n_parcels, dtype=bool)
+        farm[order[:k]] = True
+        self.meadow = ~farm[self.parcel]
+
+    # 13. paint the layers, later ones over earlier ones
     def compose(self) -> NDArray[np.uint8]:
         tc = TerrainClass
         cls = np.where(self.meadow, tc.GRASSLAND, tc.FARMLAND).astype(np.uint8)
+        cls[self.untagged] = tc.UNKNOWN
         cls[self.grass_strip] = tc.GRASSLAND
         cls[self.woodland] = tc.WOODLAND
         cls[self.forest] = tc.FOREST
@@ -782,7 +921,7 @@ class _World:
         cls[self.building] = tc.BUILDING
         return cls
 
-    # 12. no passable pocket cut off by water or buildings
+    # 14. no passable pocket cut off by water or buildings
     def remove_pockets(self, cls: NDArray[np.uint8]) -> None:
         """Fill small pockets with the barrier around them; join large ones by a road.
 

@@ -19,22 +19,42 @@ from planners.worldgen import DEFAULT_WORLDGEN_PARAMS, WorldGenParams, generate_
 
 EIGHT = np.ones((3, 3), dtype=bool)
 
-# Share of the cells in each class that a default 5 km x 5 km world must have, as (low, high).
-# Rough ranges of rasterised (10 m) OpenStreetMap windows of peri-urban Central Europe: roads
-# include farm and forest tracks; UNKNOWN is residential built-up land between the buildings.
+# Share of the cells in each class that a default 5 km x 5 km world must have, as (low, high):
+# the range of real OpenStreetMap 5 km x 5 km windows rasterised at 10 m by planners.osm
+# (fractions of the cells):
+#
+#   class       Liechtenstein  North-Bayreuth  | Lauf (whole file, 3.4 x 4.4 km, town)
+#   road            0.124          0.091       |   0.168
+#   grassland       0.292          0.114       |   0.128
+#   farmland        0.187          0.191       |   0.074
+#   wetland         0.00002        0.00001     |   0
+#   woodland        0.008          0.008       |   0.018
+#   forest          0.243          0.391       |   0.032
+#   building        0.040          0.008       |   0.074
+#   water           0.013          0.013       |   0.012
+#   unknown         0.093          0.185       |   0.493
+#
+# The ranges span the two countryside windows with some room on either side; the Lauf file
+# is a town, not the peri-urban default. Real road shares include farm and forest tracks,
+# field paths and footways, each drawn at least one 10 m cell wide, so the world has a dense
+# track net. UNKNOWN is land with no land use in OpenStreetMap: built-up land between houses,
+# gardens and much untagged countryside. Wetland is the exception: the real windows hold almost
+# none (wetland is seldom mapped there), but the product spec asks for wetland along streams
+# and Table I of the paper has a wetland class whose parameters the planner must meet, so the
+# world keeps a little, along its streams and lake shores.
 SHARE_RANGES: Mapping[TerrainClass, tuple[float, float]] = {
-    TerrainClass.ROAD: (0.04, 0.10),
-    TerrainClass.BUILDING: (0.02, 0.06),
-    TerrainClass.WATER: (0.01, 0.05),
-    TerrainClass.FOREST: (0.15, 0.35),
-    TerrainClass.WOODLAND: (0.03, 0.12),
-    TerrainClass.FARMLAND: (0.15, 0.35),
-    TerrainClass.GRASSLAND: (0.10, 0.30),
-    TerrainClass.WETLAND: (0.005, 0.04),
-    TerrainClass.UNKNOWN: (0.03, 0.15),
+    TerrainClass.ROAD: (0.08, 0.13),
+    TerrainClass.GRASSLAND: (0.12, 0.30),
+    TerrainClass.FARMLAND: (0.15, 0.22),
+    TerrainClass.WETLAND: (0.002, 0.01),
+    TerrainClass.WOODLAND: (0.005, 0.03),
+    TerrainClass.FOREST: (0.22, 0.40),
+    TerrainClass.BUILDING: (0.01, 0.05),
+    TerrainClass.WATER: (0.008, 0.02),
+    TerrainClass.UNKNOWN: (0.08, 0.20),
 }
 
-SEEDS = (0, 1, 2, 3, 4)
+SEEDS = tuple(range(10))
 SMALL = WorldGenParams(size_m=2000.0)  # 200 x 200 cells, for fast property tests
 
 
@@ -156,6 +176,15 @@ def test_class_shares_within_real_land_ranges(worlds: dict[int, TerrainMap], see
 
 
 @pytest.mark.parametrize("seed", SEEDS)
+def test_wetland_lies_along_streams_and_lakes(worlds: dict[int, TerrainMap], seed: int) -> None:
+    t = worlds[seed]
+    water = t.classes == TerrainClass.WATER
+    wetland = t.classes == TerrainClass.WETLAND
+    dist_water_m = ndimage.distance_transform_edt(~water) * t.grid.cell_size_m
+    assert float(dist_water_m[wetland].max()) <= 130.0
+
+
+@pytest.mark.parametrize("seed", SEEDS)
 def test_lakes_exist_and_keep_clear_of_roads(worlds: dict[int, TerrainMap], seed: int) -> None:
     t = worlds[seed]
     cores = lake_cores(t)
@@ -243,6 +272,11 @@ def test_world_without_lakes_and_streams() -> None:
         ({"main_road_width_cells": 0}, "main_road_width_cells"),
         ({"building_size_cells_probs": (0.5, 0.4)}, "sum to 1"),
         ({"parcel_width_m": (0.0, 10.0)}, "parcel_width_m must be > 0"),
+        ({"field_path_spacing_m": (0.0, 100.0)}, "field_path_spacing_m must be > 0"),
+        ({"forest_road_spacing_m": -1.0}, "forest_road_spacing_m must be > 0"),
+        ({"field_path_prob": 1.2}, "probability"),
+        ({"untagged_parcel_prob": -0.1}, "probability"),
+        ({"farmland_fraction": (0.3, 0.2)}, "farmland_fraction"),
     ],
 )
 def test_bad_params_raise_validation_error(kwargs: dict[str, object], match: str) -> None:
