@@ -12,6 +12,8 @@ from planners.errors import OutriderError
 
 BENCHMARKS = {
     "ugv": ("benchmarks.bench_ugv", "UGV routing vs scipy Dijkstra, belief updates (issue 2)"),
+    "ipp": ("benchmarks.bench_ipp", "UAV tree planner: edges/s, Dubins/s, plan quality, recycling"),
+    "coordination": ("benchmarks.bench_coordination", "region assignment for 1-6 UAVs"),
 }
 
 
@@ -37,9 +39,10 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
 
-    from gcs import route_cmd
+    from gcs import route_cmd, scout_cmd
 
     route_cmd.add_parser(sub)
+    scout_cmd.add_parser(sub)
 
     bench = sub.add_parser(
         "bench",

@@ -18,3 +18,23 @@ def test_ugv_benchmark_on_a_small_world_finds_scipys_costs() -> None:
         "belief_full_grid_ms",
     ):
         assert result[key] > 0
+
+
+def test_ipp_benchmark_pieces_run() -> None:
+    from benchmarks.bench_ipp import _world, bench_dubins, bench_edges
+
+    terrain, _, route, rmap = _world()
+    r, c = route.cells[len(route.cells) // 2]
+    x, y = terrain.grid.cell_to_world(r, c)
+    import numpy as np
+
+    edges = bench_edges(terrain.grid, np.array(rmap.values), (float(x), float(y), 0.0))
+    assert edges["edges_per_s"] > 0 and edges["edge_mean_branch_depth"] > 1
+    assert bench_dubins()["dubins_per_s"] > 0
+
+
+def test_coordination_benchmark_runs() -> None:
+    from benchmarks.bench_coordination import run
+
+    result = run(progress=False)
+    assert result["regions_6uav"] > 0 and result["assign_ms_6uav"] > 0

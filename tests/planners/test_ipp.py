@@ -1,0 +1,211 @@
+"""The sampling-tree informative planner: sweeps, rewards without double counting, budget,
+determinism, recycling and anytime growth."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from planners.errors import ValidationError
+from planners.grid import Grid
+from planners.ipp import F_LEN, F_TH, F_X, F_Y, I_PARENT, IppParams, IppPlanner, sweep_edge_cells
+
+GRID = Grid(300, 300, 10.0, "EPSG:32632", 600000.0, 5403000.0)
+CENTRE = (601500.0, 5401500.0)
+
+
+def cell_centres(grid: Grid) -> np.ndarray:
+    rr, cc = np.mgrid[0 : grid.rows, 0 : grid.cols]
+    x, y = grid.cell_to_world(rr, cc)
+    return np.stack([x.ravel(), y.ravel()], axis=1)
+
+
+CENTRES = cell_centres(GRID)
+
+
+def footprint_mask(points: np.ndarray, radius: float) -> np.ndarray:
+    """Cells whose centre lies within ``radius`` of a densely resampled polyline."""
+    dense = [
+        np.linspace(a[:2], b[:2], int(np.hypot(*(b[:2] - a[:2])) / 0.5) + 2)
+        for a, b in itertools.pairwise(points)
+    ]
+    d, _ = cKDTree(np.concatenate(dense)).query(CENTRES)
+    return (d <= radius).reshape(GRID.shape)
+
+
+def blob_reward(cx: float, cy: float, sigma: float = 300.0) -> np.ndarray:
+    x = CENTRES[:, 0].reshape(GRID.shape)
+    y = CENTRES[:, 1].reshape(GRID.shape)
+    return np.exp(-((x - cx) ** 2 + (y - cy) ** 2) / (2 * sigma**2))
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_sweep_matches_a_brute_force_footprint(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    start = (
+        CENTRE[0] + rng.uniform(-500, 500),
+        CENTRE[1] + rng.uniform(-500, 500),
+        rng.uniform(-math.pi, math.pi),
+    )
+    goal = (
+        start[0] + rng.uniform(-900, 900),
+        start[1] + rng.uniform(-900, 900),
+        rng.uniform(-math.pi, math.pi),
+    )
+    mask = sweep_edge_cells(GRID, start, goal, turn_radius_m=150.0, footprint_radius_m=200.0)
+    from planners.dubins import shortest_path
+
+    path = shortest_path(start, goal, turn_radius_m=150.0)
+    ref = footprint_mask(path.sample(1.0), 200.0)
+    # chords on arcs may miss a sliver no wider than the sagitta (0.75 m) at the outer edge
+    d, _ = cKDTree(path.sample(0.25)[:, :2]).query(CENTRES)
+    d = d.reshape(GRID.shape)
+    assert np.all(mask <= ref | (d <= 200.0 + 1e-6))  # never more than the footprint
+    assert np.all(ref <= mask | (d > 200.0 - 1.0))  # misses only within 1 m of the rim
+    assert mask.sum() >= 0.995 * ref.sum()
+
+
+@pytest.fixture(scope="module")
+def reward() -> np.ndarray:
+    return blob_reward(CENTRE[0] + 800, CENTRE[1] + 600) + 0.05
+
+
+def branch_mask(planner: IppPlanner) -> np.ndarray:
+    tree = planner._tree
+    assert tree is not None
+    mask = np.zeros(GRID.shape, dtype=bool)
+    for child in planner._branch[1:]:
+        par = int(tree.ni[I_PARENT, child])
+        start = tuple(float(v) for v in tree.nf[[F_X, F_Y, F_TH], par])
+        end = tuple(float(v) for v in tree.nf[[F_X, F_Y, F_TH], child])
+        mask |= sweep_edge_cells(
+            GRID,
+            start,
+            end,
+            turn_radius_m=150.0,
+            footprint_radius_m=200.0,  # type: ignore[arg-type]
+            max_length_m=float(tree.nf[F_LEN, child]),
+        )
+    return mask
+
+
+def test_branch_reward_counts_each_cell_once(reward: np.ndarray) -> None:
+    planner = IppPlanner(GRID, np.random.default_rng(1))
+    plan = planner.plan(pose=(*CENTRE, 0.0), reward=reward, n_samples=200)
+    assert plan.reward == pytest.approx(reward[branch_mask(planner)].sum(), rel=1e-12)
+    # and the trajectory's own footprint agrees with it (chords on arcs aside)
+    traj_mask = footprint_mask(plan.trajectory, 200.0)
+    assert abs(reward[traj_mask].sum() - plan.reward) < 0.003 * plan.reward
+
+
+def test_budget_is_respected(reward: np.ndarray) -> None:
+    params = IppParams(budget_m=3000.0)
+    planner = IppPlanner(GRID, np.random.default_rng(2), params)
+    plan = planner.plan(pose=(*CENTRE, 1.0), reward=reward, n_samples=300)
+    tree = planner._tree
+    assert tree is not None
+    costs = tree.nf[3, : tree.n]
+    assert costs.max() <= 3000.0 + 1e-6
+    assert plan.length_m <= 3000.0 + 1.0  # a polyline through the poses is no longer
+    assert plan.stats.best_cost_m <= 3000.0 + 1e-6
+
+
+def test_plans_go_where_the_reward_is(reward: np.ndarray) -> None:
+    planner = IppPlanner(GRID, np.random.default_rng(3))
+    plan = planner.plan(pose=(CENTRE[0] - 800, CENTRE[1] - 800, 0.0), reward=reward)
+    target = np.array([CENTRE[0] + 800, CENTRE[1] + 600])
+    assert np.min(np.hypot(*(plan.trajectory[:, :2] - target).T)) < 300.0
+    assert len(plan.waypoints) >= 2
+    assert np.all(np.hypot(*np.diff(plan.waypoints, axis=0).T) <= 150.0 + 1e-6)
+
+
+def test_same_seed_same_plan_and_other_seed_other_plan(reward: np.ndarray) -> None:
+    plans = [
+        IppPlanner(GRID, np.random.default_rng(s)).plan(pose=(*CENTRE, 0.3), reward=reward)
+        for s in (5, 5, 6)
+    ]
+    np.testing.assert_array_equal(plans[0].trajectory, plans[1].trajectory)
+    assert plans[0].reward == plans[1].reward
+    assert not np.array_equal(plans[0].trajectory, plans[2].trajectory)
+
+
+def test_recycling_reroots_and_reevaluates(reward: np.ndarray) -> None:
+    planner = IppPlanner(GRID, np.random.default_rng(7))
+    first = planner.plan(pose=(*CENTRE, 0.0), reward=reward, n_samples=300)
+    old_tree = planner._tree
+    assert old_tree is not None
+    flown = float(np.hypot(*np.diff(first.trajectory[:41, :2], axis=0).T).sum())
+    pose_now = tuple(float(v) for v in first.trajectory[40])
+    # the world changed: the blob is half observed now
+    reward2 = reward.copy()
+    reward2[:, 150:] *= 0.5
+    second = planner.plan(pose=pose_now, reward=reward2, flown_m=flown, n_samples=100)  # type: ignore[arg-type]
+    assert second.stats.nodes_recycled > 0
+    assert second.stats.tree_size >= second.stats.nodes_recycled
+    tree = planner._tree
+    assert tree is not None
+    assert tree.ni[I_PARENT, 0] == -1 and tree.nf[3, 0] == 0.0  # re-rooted, costs from there
+    assert np.all(tree.nf[3, : tree.n] <= IppParams().budget_m + 1e-6)
+    # the trajectory starts where the UAV is and follows the old plan up to the new root
+    np.testing.assert_allclose(second.trajectory[0][:2], first.trajectory[40][:2], atol=1e-6)
+    # the re-evaluated reward of the new best branch is its sweep on the new reward, minus
+    # what the root's incoming edge (the stretch flown before the plan applies) swept
+    root_edge = sweep_root_edge(planner)
+    mask = branch_mask(planner) & ~root_edge
+    assert second.reward == pytest.approx(reward2[mask].sum(), rel=1e-12)
+
+
+def sweep_root_edge(planner: IppPlanner) -> np.ndarray:
+    tree = planner._tree
+    assert tree is not None
+    mask = np.zeros(GRID.shape, dtype=bool)
+    base, nr = int(tree.ni[2, 0]), int(tree.ni[3, 0])
+    for k in range(base, base + nr):
+        r = tree.rows_pool[k]
+        for i in range(tree.iv_lo[k], tree.iv_hi[k]):
+            mask[r, tree.iv_pool[i, 0] : tree.iv_pool[i, 1] + 1] = True
+    return mask
+
+
+def test_recycled_tree_does_not_lose_to_a_rebuilt_one(reward: np.ndarray) -> None:
+    gains = []
+    for seed in range(6):
+        planners = [IppPlanner(GRID, np.random.default_rng(seed)) for _ in range(2)]
+        firsts = [p.plan(pose=(*CENTRE, 0.0), reward=reward, n_samples=150) for p in planners]
+        pose = tuple(float(v) for v in firsts[0].trajectory[30])
+        kept, rebuilt = (
+            p.plan(pose=pose, reward=reward, flown_m=300.0, n_samples=100, recycle=r)  # type: ignore[arg-type]
+            for p, r in zip(planners, (True, False), strict=True)
+        )
+        np.testing.assert_array_equal(kept.trajectory[0], rebuilt.trajectory[0])
+        gains.append(kept.reward / rebuilt.reward)
+    assert np.mean(gains) >= 1.0
+
+
+def test_anytime_growth_stops_when_told(reward: np.ndarray) -> None:
+    calls = iter(range(100))
+    planner = IppPlanner(GRID, np.random.default_rng(0))
+    plan = planner.plan(
+        pose=(*CENTRE, 0.0), reward=reward, should_stop=lambda: next(calls) >= 3, chunk=20
+    )
+    assert plan.stats.samples == 60
+
+
+def test_zero_reward_and_bad_input() -> None:
+    planner = IppPlanner(GRID, np.random.default_rng(0))
+    plan = planner.plan(pose=(*CENTRE, 0.0), reward=np.zeros(GRID.shape))
+    assert plan.reward == 0.0 and len(plan.trajectory) == 1  # nothing to gain: stay put
+    with pytest.raises(ValidationError, match="reward shape"):
+        planner.plan(pose=(*CENTRE, 0.0), reward=np.zeros((3, 3)))
+    with pytest.raises(ValidationError, match="finite"):
+        planner.plan(pose=(*CENTRE, 0.0), reward=np.full(GRID.shape, np.nan))
+    with pytest.raises(ValidationError, match="pose"):
+        planner.plan(pose=(math.nan, 0.0, 0.0), reward=np.zeros(GRID.shape))
+    with pytest.raises(ValidationError, match=r"ipp\.budget_m"):
+        IppParams(budget_m=-1.0)
+    with pytest.raises(ValidationError, match="budget_margin_m"):
+        IppParams(budget_m=100.0, budget_margin_m=200.0)
