@@ -1,0 +1,159 @@
+"""Ground truth of one trial: the true exposure field and the hidden threat zones.
+
+PARAMETERS.md ("World and vehicles"):
+
+* true base exposure ``lambda_base(x) = exp(mu_ln(x) + eps(x))``, ``mu_ln`` the terrain prior
+  and ``eps = sigma_l(x) z(x)``, ``z`` a unit-variance smooth Gaussian random field with a
+  Gaussian correlation of length ``corr_length_m`` (300 m);
+* ``n_threats`` (10) threat zones, radius uniform in ``radius_m`` (150-350 m), multiplier
+  log-uniform in ``multiplier`` (4-12), flat inside with a ``soft_edge_m`` (50 m) linear edge
+  centred on the radius; the true rate is ``lambda_base`` times the largest threat factor;
+* at least ``min_on_route`` (3) zones intersect the initial UGV route. Sampled by rejection:
+  all ``n_threats`` centres are drawn uniformly over the grid, and the draw is kept only if at
+  least ``min_on_route`` zones cover a cell of the route (so the accepted zones keep the
+  uniform placement, conditioned on the event); at most ``max_draws`` draws, else an error;
+* detection is noise-free: a footprint detects a zone when it covers the zone's centre.
+
+Everything comes from one ``numpy.random.Generator``: a trial is a pure function of its seed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.ndimage
+from numpy.typing import NDArray
+
+from planners.belief import Threat
+from planners.errors import ValidationError
+from planners.grid import Grid
+from planners.terrain import TerrainMap, TerrainTable
+
+__all__ = ["GroundTruth", "WorldParams", "sample_ground_truth", "smooth_field"]
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class WorldParams:
+    """Ground-truth parameters (PARAMETERS.md)."""
+
+    mu0: float = math.log(0.003)
+    corr_length_m: float = 300.0
+    n_threats: int = 10
+    min_on_route: int = 3
+    radius_m: tuple[float, float] = (150.0, 350.0)
+    multiplier: tuple[float, float] = (4.0, 12.0)
+    soft_edge_m: float = 50.0
+    max_draws: int = 10_000
+
+    def __post_init__(self) -> None:
+        if not (self.n_threats >= 0 and 0 <= self.min_on_route <= self.n_threats):
+            raise ValidationError("world: need 0 <= min_on_route <= n_threats")
+        lo, hi = self.radius_m
+        if not 0 < lo <= hi:
+            raise ValidationError(f"world.radius_m must be 0 < low <= high, got {self.radius_m}")
+        lo, hi = self.multiplier
+        if not 1 <= lo <= hi:
+            raise ValidationError(
+                f"world.multiplier must be 1 <= low <= high, got {self.multiplier}"
+            )
+        if self.corr_length_m <= 0 or self.soft_edge_m < 0:
+            raise ValidationError("world.corr_length_m must be > 0 and soft_edge_m >= 0")
+
+
+def smooth_field(shape: tuple[int, int], corr_cells: float, rng: np.random.Generator) -> FloatArray:
+    """A unit-variance Gaussian random field whose correlation falls as exp(-d^2 / (2 l^2))
+    with ``l = corr_cells`` (a Gaussian kernel of std l / sqrt(2) over white noise)."""
+    white = rng.standard_normal(shape)
+    f = scipy.ndimage.gaussian_filter(white, corr_cells / math.sqrt(2.0), mode="wrap")
+    std = float(f.std())
+    return np.asarray(f / std if std > 0 else f, dtype=np.float64)
+
+
+@dataclass(frozen=True, eq=False)
+class GroundTruth:
+    """The true world of one trial (the planners never see it; sensors and metrics do)."""
+
+    grid: Grid
+    base_log_rate: FloatArray  # mu_ln + eps, ln(1/s)
+    threats: tuple[Threat, ...]
+    soft_edge_m: float
+
+    @property
+    def base_rate(self) -> FloatArray:
+        """lambda_base(x) [1/s]."""
+        return np.exp(self.base_log_rate)
+
+    def threat_factor(self) -> FloatArray:
+        """Largest threat multiplier over each cell (1 outside every zone)."""
+        g = self.grid
+        k = np.ones(g.shape)
+        for t in self.threats:
+            reach = t.radius_m + self.soft_edge_m / 2
+            window = g.disc_window(t.x_m, t.y_m, reach)
+            if window is None:
+                continue
+            rs, cs, _ = window
+            rr, cc = np.mgrid[rs, cs]
+            x, y = g.cell_to_world(rr, cc)
+            d = np.hypot(x - t.x_m, y - t.y_m)
+            if self.soft_edge_m > 0:
+                w = np.clip((reach - d) / self.soft_edge_m, 0.0, 1.0)
+            else:
+                w = (d <= t.radius_m).astype(float)
+            k[rs, cs] = np.maximum(k[rs, cs], 1.0 + (t.multiplier - 1.0) * w)
+        return k
+
+    def rate(self) -> FloatArray:
+        """The true exposure rate lambda(x) = lambda_base(x) * threat factor [1/s]."""
+        return self.base_rate * self.threat_factor()
+
+    def detect(self, x_m: float, y_m: float, radius_m: float) -> list[Threat]:
+        """Threat zones whose centre a footprint of ``radius_m`` at ``(x_m, y_m)`` covers."""
+        return [t for t in self.threats if math.hypot(t.x_m - x_m, t.y_m - y_m) <= radius_m]
+
+    def zones_on(self, cells: NDArray[np.intp]) -> list[Threat]:
+        """Threat zones that cover at least one of ``cells`` (a route)."""
+        x, y = self.grid.cell_to_world(cells[:, 0], cells[:, 1])
+        return [t for t in self.threats if np.any(np.hypot(x - t.x_m, y - t.y_m) <= t.radius_m)]
+
+
+def sample_ground_truth(
+    terrain: TerrainMap,
+    route_cells: NDArray[np.intp],
+    rng: np.random.Generator,
+    params: WorldParams | None = None,
+    table: TerrainTable | None = None,
+) -> GroundTruth:
+    """Draw one trial's ground truth (see the module docstring for the distribution)."""
+    p = params or WorldParams()
+    g = terrain.grid
+    z = smooth_field(g.shape, p.corr_length_m / g.cell_size_m, rng)
+    base = terrain.prior_log_mean(p.mu0, table) + terrain.prior_log_sigma(table) * z
+    cells = np.asarray(route_cells, dtype=np.intp)
+    rx, ry = g.cell_to_world(cells[:, 0], cells[:, 1])
+    x0, y0, x1, y1 = g.bounds_xy
+    for _ in range(p.max_draws):
+        cx = rng.uniform(x0, x1, p.n_threats)
+        cy = rng.uniform(y0, y1, p.n_threats)
+        rad = rng.uniform(p.radius_m[0], p.radius_m[1], p.n_threats)
+        mult = np.exp(
+            rng.uniform(math.log(p.multiplier[0]), math.log(p.multiplier[1]), p.n_threats)
+        )
+        on = 0
+        for i in range(p.n_threats):
+            d2 = (rx - cx[i]) ** 2 + (ry - cy[i]) ** 2
+            on += bool(np.any(d2 <= rad[i] ** 2))
+        if on >= p.min_on_route:
+            threats = tuple(
+                Threat(i, float(cx[i]), float(cy[i]), float(rad[i]), float(mult[i]))
+                for i in range(p.n_threats)
+            )
+            return GroundTruth(g, base, threats, p.soft_edge_m)
+    raise ValidationError(
+        f"could not place {p.min_on_route} of {p.n_threats} threat zones on the route in "
+        f"{p.max_draws} draws (route of {len(cells)} cells)"
+    )
