@@ -77,6 +77,10 @@ class IppParams:
     max_nodes : tree size cap; growth stops there.
     commit_m : how far beyond its current position the UAV flies on the old plan before the
         new one takes effect (the re-rooting point) [m].
+    recycle_keep : at most this many nodes survive a re-rooting (those whose subtrees hold the
+        most reward), so a recycled tree keeps room and speed to grow.
+    n_samples_recycled : samples per cycle when the tree was recycled (it starts with the kept
+        geometry, so it needs fewer than a fresh tree's ``n_samples``).
     waypoint_spacing_m : spacing of autopilot waypoints along the best branch [m].
     sampling_power : samples are drawn with probability proportional to weight**power (2:
         concentrates the tree on high-reward cells; 1: proportional to the reward).
@@ -100,6 +104,8 @@ class IppParams:
     max_nodes: int = 6000
     commit_m: float = 150.0
     waypoint_spacing_m: float = 150.0
+    recycle_keep: int = 600
+    n_samples_recycled: int = 50
     sampling_power: float = 2.0
     greedy_every: int = 2
     greedy_step_m: float = 300.0
@@ -128,7 +134,15 @@ class IppParams:
             raise ValidationError(f"ipp.sampling_power must be > 0, got {self.sampling_power!r}")
         if not (math.isfinite(self.greedy_step_m) and self.greedy_step_m > 0):
             raise ValidationError(f"ipp.greedy_step_m must be > 0, got {self.greedy_step_m!r}")
-        for name in ("max_near", "n_samples", "max_nodes", "greedy_every", "greedy_headings"):
+        for name in (
+            "max_near",
+            "n_samples",
+            "max_nodes",
+            "greedy_every",
+            "greedy_headings",
+            "recycle_keep",
+            "n_samples_recycled",
+        ):
             v = getattr(self, name)
             if (
                 not isinstance(v, int)
@@ -485,9 +499,10 @@ def _new_reward(
 # ---- the tree ---------------------------------------------------------------------------------
 
 # Node arrays, in this order, as one tuple passed to the kernels:
-#  0 x, 1 y, 2 th, 3 cost, 4 reward, 5 edge_reward, 6 s1, 7 s2, 8 s3, 9 elen  (float64)
+#  0 x, 1 y, 2 th, 3 cost, 4 reward, 5 edge_reward, 6 s1, 7 s2, 8 s3, 9 elen,
+#  10 cos th, 11 sin th                                                        (float64)
 #  0 parent, 1 word, 2 rs, 3 nrows, 4 open, 5 alive                              (int64)
-F_X, F_Y, F_TH, F_COST, F_REW, F_EREW, F_S1, F_S2, F_S3, F_LEN = range(10)
+F_X, F_Y, F_TH, F_COST, F_REW, F_EREW, F_S1, F_S2, F_S3, F_LEN, F_COS, F_SIN = range(12)
 I_PARENT, I_WORD, I_RS, I_NROWS, I_OPEN, I_ALIVE = range(6)
 
 
@@ -684,6 +699,8 @@ def _try_add(
     nf[F_S2, i] = s2
     nf[F_S3, i] = s3
     nf[F_LEN, i] = length
+    nf[F_COS, i] = math.cos(th)
+    nf[F_SIN, i] = math.sin(th)
     ni[I_PARENT, i] = parent
     ni[I_WORD, i] = word
     ni[I_ALIVE, i] = 1
@@ -828,7 +845,7 @@ def _grow_kernel(
             dy = sy - nf[F_Y, k]
             d = math.sqrt(dx * dx + dy * dy)
             if d > 0.0:
-                cos_a = (dx * math.cos(nf[F_TH, k]) + dy * math.sin(nf[F_TH, k])) / d
+                cos_a = (dx * nf[F_COS, k] + dy * nf[F_SIN, k]) / d
                 d += turn_w * (1.0 - cos_a)
             if d < best_d:
                 best_d = d
@@ -1008,6 +1025,119 @@ def _reevaluate_kernel(
     return alive
 
 
+@numba.njit(cache=True, nogil=True)
+def _reroot_kernel(
+    nf: FloatArray,
+    ni: IntArray,
+    n: int,
+    root: int,
+    keep_max: int,
+    rows_pool: IntArray,
+    iv_lo: IntArray,
+    iv_hi: IntArray,
+    iv_pool: IntArray,
+    out_nf: FloatArray,
+    out_ni: IntArray,
+    out_rows: IntArray,
+    out_lo: IntArray,
+    out_hi: IntArray,
+    out_iv: IntArray,
+) -> tuple[int, int, int]:
+    """Copy ``root``'s subtree (capped at ``keep_max`` nodes by subtree reward) compacted
+    into the ``out_`` arrays, costs measured from the new root. Returns (nodes, rows, ivs)."""
+    keep = np.zeros(n, dtype=np.bool_)
+    keep[root] = True
+    for i in range(root + 1, n):  # children come after their parents
+        p = ni[I_PARENT, i]
+        if p >= 0 and keep[p] and ni[I_ALIVE, i] == 1:
+            keep[i] = True
+    count = 0
+    for i in range(n):
+        count += keep[i]
+    if count > keep_max:
+        best = np.full(n, -np.inf)
+        for i in range(n - 1, -1, -1):  # subtree value, leaves first
+            if not keep[i]:
+                continue
+            if nf[F_REW, i] > best[i]:
+                best[i] = nf[F_REW, i]
+            p = ni[I_PARENT, i]
+            if p >= 0 and i != root and best[i] > best[p]:
+                best[p] = best[i]
+        vals = np.sort(best[keep])
+        cut = vals[vals.size - keep_max]
+        for i in range(n):
+            if keep[i] and i != root and best[i] < cut:
+                keep[i] = False
+        for i in range(root + 1, n):  # close the set under parents (ties may break it)
+            if keep[i] and not keep[ni[I_PARENT, i]]:
+                keep[i] = False
+    remap = np.full(n, -1, dtype=np.int64)
+    j = 0
+    rows_used = 0
+    iv_used = 0
+    c0 = nf[F_COST, root]
+    for i in range(n):
+        if not keep[i]:
+            continue
+        remap[i] = j
+        for f in range(nf.shape[0]):
+            out_nf[f, j] = nf[f, i]
+        for f in range(ni.shape[0]):
+            out_ni[f, j] = ni[f, i]
+        out_nf[F_COST, j] -= c0
+        out_ni[I_PARENT, j] = -1 if i == root else remap[ni[I_PARENT, i]]
+        base = ni[I_RS, i]
+        nr = ni[I_NROWS, i]
+        lo = iv_lo[base] if nr > 0 else 0
+        hi = iv_hi[base + nr - 1] if nr > 0 else 0
+        for k in range(nr):
+            out_rows[rows_used + k] = rows_pool[base + k]
+            out_lo[rows_used + k] = iv_lo[base + k] - lo + iv_used
+            out_hi[rows_used + k] = iv_hi[base + k] - lo + iv_used
+        for k in range(hi - lo):
+            out_iv[iv_used + k, 0] = iv_pool[lo + k, 0]
+            out_iv[iv_used + k, 1] = iv_pool[lo + k, 1]
+        out_ni[I_RS, j] = rows_used
+        rows_used += nr
+        iv_used += hi - lo
+        j += 1
+    return j, rows_used, iv_used
+
+
+@numba.njit(cache=True, nogil=True)
+def _branch_poses(
+    nf: FloatArray, ni: IntArray, nodes: IntArray, rho: float, step: float
+) -> FloatArray:
+    """Poses every ~``step`` m along the edges into ``nodes`` (each edge's start excluded)."""
+    total = 0
+    for child in nodes:
+        total += max(1, int(math.ceil(nf[F_LEN, child] / step)))
+    out = np.empty((total, 3))
+    j = 0
+    for child in nodes:
+        par = ni[I_PARENT, child]
+        length = nf[F_LEN, child]
+        m = max(1, int(math.ceil(length / step)))
+        for k in range(1, m + 1):
+            x, y, th = dubins_pose_at(
+                nf[F_X, par],
+                nf[F_Y, par],
+                nf[F_TH, par],
+                ni[I_WORD, child],
+                nf[F_S1, child],
+                nf[F_S2, child],
+                nf[F_S3, child],
+                rho,
+                length * k / m,
+            )
+            out[j, 0] = x
+            out[j, 1] = y
+            out[j, 2] = th
+            j += 1
+    return out
+
+
 def sweep_edge_cells(
     grid: Grid,
     start: tuple[float, float, float],
@@ -1075,7 +1205,7 @@ class _Tree:
     @classmethod
     def empty(cls, max_nodes: int, rows_cap: int, iv_cap: int) -> _Tree:
         return cls(
-            np.zeros((10, max_nodes)),
+            np.zeros((12, max_nodes)),
             np.zeros((6, max_nodes), dtype=np.int64),
             0,
             np.zeros(rows_cap, dtype=np.int64),
@@ -1160,6 +1290,7 @@ class IppPlanner:
         rows_per_edge = int((p.max_edge_m + 2 * p.footprint_radius_m) / self.grid.cell_size_m) + 2
         tree = _Tree.empty(p.max_nodes, 64 * rows_per_edge, 96 * rows_per_edge)
         tree.nf[F_X, 0], tree.nf[F_Y, 0], tree.nf[F_TH, 0] = pose
+        tree.nf[F_COS, 0], tree.nf[F_SIN, 0] = math.cos(pose[2]), math.sin(pose[2])
         tree.ni[I_PARENT, 0] = -1
         tree.ni[I_ALIVE, 0] = 1
         tree.ni[I_OPEN, 0] = 1
@@ -1167,43 +1298,27 @@ class IppPlanner:
         return tree
 
     def _reroot(self, tree: _Tree, root: int) -> tuple[_Tree, int]:
-        """Keep ``root`` and its subtree, compacted; returns the new tree and nodes kept."""
-        n = tree.n
-        parent = tree.ni[I_PARENT, :n]
-        keep = np.zeros(n, dtype=bool)
-        keep[root] = True
-        for i in range(root + 1, n):  # children come after their parents
-            if parent[i] >= 0 and keep[parent[i]] and tree.ni[I_ALIVE, i]:
-                keep[i] = True
-        idx = np.flatnonzero(keep)
-        remap = np.full(n, -1, dtype=np.int64)
-        remap[idx] = np.arange(idx.size)
+        """Keep ``root`` and its subtree, compacted; returns the new tree and nodes kept.
+
+        If the subtree holds more than ``recycle_keep`` nodes, the nodes whose subtree holds
+        the least reward are dropped (a node's subtree value is never above its parent's, so
+        what is kept is again a tree rooted at ``root``).
+        """
         new = _Tree.empty(self.params.max_nodes, tree.rows_pool.size, tree.iv_pool.shape[0])
-        new.nf[:, : idx.size] = tree.nf[:, idx]
-        new.ni[:, : idx.size] = tree.ni[:, idx]
-        new.ni[I_PARENT, : idx.size] = np.where(
-            parent[idx] >= 0, remap[np.maximum(parent[idx], 0)], -1
+        n_new, rows_used, iv_used = _reroot_kernel(
+            tree.nf,
+            tree.ni,
+            tree.n,
+            root,
+            self.params.recycle_keep,
+            *tree.pools,
+            new.nf,
+            new.ni,
+            *new.pools,
         )
-        new.ni[I_PARENT, 0] = -1
-        new.nf[F_COST, : idx.size] -= tree.nf[F_COST, root]
-        # copy the kept nodes' sweeps (the root keeps its incoming edge's: the stretch the UAV
-        # flies before the plan takes effect counts as already observed)
-        rows_used = 0
-        iv_used = 0
-        for j, i in enumerate(idx.tolist()):
-            base, nr = int(tree.ni[I_RS, i]), int(tree.ni[I_NROWS, i])
-            lo = int(tree.iv_lo[base]) if nr else 0
-            hi = int(tree.iv_hi[base + nr - 1]) if nr else 0
-            new.rows_pool[rows_used : rows_used + nr] = tree.rows_pool[base : base + nr]
-            new.iv_lo[rows_used : rows_used + nr] = tree.iv_lo[base : base + nr] - lo + iv_used
-            new.iv_hi[rows_used : rows_used + nr] = tree.iv_hi[base : base + nr] - lo + iv_used
-            new.iv_pool[iv_used : iv_used + hi - lo] = tree.iv_pool[lo:hi]
-            new.ni[I_RS, j] = rows_used
-            rows_used += nr
-            iv_used += hi - lo
         new.pool_used[:] = (rows_used, iv_used)
-        new.n = int(idx.size)
-        return new, int(idx.size)
+        new.n = int(n_new)
+        return new, int(n_new)
 
     # ---- one planning cycle --------------------------------------------------------------------
     def plan(
@@ -1285,9 +1400,10 @@ class IppPlanner:
 
         counters = np.zeros(2, dtype=np.int64)
         n_before = tree.n
+        default_n = p.n_samples_recycled if recycled else p.n_samples
         if should_stop is None:
             self._grow(
-                tree, p.n_samples if n_samples is None else int(n_samples), csum, cdf, counters
+                tree, default_n if n_samples is None else int(n_samples), csum, cdf, counters
             )
         else:
             while not should_stop() and self._grow(tree, chunk, csum, cdf, counters):
@@ -1366,15 +1482,11 @@ class IppPlanner:
         branch = tree.branch(best)
         step = self.grid.cell_size_m
         pieces = [prefix, tree.nf[[F_X, F_Y, F_TH], branch[0]][None, :]]
-        for child in branch[1:]:
-            par = int(tree.ni[I_PARENT, child])
-            length = float(tree.nf[F_LEN, child])
-            s = np.linspace(0.0, length, max(2, int(math.ceil(length / step)) + 1))[1:]
-            start = (tree.nf[F_X, par], tree.nf[F_Y, par], tree.nf[F_TH, par])
-            word = int(tree.ni[I_WORD, child])
-            s1, s2, s3 = tree.nf[F_S1, child], tree.nf[F_S2, child], tree.nf[F_S3, child]
+        if len(branch) > 1:
             pieces.append(
-                np.array([dubins_pose_at(*start, word, s1, s2, s3, p.turn_radius_m, v) for v in s])
+                _branch_poses(
+                    tree.nf, tree.ni, np.array(branch[1:], dtype=np.int64), p.turn_radius_m, step
+                )
             )
         traj = np.concatenate(pieces)
         seg = np.hypot(np.diff(traj[:, 0]), np.diff(traj[:, 1]))

@@ -39,6 +39,7 @@ __all__ = [
     "WaypointFollower",
     "fixed_wing_step",
     "multicopter_step",
+    "ugv_follow",
     "ugv_step",
 ]
 
@@ -214,12 +215,22 @@ def ugv_step(
             break
         nr, nc = grid.world_to_cell(nx, ny)
         nr, nc = int(nr), int(nc)
-        # no entering an impassable cell, nor squeezing diagonally between two
-        if speed_fraction[nr, nc] <= 0.0 or (
-            nr != int(r)
-            and nc != int(c)
-            and (speed_fraction[nr, int(c)] <= 0.0 or speed_fraction[int(r), nc] <= 0.0)
-        ):
+        r, c = int(r), int(c)
+        # no entering an impassable cell; a step that changes row and column at once passes
+        # through the cell whose boundary it crosses first
+        bad = speed_fraction[nr, nc] <= 0.0
+        if not bad and nr != r and nc != c:
+            fr, fc = grid.world_to_cell_float(x, y)
+            tr, tc = grid.world_to_cell_float(nx, ny)
+            edge_r = (max(r, nr) - 0.5 - float(fr)) / (float(tr) - float(fr))
+            edge_c = (max(c, nc) - 0.5 - float(fc)) / (float(tc) - float(fc))
+            if abs(edge_r - edge_c) < 1e-6:  # through a corner: blocked only between two
+                bad = speed_fraction[nr, c] <= 0.0 and speed_fraction[r, nc] <= 0.0
+            elif edge_r < edge_c:
+                bad = speed_fraction[nr, c] <= 0.0
+            else:
+                bad = speed_fraction[r, nc] <= 0.0
+        if bad:
             blocked = True
             break
         x, y = nx, ny
@@ -228,6 +239,57 @@ def ugv_step(
     return VehicleState(
         x, y, heading, 0.0, 0.0 if blocked else speed, 0.0, state.odometer_m + travelled, blocked
     )
+
+
+def ugv_follow(
+    state: VehicleState,
+    follower: WaypointFollower,
+    dt: float,
+    params: UgvParams,
+    *,
+    grid: Grid,
+    speed_fraction: NDArray[np.float64],
+) -> tuple[VehicleState, list[int]]:
+    """Drive the UGV ``dt`` seconds along its waypoints, through each one exactly (the legs
+    between waypoints are the ones the planner checked to be passable), carrying the time
+    left at a waypoint on to the next leg. If a leg is blocked from where the UGV stands (it
+    joined a new route off its cell centre), it first drives to the centre of its cell.
+    Returns the new state and the indices of the waypoints reached."""
+    reached: list[int] = []
+    left = dt
+    odo0 = state.odometer_m
+    recentred = False
+    for _ in range(len(follower.waypoints) + 4):
+        target = follower.current
+        if target is None or left <= 1e-9:
+            break
+        new = ugv_step(state, target, left, params, grid=grid, speed_fraction=speed_fraction)
+        moved = new.odometer_m - state.odometer_m
+        used = moved / new.speed_m_s if new.speed_m_s > 0 else left
+        if new.blocked and not recentred:
+            r, c = grid.world_to_cell(state.x_m, state.y_m, clip=True)
+            cx, cy = grid.cell_to_world(int(r), int(c))
+            state = ugv_step(
+                state,
+                Target(float(cx), float(cy)),
+                left,
+                params,
+                grid=grid,
+                speed_fraction=speed_fraction,
+            )
+            recentred = True
+            continue
+        state = new
+        if new.distance_to(target.x_m, target.y_m) <= 1e-6:
+            reached.append(follower.index)
+            follower.index += 1
+            left -= used
+            continue
+        break
+    travelled = state.odometer_m - odo0
+    if follower.done:
+        state = replace(state, speed_m_s=0.0)
+    return replace(state, speed_m_s=travelled / dt if dt > 0 else 0.0), reached
 
 
 @dataclass

@@ -1,0 +1,387 @@
+"""MissionController: the pure heart of the GCS (ARCHITECTURE.md, "The one seam that matters").
+
+``controller.step(now_s, telemetry, observations) -> commands`` holds the shared exposure
+belief and the planners, knows nothing about sockets, wall clocks or the simulator's truth,
+and is deterministic for its seeds. Two fleets drive it: the in-process lockstep
+:class:`sim.local.LocalFleet` and, over MAVLink, the GCS's fleet.
+
+One step (ARCHITECTURE.md, "Data flow of one tick"):
+
+1. footprints observed by the UAVs update the belief (coverage, sigma, mu); detected threat
+   zones are added (k_tau);
+2. a newly detected threat replans the UGV from the end of its committed prefix; the new route
+   is sent as waypoints and reshapes the reward's corridor and the region graph;
+3. every ``t_TA`` (or when the route or the team changed) regions are reassigned;
+4. each active UAV whose planning period has come replans on its effective reward
+   ``R_i = m_i R`` (its tree recycled) and gets new waypoints.
+
+Methods (the exposure experiment's conditions, Table II): ``exposure`` is the paper's method;
+``semantic`` plans the UGV on terrain traversability only, with a fixed high cost inside
+detected threat zones and no exposure model (UAVs still scout, with the reward's exposure term
+off); ``static`` never replans and has no UAVs; ``oracle`` plans once on a known exposure field
+(given by the experiment driver) and has no UAVs.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from planners.belief import BeliefParams, ExposureBelief, Footprint, Threat
+from planners.coordination import (
+    CoordinationParams,
+    Coordinator,
+    Regime,
+    build_regions,
+    effective_rewards,
+    sampling_weights,
+)
+from planners.errors import ValidationError
+from planners.ipp import CycleStats, IppParams, IppPlanner
+from planners.reward import RewardMap, RewardParams
+from planners.terrain import TerrainMap, TerrainTable
+from planners.ugv import NoPath, Route, UgvParams, UgvPlanner, route_waypoints
+
+__all__ = [
+    "ControllerConfig",
+    "Method",
+    "MissionController",
+    "Observation",
+    "StepResult",
+    "Telemetry",
+    "UavPathCommand",
+    "UgvRouteCommand",
+]
+
+FloatArray = NDArray[np.float64]
+
+
+class Method(enum.Enum):
+    EXPOSURE = "exposure"
+    SEMANTIC = "semantic"
+    STATIC = "static"
+    ORACLE = "oracle"
+
+    @classmethod
+    def from_key(cls, key: str) -> Method:
+        try:
+            return cls(key.strip().lower().replace("-", "_"))
+        except ValueError:
+            names = ", ".join(m.value for m in cls)
+            raise ValidationError(f"unknown method {key!r} (known: {names})") from None
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """What the controller needs to know about the mission.
+
+    start_cell, goal_cell : UGV start and goal ``[row, col]``.
+    n_uavs : team size N (forced to 0 for the static and oracle methods).
+    planning_period_s : how often each UAV replans (PARAMETERS.md: 5 s).
+    uav_alt_m : commanded UAV altitude above home [m].
+    semantic_threat_cost : for ``semantic``, the risk value (per beta) inside detected threat
+        zones, as a multiple of the road's prior lambda_risk.
+    seed : seeds the UAV planners' generators (one child seed per UAV).
+    """
+
+    start_cell: tuple[int, int]
+    goal_cell: tuple[int, int]
+    n_uavs: int = 3
+    method: Method = Method.EXPOSURE
+    belief: BeliefParams = field(default_factory=BeliefParams)
+    ugv: UgvParams = field(default_factory=UgvParams)
+    reward: RewardParams = field(default_factory=RewardParams)
+    ipp: IppParams = field(default_factory=IppParams)
+    coordination: CoordinationParams = field(default_factory=CoordinationParams)
+    terrain_table: TerrainTable = field(default_factory=TerrainTable)
+    planning_period_s: float = 5.0
+    uav_alt_m: float = 120.0
+    semantic_threat_cost: float = 20.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.n_uavs < 0:
+            raise ValidationError(f"n_uavs must be >= 0, got {self.n_uavs}")
+        if not (math.isfinite(self.planning_period_s) and self.planning_period_s > 0):
+            raise ValidationError("planning_period_s must be > 0")
+
+
+@dataclass(frozen=True)
+class Telemetry:
+    """One vehicle's state as the GCS sees it. ``vehicle`` 0 is the UGV, 1..N the UAVs.
+
+    odometer_m : distance travelled since the start (used to know how far a UAV has flown
+        along its last plan). ``active`` False marks a lost vehicle.
+    """
+
+    vehicle: int
+    x_m: float
+    y_m: float
+    yaw_rad: float
+    alt_m: float = 0.0
+    odometer_m: float = 0.0
+    active: bool = True
+
+
+@dataclass(frozen=True, eq=False)
+class Observation:
+    """What a UAV's sensor reported: a footprint, with the observed base log-rates over its
+    window (or None: coverage only), and the threat zones it detected."""
+
+    uav: int
+    x_m: float
+    y_m: float
+    radius_m: float
+    mu_obs: FloatArray | None = None
+    threats: tuple[Threat, ...] = ()
+
+
+@dataclass(frozen=True)
+class UgvRouteCommand:
+    """Drive this route: waypoints (world x, y) from the UGV's position to the goal."""
+
+    version: int
+    waypoints_xy: tuple[tuple[float, float], ...]
+    cells: NDArray[np.intp] = field(compare=False, repr=False)
+
+
+@dataclass(frozen=True)
+class UavPathCommand:
+    """Fly these waypoints (world x, y, altitude above home)."""
+
+    uav: int
+    version: int
+    waypoints_xyz: tuple[tuple[float, float, float], ...]
+    stats: CycleStats | None = field(default=None, compare=False)
+
+
+@dataclass(frozen=True)
+class StepResult:
+    ugv: UgvRouteCommand | None
+    uavs: tuple[UavPathCommand, ...]
+    replanned: bool
+    new_threats: tuple[int, ...]
+
+
+class MissionController:
+    """Belief + planners -> commands (see the module docstring)."""
+
+    def __init__(
+        self,
+        terrain: TerrainMap,
+        config: ControllerConfig,
+        *,
+        known_rate: FloatArray | None = None,
+    ) -> None:
+        self.terrain = terrain
+        self.config = config
+        self.grid = terrain.grid
+        method = config.method
+        if method is Method.ORACLE and known_rate is None:
+            raise ValidationError("the oracle method needs the known exposure field")
+        self.n_uavs = 0 if method in (Method.STATIC, Method.ORACLE) else config.n_uavs
+        self.belief = ExposureBelief.from_terrain(terrain, config.belief, config.terrain_table)
+        speed = terrain.speed_fraction(config.terrain_table)
+        floor = None if method is not Method.EXPOSURE else self.belief.lambda_risk_floor()
+        self.ugv_planner = UgvPlanner(speed, self.grid.cell_size_m, config.ugv, lambda_floor=floor)
+        self._known_rate = None if known_rate is None else np.asarray(known_rate, dtype=float)
+        reward_params = config.reward
+        self.rewards = RewardMap(self.grid, reward_params)
+        self.coordinator = Coordinator(config.coordination)
+        rng = np.random.default_rng(config.seed)
+        seeds = rng.integers(0, 2**63, size=max(self.n_uavs, 1))
+        self.uav_planners = [
+            IppPlanner(self.grid, np.random.default_rng(int(s)), config.ipp)
+            for s in seeds[: self.n_uavs]
+        ]
+        self.route: Route | None = None
+        self.route_version = 0
+        self.regions = None
+        self._ugv_index = 0
+        self._next_plan_s = [0.0] * self.n_uavs
+        self._odometer_at_plan: list[float | None] = [None] * self.n_uavs
+        self._plan_version = [0] * self.n_uavs
+        self._dirty: list[tuple[slice, slice]] = []
+        self._reward_stale = True
+        self.replans = 0
+        self.detected: dict[int, float] = {}  # threat id -> mission time of detection
+        self.plan_stats: list[CycleStats] = []
+
+    # ---- the UGV's view of the belief ---------------------------------------------------------
+    def _ugv_lambda(self) -> FloatArray:
+        method = self.config.method
+        if method is Method.ORACLE:
+            assert self._known_rate is not None
+            return self._known_rate
+        if method is Method.STATIC:
+            return self.belief.lambda_risk  # the prior: nothing is ever observed
+        if method is Method.SEMANTIC:
+            road_prior = math.exp(self.config.belief.mu0)
+            lam = np.zeros(self.grid.shape)
+            lam[self.belief.k_tau > 1.0] = self.config.semantic_threat_cost * road_prior
+            return lam
+        return self.belief.lambda_risk
+
+    def _reward_layers(self) -> tuple[FloatArray, FloatArray]:
+        if self.config.method is Method.SEMANTIC:  # no exposure model: exposure term off
+            return self.belief.entropy, np.zeros(self.grid.shape)
+        return self.belief.entropy, self.belief.lambda_risk
+
+    # ---- helpers -------------------------------------------------------------------------------
+    def _cell_of(self, x: float, y: float) -> tuple[int, int]:
+        r, c = self.grid.world_to_cell(x, y, clip=True)
+        return int(r), int(c)
+
+    def _locate_ugv(self, t: Telemetry) -> int:
+        """Index of the route cell nearest the UGV, searched a little ahead of the last one."""
+        assert self.route is not None
+        cells = self.route.cells
+        lo = self._ugv_index
+        hi = min(len(cells), lo + 60)
+        x, y = self.grid.cell_to_world(cells[lo:hi, 0], cells[lo:hi, 1])
+        d = np.hypot(x - t.x_m, y - t.y_m)
+        self._ugv_index = lo + int(np.argmin(d))
+        return self._ugv_index
+
+    def _route_command(self) -> UgvRouteCommand:
+        """Waypoints of the route ahead of the UGV: from the route cell after the one it is
+        nearest to (so a vehicle already past that cell's centre does not turn back)."""
+        assert self.route is not None
+        first = min(self._ugv_index + 1, len(self.route.cells) - 1) if self.route_version else 0
+        cells = self.route.cells[first:]
+        cost = self.ugv_planner.cost(self._ugv_lambda())
+        wps = route_waypoints(cells, cost, tolerance=self.config.ugv.waypoint_cost_tolerance)
+        x, y = self.grid.cell_to_world(wps[:, 0], wps[:, 1])
+        self.route_version += 1
+        return UgvRouteCommand(
+            self.route_version,
+            tuple((float(a), float(b)) for a, b in zip(x, y, strict=True)),
+            cells,
+        )
+
+    def _set_route(self, route: Route) -> None:
+        self.route = route
+        self._ugv_index = 0
+        self.rewards.set_route(route.cells)
+        self.regions = build_regions(self.grid, route.cells, self.config.coordination)
+
+    # ---- one step ------------------------------------------------------------------------------
+    def step(
+        self,
+        now_s: float,
+        telemetry: Sequence[Telemetry],
+        observations: Sequence[Observation] = (),
+    ) -> StepResult:
+        """Advance the mission to ``now_s`` given what the vehicles reported; returns commands."""
+        if not math.isfinite(now_s):
+            raise ValidationError(f"mission time must be finite, got {now_s}")
+        by_id = {t.vehicle: t for t in telemetry}
+        method = self.config.method
+        new_threats: list[int] = []
+        for obs in observations:
+            if method in (Method.STATIC, Method.ORACLE):
+                continue
+            fp = Footprint.disc(self.grid, obs.x_m, obs.y_m, obs.radius_m)
+            if fp is not None:
+                mu = obs.mu_obs if method is Method.EXPOSURE else None
+                self.belief.observe(fp, mu)
+                self._dirty.append((fp.rows, fp.cols))
+            for threat in obs.threats:
+                if self.belief.add_threat(threat):
+                    new_threats.append(threat.threat_id)
+                    self.detected.setdefault(threat.threat_id, now_s)
+                    window = self.grid.disc_window(threat.x_m, threat.y_m, threat.radius_m)
+                    if window is not None:
+                        self._dirty.append((window[0], window[1]))
+        ugv_cmd: UgvRouteCommand | None = None
+        replanned = False
+        ugv = by_id.get(0)
+        if self.route is None:
+            route = self.ugv_planner.plan(
+                self.config.start_cell, self.config.goal_cell, self._ugv_lambda()
+            )
+            if isinstance(route, NoPath):
+                raise ValidationError(f"no UGV route from start to goal: {route.reason}")
+            self._set_route(route)
+            ugv_cmd = self._route_command()
+        elif ugv is not None and ugv.active:
+            index = self._locate_ugv(ugv)
+            if new_threats and method in (Method.EXPOSURE, Method.SEMANTIC):
+                new = self.ugv_planner.replan(self.route, index, self._ugv_lambda())
+                if not isinstance(new, NoPath):
+                    self.replans += 1
+                    replanned = True
+                    self._set_route(new)
+                    ugv_cmd = self._route_command()
+        uav_cmds = self._plan_uavs(now_s, by_id)
+        return StepResult(ugv_cmd, tuple(uav_cmds), replanned, tuple(new_threats))
+
+    def _plan_uavs(self, now_s: float, by_id: dict[int, Telemetry]) -> list[UavPathCommand]:
+        if self.n_uavs == 0:
+            return []
+        due = [
+            i
+            for i in range(self.n_uavs)
+            if (t := by_id.get(i + 1)) is not None
+            and t.active
+            and now_s >= self._next_plan_s[i] - 1e-9
+        ]
+        if not due:
+            return []
+        # bring the reward up to date with what was observed since the last cycle
+        H, lam = self._reward_layers()
+        if self._reward_stale or len(self._dirty) > 64:
+            self.rewards.set_belief(H, lam)
+        elif self._dirty:
+            r0 = min(w[0].start for w in self._dirty)
+            r1 = max(w[0].stop for w in self._dirty)
+            c0 = min(w[1].start for w in self._dirty)
+            c1 = max(w[1].stop for w in self._dirty)
+            self.rewards.set_belief(H, lam, window=(slice(r0, r1), slice(c0, c1)))
+        self._dirty.clear()
+        self._reward_stale = False
+        poses = [
+            (t.x_m, t.y_m, t.yaw_rad) if (t := by_id.get(i + 1)) is not None and t.active else None
+            for i in range(self.n_uavs)
+        ]
+        assert self.regions is not None
+        own = self.coordinator.update(now_s, self.regions, poses)
+        R = np.asarray(self.rewards.values)
+        regime = self.config.coordination.regime
+        eff = effective_rewards(R, self.coordinator.masks())
+        weights = (
+            sampling_weights(
+                self.regions, own, R, outside=self.config.coordination.sampling_bias_outside
+            )
+            if regime is Regime.SAMPLING_BIAS
+            else None
+        )
+        cmds = []
+        for i in due:
+            t = by_id[i + 1]
+            last = self._odometer_at_plan[i]
+            plan = self.uav_planners[i].plan(
+                pose=(t.x_m, t.y_m, t.yaw_rad),
+                reward=eff[i].astype(np.float64),
+                sampling_weights=None if weights is None else weights[i],
+                flown_m=None if last is None else max(0.0, t.odometer_m - last),
+            )
+            self._odometer_at_plan[i] = t.odometer_m
+            self._next_plan_s[i] = now_s + self.config.planning_period_s
+            self._plan_version[i] += 1
+            self.plan_stats.append(plan.stats)
+            alt = self.config.uav_alt_m
+            cmds.append(
+                UavPathCommand(
+                    i + 1,
+                    self._plan_version[i],
+                    tuple((float(x), float(y), alt) for x, y in plan.waypoints),
+                    plan.stats,
+                )
+            )
+        return cmds
