@@ -39,10 +39,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
 
-    from gcs import route_cmd, scout_cmd
+    from gcs import experiments, route_cmd, scout_cmd
 
     route_cmd.add_parser(sub)
     scout_cmd.add_parser(sub)
+    experiments.add_parser(sub)
 
     bench = sub.add_parser(
         "bench",
