@@ -14,6 +14,10 @@ BENCHMARKS = {
     "ugv": ("benchmarks.bench_ugv", "UGV routing vs scipy Dijkstra, belief updates (issue 2)"),
     "ipp": ("benchmarks.bench_ipp", "UAV tree planner: edges/s, Dubins/s, plan quality, recycling"),
     "coordination": ("benchmarks.bench_coordination", "region assignment for 1-6 UAVs"),
+    "mission": (
+        "benchmarks.bench_mission",
+        "one default trial in the lockstep fleet vs mission time",
+    ),
 }
 
 

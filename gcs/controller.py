@@ -335,14 +335,10 @@ class MissionController:
             return []
         # bring the reward up to date with what was observed since the last cycle
         H, lam = self._reward_layers()
-        if self._reward_stale or len(self._dirty) > 64:
+        if self._reward_stale or len(self._dirty) > 256:
             self.rewards.set_belief(H, lam)
         elif self._dirty:
-            r0 = min(w[0].start for w in self._dirty)
-            r1 = max(w[0].stop for w in self._dirty)
-            c0 = min(w[1].start for w in self._dirty)
-            c1 = max(w[1].stop for w in self._dirty)
-            self.rewards.set_belief(H, lam, window=(slice(r0, r1), slice(c0, c1)))
+            self.rewards.set_belief(H, lam, windows=self._dirty)
         self._dirty.clear()
         self._reward_stale = False
         poses = [
@@ -367,7 +363,7 @@ class MissionController:
             last = self._odometer_at_plan[i]
             plan = self.uav_planners[i].plan(
                 pose=(t.x_m, t.y_m, t.yaw_rad),
-                reward=eff[i].astype(np.float64),
+                reward=np.asarray(eff[i], dtype=np.float64),
                 sampling_weights=None if weights is None else weights[i],
                 flown_m=None if last is None else max(0.0, t.odometer_m - last),
             )

@@ -104,12 +104,12 @@ class IppParams:
     max_nodes: int = 6000
     commit_m: float = 150.0
     waypoint_spacing_m: float = 150.0
-    recycle_keep: int = 600
-    n_samples_recycled: int = 50
+    recycle_keep: int = 400
+    n_samples_recycled: int = 40
     sampling_power: float = 2.0
     greedy_every: int = 2
     greedy_step_m: float = 300.0
-    greedy_headings: int = 9
+    greedy_headings: int = 7
     greedy_spread_rad: float = 2.0 * math.pi / 3.0
 
     def __post_init__(self) -> None:
@@ -1106,6 +1106,38 @@ def _reroot_kernel(
 
 
 @numba.njit(cache=True, nogil=True)
+def _prefix_sums(
+    reward: FloatArray, weights: FloatArray, power: float
+) -> tuple[FloatArray, FloatArray, int, int]:
+    """Row prefix sums of ``reward`` (rows, cols + 1) and the flat cumulative sum of
+    ``weights ** power`` (the sampling CDF), in one pass; also counts the cells of each that
+    are negative or not finite."""
+    rows, cols = reward.shape
+    csum = np.empty((rows, cols + 1))
+    cdf = np.empty(rows * cols)
+    acc = 0.0
+    square = power == 2.0
+    bad_r = 0
+    bad_w = 0
+    for r in range(rows):
+        run = 0.0
+        csum[r, 0] = 0.0
+        for c in range(cols):
+            v = reward[r, c]
+            if not (v >= 0.0 and v < np.inf):
+                bad_r += 1
+            run += v
+            csum[r, c + 1] = run
+            w = weights[r, c]
+            if not (w >= 0.0 and w < np.inf):
+                bad_w += 1
+                w = 0.0
+            acc += w * w if square else (w**power if w > 0.0 else 0.0)
+            cdf[r * cols + c] = acc
+    return csum, cdf, bad_r, bad_w
+
+
+@numba.njit(cache=True, nogil=True)
 def _branch_poses(
     nf: FloatArray, ni: IntArray, nodes: IntArray, rho: float, step: float
 ) -> FloatArray:
@@ -1349,16 +1381,20 @@ class IppPlanner:
         reward = np.asarray(reward, dtype=np.float64)
         if reward.shape != self.grid.shape:
             raise ValidationError(f"reward shape {reward.shape} != grid {self.grid.shape}")
-        if not np.all(np.isfinite(reward)) or np.any(reward < 0):
-            raise ValidationError("reward must be finite and >= 0")
         weights = reward if sampling_weights is None else np.asarray(sampling_weights, float)
-        if weights.shape != self.grid.shape or np.any(~(weights >= 0)):
-            raise ValidationError("sampling weights must match the grid and be >= 0")
+        if weights.shape != self.grid.shape:
+            raise ValidationError("sampling weights must match the grid")
         if not all(math.isfinite(v) for v in pose):
             raise ValidationError(f"pose must be finite, got {pose}")
-        csum = np.zeros((self.grid.rows, self.grid.cols + 1))
-        np.cumsum(reward, axis=1, out=csum[:, 1:])
-        cdf = np.cumsum(weights.ravel() ** p.sampling_power)
+        csum, cdf, bad_r, bad_w = _prefix_sums(
+            np.ascontiguousarray(reward),
+            np.ascontiguousarray(weights, dtype=np.float64),
+            float(p.sampling_power),
+        )
+        if bad_r:
+            raise ValidationError(f"reward must be finite and >= 0 ({bad_r} cells are not)")
+        if bad_w:
+            raise ValidationError(f"sampling weights must be finite and >= 0 ({bad_w} cells)")
 
         recycled = 0
         prefix = np.empty((0, 3))

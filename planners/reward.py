@@ -266,25 +266,29 @@ class RewardMap:
         lambda_risk: FloatArray,
         *,
         window: tuple[slice, slice] | None = None,
+        windows: list[tuple[slice, slice]] | None = None,
     ) -> None:
-        """New belief layers; ``window`` (row and column slices) says where they changed."""
+        """New belief layers; ``window`` (row and column slices), or several ``windows``, say
+        where they changed (neither: anywhere)."""
         if entropy.shape != self.grid.shape or lambda_risk.shape != self.grid.shape:
             raise ValidationError("belief layers do not match the reward grid")
         p = self.params
-        if window is None:
+        wins = list(windows or []) + ([window] if window is not None else [])
+        if window is None and windows is None:
             self._H = np.array(entropy, dtype=np.float64)
             self._lam = np.array(lambda_risk, dtype=np.float64)
             self._recompute_all()
             return
-        rs, cs = window
-        self._H[rs, cs] = entropy[rs, cs]
-        self._lam[rs, cs] = lambda_risk[rs, cs]
+        for rs, cs in wins:
+            self._H[rs, cs] = entropy[rs, cs]
+            self._lam[rs, cs] = lambda_risk[rs, cs]
         q = float(np.quantile(self._lam, p.lambda_quantile))
         if self._scale <= 0 or abs(q - self._scale) > p.renormalise_rel_tol * self._scale:
             self._recompute_all(q)
             return
-        self._lam_bar[rs, cs], _ = normalised_exposure(self._lam[rs, cs], scale=self._scale)
-        self._R[rs, cs] = reward(self._P[rs, cs], self._H[rs, cs], self._lam_bar[rs, cs], p)
+        for rs, cs in wins:
+            self._lam_bar[rs, cs], _ = normalised_exposure(self._lam[rs, cs], scale=self._scale)
+            self._R[rs, cs] = reward(self._P[rs, cs], self._H[rs, cs], self._lam_bar[rs, cs], p)
         self.version += 1
 
     def _recompute_all(self, q: float | None = None) -> None:
