@@ -1,0 +1,93 @@
+"""MissionController driven by the lockstep LocalFleet: missions end, decisions are
+deterministic, threats trigger replans, lost UAVs drop out."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from gcs.controller import ControllerConfig, Method, MissionController, Telemetry
+from gcs.experiments import Condition, ExperimentSpec, load_terrain, run_trial_full, setup_trial
+from planners.coordination import Regime
+from planners.errors import ValidationError
+
+SMALL = ExperimentSpec(
+    name="small",
+    conditions=(Condition("Soft", uavs=2, regime=Regime.SOFT),),
+    trials=2,
+    seed=3,
+    world_size_m=2000.0,
+    start_goal_m=(900.0, 1300.0),
+    uav_spread_m=300.0,
+)
+
+
+@pytest.mark.slow
+def test_mission_runs_to_the_goal_and_is_deterministic() -> None:
+    cond = SMALL.conditions[0]
+    a, _, log, _, terrain = run_trial_full(SMALL, cond, 0)
+    b = run_trial_full(SMALL, cond, 0)[0]
+    assert a["reached_goal"]
+    for key in ("O", "E", "T", "C_red", "IG", "replans", "detected", "plan_cycles"):
+        assert a[key] == b[key], key
+    assert a["cum_exposure"] == b["cum_exposure"]
+    # every detected threat that was new triggered a replan (the UGV was still under way)
+    assert log.replans <= len(log.detections_s)
+    assert a["plan_cycles"] >= 2 * int(a["T"] // 5.0) - 2  # two UAVs every 5 s
+    # the executed UGV trajectory never entered an impassable cell
+    xy = np.array(log.ugv_xy)
+    r, c = terrain.grid.world_to_cell(xy[:, 0], xy[:, 1])
+    assert np.all(terrain.passable()[r, c])
+
+
+@pytest.mark.slow
+def test_static_never_replans_and_exposure_aware_beats_static_on_threats() -> None:
+    static = Condition("Static", method=Method.STATIC, uavs=0)
+    aware = Condition("Aware", uavs=2, regime=Regime.SOFT)
+    spec = replace(SMALL, conditions=(static, aware))
+    wins = 0
+    for k in range(2):
+        s = run_trial_full(spec, static, k)[0]
+        e = run_trial_full(spec, aware, k)[0]
+        assert s["replans"] == 0 and s["detected"] == 0 and s["plan_cycles"] == 0
+        wins += e["E_threat"] <= s["E_threat"] + 1e-9
+    assert wins >= 1
+
+
+def _controller(n_uavs: int = 2) -> tuple[MissionController, object]:
+    terrain = load_terrain(SMALL)
+    setup = setup_trial(SMALL, terrain, 1, n_uavs)
+    cfg = ControllerConfig(start_cell=setup.start, goal_cell=setup.goal, n_uavs=n_uavs)
+    return MissionController(terrain, cfg), setup
+
+
+def test_commands_follow_the_planning_period_and_a_lost_uav_drops_out() -> None:
+    ctl, setup = _controller()
+    g = ctl.grid
+    ux, uy = g.cell_to_world(*setup.start)
+    tel = [Telemetry(0, float(ux), float(uy), 0.0)] + [
+        Telemetry(i + 1, x, y, yaw, 120.0) for i, (x, y, yaw) in enumerate(setup.uav_poses)
+    ]
+    first = ctl.step(0.0, tel)
+    assert first.ugv is not None and len(first.uavs) == 2
+    assert ctl.step(1.0, tel).uavs == ()  # not due yet
+    due = ctl.step(5.0, tel)
+    assert {c.uav for c in due.uavs} == {1, 2}
+    lost = [tel[0], tel[1], replace(tel[2], active=False)]
+    later = ctl.step(10.0, lost)
+    assert {c.uav for c in later.uavs} == {1}
+    own = ctl.coordinator.ownership
+    assert own is not None and np.all(own.owner != 1)  # UAV 2 (index 1) owns nothing now
+
+
+def test_oracle_needs_the_known_field_and_bad_time_is_refused() -> None:
+    terrain = load_terrain(SMALL)
+    setup = setup_trial(SMALL, terrain, 0, 0)
+    cfg = ControllerConfig(start_cell=setup.start, goal_cell=setup.goal, method=Method.ORACLE)
+    with pytest.raises(ValidationError, match="oracle"):
+        MissionController(terrain, cfg)
+    ctl, _ = _controller()
+    with pytest.raises(ValidationError, match="finite"):
+        ctl.step(float("nan"), [])

@@ -1,0 +1,112 @@
+"""Experiment files and the runner: validation, outputs, resume, workers and Dask agree."""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from gcs.controller import Method
+from gcs.experiments import (
+    Condition,
+    ExperimentSpec,
+    load_experiment,
+    run_experiment,
+)
+from missions import experiment_names, experiment_path
+from planners.coordination import Regime
+from planners.errors import ValidationError
+
+TINY = ExperimentSpec(
+    name="tiny",
+    conditions=(
+        Condition("Static", method=Method.STATIC, uavs=0),
+        Condition("Hard", uavs=2, regime=Regime.HARD),
+    ),
+    trials=2,
+    seed=1,
+    table="coordination",
+    world_size_m=1500.0,
+    start_goal_m=(600.0, 900.0),
+    uav_spread_m=200.0,
+)
+
+
+def test_shipped_experiment_files_load() -> None:
+    assert {"exposure", "reward", "coordination", "scalability"} <= set(experiment_names())
+    for name in experiment_names():
+        spec = load_experiment(experiment_path(name))
+        assert spec.trials == 100 and spec.conditions
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("[experiment]\nname = 'x'\n", "condition"),
+        ("[experiment]\nname = 'x'\ntrials = 0\n[[condition]]\nname='a'\n", r"experiment\.trials"),
+        (
+            "[experiment]\nname = 'x'\n[[condition]]\nname='a'\nregime='anarchy'\n",
+            r"condition\[0\].*unknown",
+        ),
+        (
+            "[experiment]\nname = 'x'\n[[condition]]\nname='a'\nuavs='three'\n",
+            r"condition\[0\]\.uavs",
+        ),
+        ("[experiment]\nname = 'x'\ncolour = 1\n[[condition]]\nname='a'\n", "colour"),
+        ("[experiment\nname = 'x'\n", "not valid TOML"),
+    ],
+)
+def test_bad_experiment_files_name_file_and_key(tmp_path: Path, text: str, match: str) -> None:
+    f = tmp_path / "bad.toml"
+    f.write_text(text)
+    with pytest.raises(ValidationError, match=match) as exc:
+        load_experiment(f)
+    assert "bad.toml" in str(exc.value)
+
+
+@pytest.mark.slow
+def test_run_writes_results_resumes_and_parallel_runs_agree(tmp_path: Path) -> None:
+    out = tmp_path / "serial"
+    res = run_experiment(TINY, out, plots=True)
+    assert res.ran == 4 and res.reused == 0
+    with (out / "results.csv").open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 4 and {r["condition"] for r in rows} == {"Static", "Hard"}
+    table = (out / "table.md").read_text()
+    assert "| Hard |" in table and "(paper)" in table
+    for png in ("cumulative_exposure.png", "metrics.png", "trial_hard.png"):
+        assert (out / png).read_bytes()[:4] == b"\x89PNG"
+    # an interrupted run resumes: delete one trial file, the rest is reused
+    (out / "trials" / "hard__0001.json").unlink()
+    again = run_experiment(TINY, out, plots=False)
+    assert again.ran == 1 and again.reused == 3
+    # two worker processes compute the same trials
+    par = run_experiment(TINY, tmp_path / "par", workers=2, plots=False)
+    key = lambda r: (r["condition"], r["trial"])  # noqa: E731
+    for a, b in zip(sorted(res.rows, key=key), sorted(par.rows, key=key), strict=True):
+        assert (a["O"], a["E"], a["C_red"], a["replans"]) == (
+            b["O"],
+            b["E"],
+            b["C_red"],
+            b["replans"],
+        )
+
+
+@pytest.mark.slow
+def test_dask_local_cluster_runs_the_same_trials(tmp_path: Path) -> None:
+    distributed = pytest.importorskip("distributed")
+    spec = replace(TINY, trials=1)
+    serial = run_experiment(spec, tmp_path / "serial", plots=False)
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster:
+        remote = run_experiment(
+            spec, tmp_path / "dask", dask_address=cluster.scheduler_address, plots=False
+        )
+    for a, b in zip(serial.rows, remote.rows, strict=True):
+        assert a["O"] == b["O"] and a["condition"] == b["condition"]
+    saved = json.loads((tmp_path / "dask" / "experiment.json").read_text())
+    assert saved["name"] == "tiny"
