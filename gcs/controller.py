@@ -45,7 +45,7 @@ from planners.errors import ValidationError
 from planners.ipp import CycleStats, IppParams, IppPlanner
 from planners.reward import RewardMap, RewardParams
 from planners.terrain import TerrainMap, TerrainTable
-from planners.ugv import NoPath, Route, UgvParams, UgvPlanner, route_waypoints
+from planners.ugv import NoPath, Route, UgvParams, UgvPlanner, route_waypoint_indices
 
 __all__ = [
     "ControllerConfig",
@@ -117,6 +117,8 @@ class Telemetry:
 
     odometer_m : distance travelled since the start (used to know how far a UAV has flown
         along its last plan). ``active`` False marks a lost vehicle.
+    waypoint_index : for the UGV, the index (in its last route command) of the waypoint it is
+        driving to (MAVLink's MISSION_CURRENT); None if unknown (then it is inferred).
     """
 
     vehicle: int
@@ -126,6 +128,7 @@ class Telemetry:
     alt_m: float = 0.0
     odometer_m: float = 0.0
     active: bool = True
+    waypoint_index: int | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -202,7 +205,9 @@ class MissionController:
         self.route: Route | None = None
         self.route_version = 0
         self.regions = None
-        self._ugv_index = 0
+        self._wp_idx: list[int] = []
+        self._wp_xy: list[tuple[float, float]] = []
+        self._leg = 0
         self._next_plan_s = [0.0] * self.n_uavs
         self._odometer_at_plan: list[float | None] = [None] * self.n_uavs
         self._plan_version = [0] * self.n_uavs
@@ -237,38 +242,70 @@ class MissionController:
         r, c = self.grid.world_to_cell(x, y, clip=True)
         return int(r), int(c)
 
-    def _locate_ugv(self, t: Telemetry) -> int:
-        """Index of the route cell nearest the UGV, searched a little ahead of the last one."""
-        assert self.route is not None
-        cells = self.route.cells
-        lo = self._ugv_index
-        hi = min(len(cells), lo + 60)
-        x, y = self.grid.cell_to_world(cells[lo:hi, 0], cells[lo:hi, 1])
-        d = np.hypot(x - t.x_m, y - t.y_m)
-        self._ugv_index = lo + int(np.argmin(d))
-        return self._ugv_index
+    def _ugv_leg(self, t: Telemetry) -> int:
+        """Index of the waypoint (of the last route command) the UGV is driving to."""
+        n = len(self._wp_idx)
+        if t.waypoint_index is not None:
+            self._leg = min(max(int(t.waypoint_index), 0), n - 1)
+            return self._leg
+        # inferred: the nearest leg from the last known one on (legs are straight segments)
+        best, best_d = self._leg, math.inf
+        for j in range(max(self._leg, 1), min(n, self._leg + 8)):
+            (ax, ay), (bx, by) = self._wp_xy[j - 1], self._wp_xy[j]
+            vx, vy = bx - ax, by - ay
+            L2 = vx * vx + vy * vy
+            u = 0.0 if L2 == 0 else min(1.0, max(0.0, ((t.x_m - ax) * vx + (t.y_m - ay) * vy) / L2))
+            d = math.hypot(ax + u * vx - t.x_m, ay + u * vy - t.y_m)
+            if d < best_d - 1e-9:
+                best, best_d = j, d
+        self._leg = max(best, min(1, n - 1))
+        return self._leg
 
-    def _route_command(self) -> UgvRouteCommand:
-        """Waypoints of the route ahead of the UGV: from the route cell after the one it is
-        nearest to (so a vehicle already past that cell's centre does not turn back)."""
+    def _command(self, cells: NDArray[np.intp], wp_idx: list[int]) -> UgvRouteCommand:
         assert self.route is not None
-        first = min(self._ugv_index + 1, len(self.route.cells) - 1) if self.route_version else 0
-        cells = self.route.cells[first:]
-        cost = self.ugv_planner.cost(self._ugv_lambda())
-        wps = route_waypoints(cells, cost, tolerance=self.config.ugv.waypoint_cost_tolerance)
-        x, y = self.grid.cell_to_world(wps[:, 0], wps[:, 1])
+        self._wp_idx = wp_idx
+        x, y = self.grid.cell_to_world(cells[wp_idx, 0], cells[wp_idx, 1])
+        self._wp_xy = [(float(a), float(b)) for a, b in zip(x, y, strict=True)]
+        self._leg = 0
         self.route_version += 1
-        return UgvRouteCommand(
-            self.route_version,
-            tuple((float(a), float(b)) for a, b in zip(x, y, strict=True)),
-            cells,
-        )
+        return UgvRouteCommand(self.route_version, tuple(self._wp_xy), cells)
+
+    def _simplify(self, cells: NDArray[np.intp]) -> list[int]:
+        cost = self.ugv_planner.cost(self._ugv_lambda())
+        idx = route_waypoint_indices(cells, cost, tolerance=self.config.ugv.waypoint_cost_tolerance)
+        return [int(i) for i in idx]
 
     def _set_route(self, route: Route) -> None:
         self.route = route
-        self._ugv_index = 0
         self.rewards.set_route(route.cells)
         self.regions = build_regions(self.grid, route.cells, self.config.coordination)
+
+    def _replan(self, ugv: Telemetry) -> UgvRouteCommand | None:
+        """Keep the waypoints of the next ``committed_prefix_m`` of the commanded route (the
+        UGV drives on along the same legs, never back) and replan from the last one kept."""
+        assert self.route is not None
+        j = self._ugv_leg(ugv)
+        wps, idx = self._wp_xy, self._wp_idx
+        ahead = math.hypot(wps[j][0] - ugv.x_m, wps[j][1] - ugv.y_m)
+        m = j
+        while m + 1 < len(idx) and ahead < self.config.ugv.committed_prefix_m:
+            ahead += math.hypot(wps[m + 1][0] - wps[m][0], wps[m + 1][1] - wps[m][1])
+            m += 1
+        old = self.route.cells
+        start = idx[j - 1] if j > 0 else idx[0]
+        end_cell = (int(old[idx[m], 0]), int(old[idx[m], 1]))
+        suffix = self.ugv_planner.plan(end_cell, self.config.goal_cell, self._ugv_lambda())
+        if isinstance(suffix, NoPath):
+            return None
+        cells = np.concatenate([old[start : idx[m]], suffix.cells], axis=0)
+        route = self.ugv_planner.evaluate(cells, self._ugv_lambda())
+        self._set_route(
+            Route(route.cells, route.time_s, route.exposure, route.cost, suffix.expanded)
+        )
+        kept = [i - start for i in idx[j : m + 1]]
+        offset = idx[m] - start
+        rest = [offset + i for i in self._simplify(suffix.cells)[1:]]
+        return self._command(cells, kept + rest)
 
     # ---- one step ------------------------------------------------------------------------------
     def step(
@@ -308,16 +345,14 @@ class MissionController:
             if isinstance(route, NoPath):
                 raise ValidationError(f"no UGV route from start to goal: {route.reason}")
             self._set_route(route)
-            ugv_cmd = self._route_command()
+            ugv_cmd = self._command(route.cells, self._simplify(route.cells))
         elif ugv is not None and ugv.active:
-            index = self._locate_ugv(ugv)
+            self._ugv_leg(ugv)
             if new_threats and method in (Method.EXPOSURE, Method.SEMANTIC):
-                new = self.ugv_planner.replan(self.route, index, self._ugv_lambda())
-                if not isinstance(new, NoPath):
+                ugv_cmd = self._replan(ugv)
+                if ugv_cmd is not None:
                     self.replans += 1
                     replanned = True
-                    self._set_route(new)
-                    ugv_cmd = self._route_command()
         uav_cmds = self._plan_uavs(now_s, by_id)
         return StepResult(ugv_cmd, tuple(uav_cmds), replanned, tuple(new_threats))
 

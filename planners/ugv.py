@@ -43,6 +43,7 @@ __all__ = [
     "cost_per_metre",
     "grid_graph",
     "polyline_cost",
+    "route_waypoint_indices",
     "route_waypoints",
 ]
 
@@ -610,6 +611,25 @@ def polyline_cost(cost: NDArray[np.float64], points_rc: ArrayLike, cell_size_m: 
     return float(total * cell_size_m)
 
 
+def route_waypoint_indices(
+    cells: NDArray[np.intp],
+    cost: NDArray[np.float64],
+    *,
+    tolerance: float = 0.01,
+    lookahead: int = 40,
+) -> NDArray[np.intp]:
+    """Indices into ``cells`` of the waypoints :func:`route_waypoints` picks."""
+    cells = np.ascontiguousarray(cells, dtype=np.int64)
+    if cells.ndim != 2 or cells.shape[1] != 2 or cells.shape[0] == 0:
+        raise ValidationError(f"cells must be a non-empty (K, 2) array, got {cells.shape}")
+    if cells.shape[0] == 1:
+        return np.zeros(1, dtype=np.intp)
+    idx = _simplify_kernel(
+        np.ascontiguousarray(cost, dtype=np.float64), cells, float(tolerance), int(lookahead)
+    )
+    return idx.astype(np.intp)
+
+
 def route_waypoints(
     cells: NDArray[np.intp],
     cost: NDArray[np.float64],
@@ -624,15 +644,8 @@ def route_waypoints(
     line integral of ``cost`` through cell centres), so the waypoint route costs at most
     ``1 + tolerance`` times the cell route.
     """
-    cells = np.ascontiguousarray(cells, dtype=np.int64)
-    if cells.ndim != 2 or cells.shape[1] != 2 or cells.shape[0] == 0:
-        raise ValidationError(f"cells must be a non-empty (K, 2) array, got {cells.shape}")
-    if cells.shape[0] == 1:
-        return cells.astype(np.intp)
-    idx = _simplify_kernel(
-        np.ascontiguousarray(cost, dtype=np.float64), cells, float(tolerance), int(lookahead)
-    )
-    return cells[idx].astype(np.intp)
+    idx = route_waypoint_indices(cells, cost, tolerance=tolerance, lookahead=lookahead)
+    return np.asarray(cells, dtype=np.intp)[idx]
 
 
 # ---- the planner the controller holds --------------------------------------------------------

@@ -96,7 +96,17 @@ class LocalFleet:
         self.first_seen = np.full(grid.shape, np.inf)
 
     def telemetry(self) -> list[Telemetry]:
-        out = [Telemetry(0, self.ugv.x_m, self.ugv.y_m, self.ugv.yaw_rad, 0.0, self.ugv.odometer_m)]
+        out = [
+            Telemetry(
+                0,
+                self.ugv.x_m,
+                self.ugv.y_m,
+                self.ugv.yaw_rad,
+                0.0,
+                self.ugv.odometer_m,
+                waypoint_index=self.ugv_follow.index,
+            )
+        ]
         for i, s in enumerate(self.uavs):
             out.append(Telemetry(i + 1, s.x_m, s.y_m, s.yaw_rad, s.alt_m, s.odometer_m))
         return out
