@@ -18,6 +18,10 @@ BENCHMARKS = {
         "benchmarks.bench_mission",
         "one default trial in the lockstep fleet vs mission time",
     ),
+    "mavlink": (
+        "benchmarks.bench_mavlink",
+        "simulator vehicles in real time, GCS ingest, 100-item uploads clean and at 20% loss",
+    ),
 }
 
 
@@ -48,6 +52,9 @@ def build_parser() -> argparse.ArgumentParser:
     route_cmd.add_parser(sub)
     scout_cmd.add_parser(sub)
     experiments.add_parser(sub)
+    from sim import sim_cmd
+
+    sim_cmd.add_parser(sub)
 
     bench = sub.add_parser(
         "bench",

@@ -13,7 +13,7 @@ import math
 import time
 from typing import Protocol
 
-__all__ = ["Clock", "ManualClock", "WallClock"]
+__all__ = ["Clock", "ManualClock", "UnixClock", "WallClock"]
 
 
 class Clock(Protocol):
@@ -38,6 +38,14 @@ class WallClock:
         """Sleep ``seconds`` of this clock's time."""
         if seconds > 0:
             time.sleep(seconds / self.speedup)
+
+
+class UnixClock:
+    """Seconds since the Unix epoch (for wire formats that carry absolute time, e.g. MAVLink 2
+    signing timestamps). Not monotonic: never use it to measure intervals."""
+
+    def now(self) -> float:
+        return time.time()
 
 
 class ManualClock:

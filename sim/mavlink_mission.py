@@ -1,0 +1,513 @@
+"""The mission protocol as a vehicle serves it (https://mavlink.io/en/services/mission.html).
+
+Mission, fence and rally lists are stored separately (:class:`MissionStore`); upload, download
+and clear work for each, with MISSION_ITEM_INT or the legacy MISSION_ITEM (answered in kind).
+:class:`MissionServer` is the vehicle side:
+
+* upload: MISSION_COUNT starts it (a repeated COUNT from the same GCS restarts it; another GCS
+  meanwhile gets MAV_MISSION_DENIED); each item is requested with MISSION_REQUEST_INT and
+  re-requested every ``item_timeout_s`` (250 ms, the spec's item timeout) until it comes; an
+  item out of sequence is dropped and the expected one re-requested (at once for a later item;
+  for an earlier one -- a GCS re-sending because a request was lost -- at most every 50 ms);
+  after ``upload_timeout_s`` (5 s) with no item heard from the GCS the upload is abandoned
+  with MAV_MISSION_OPERATION_CANCELLED. The new list replaces the old one
+  only when complete and valid (an upload is atomic), then MAV_MISSION_ACCEPTED. A duplicate of
+  the last item after that (the GCS did not get the ACK) is answered with the ACK again.
+* errors, each cancelling the upload and leaving the stored list as it was:
+  MAV_MISSION_NO_SPACE (count over capacity), MAV_MISSION_UNSUPPORTED (unknown mission type,
+  or a command the vehicle does not fly), MAV_MISSION_UNSUPPORTED_FRAME (a position in a
+  non-global frame), MAV_MISSION_INVALID_PARAMn (non-finite or out-of-range fields),
+  MAV_MISSION_INVALID_SEQUENCE (a DO_JUMP to an item that is not there).
+* download: MISSION_REQUEST_LIST -> MISSION_COUNT; each MISSION_REQUEST(_INT) -> the item; a
+  request past the end -> MAV_MISSION_INVALID_SEQUENCE. Stateless, so re-requests just work.
+* clear: MISSION_CLEAR_ALL (MAV_MISSION_TYPE_ALL clears all three); an upload of 0 items too.
+* partial lists (MISSION_WRITE_PARTIAL_LIST / MISSION_REQUEST_PARTIAL_LIST) are not
+  supported: MAV_MISSION_UNSUPPORTED.
+
+ArduPilot flavour (``home_at_zero``): mission item 0 is the home position -- whatever is
+uploaded there is stored, but a download of item 0 returns the current home, and a mission
+with nothing uploaded still counts 1 item (home), as ArduPilot does.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from sim.dialect import outrider as mavlink
+
+__all__ = [
+    "DO_COMMANDS",
+    "NAV_COMMANDS",
+    "MissionItem",
+    "MissionServer",
+    "MissionStore",
+]
+
+MISSION, FENCE, RALLY, ALL = 0, 1, 2, 255
+TYPES = (MISSION, FENCE, RALLY)
+
+GLOBAL_FRAMES = {
+    mavlink.MAV_FRAME_GLOBAL,
+    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    mavlink.MAV_FRAME_GLOBAL_INT,
+    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+}
+FLOAT_FRAMES = {
+    mavlink.MAV_FRAME_GLOBAL,
+    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+}
+_TO_INT_FRAME = {
+    mavlink.MAV_FRAME_GLOBAL: mavlink.MAV_FRAME_GLOBAL_INT,
+    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT: mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT: mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+}
+_TO_FLOAT_FRAME = {v: k for k, v in _TO_INT_FRAME.items()}
+NAV_COMMANDS = {
+    mavlink.MAV_CMD_NAV_WAYPOINT,
+    mavlink.MAV_CMD_NAV_LOITER_UNLIM,
+    mavlink.MAV_CMD_NAV_LOITER_TURNS,
+    mavlink.MAV_CMD_NAV_LOITER_TIME,
+    mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+    mavlink.MAV_CMD_NAV_LAND,
+    mavlink.MAV_CMD_NAV_TAKEOFF,
+}
+POSITIONAL = NAV_COMMANDS - {mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH}
+DO_COMMANDS = {
+    mavlink.MAV_CMD_NAV_DELAY,
+    mavlink.MAV_CMD_CONDITION_DELAY,
+    mavlink.MAV_CMD_CONDITION_YAW,
+    mavlink.MAV_CMD_DO_JUMP,
+    mavlink.MAV_CMD_DO_CHANGE_SPEED,
+    mavlink.MAV_CMD_DO_SET_HOME,
+    mavlink.MAV_CMD_DO_SET_SERVO,
+    mavlink.MAV_CMD_DO_SET_ROI_LOCATION,
+    mavlink.MAV_CMD_DO_SET_ROI_NONE,
+    mavlink.MAV_CMD_DO_MOUNT_CONFIGURE,
+    mavlink.MAV_CMD_DO_MOUNT_CONTROL,
+    mavlink.MAV_CMD_DO_SET_CAM_TRIGG_DIST,
+    mavlink.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW,
+    mavlink.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE,
+    mavlink.MAV_CMD_IMAGE_START_CAPTURE,
+    mavlink.MAV_CMD_IMAGE_STOP_CAPTURE,
+    mavlink.MAV_CMD_VIDEO_START_CAPTURE,
+    mavlink.MAV_CMD_VIDEO_STOP_CAPTURE,
+}
+FENCE_COMMANDS = {
+    mavlink.MAV_CMD_NAV_FENCE_RETURN_POINT,
+    mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+    mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION,
+    mavlink.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION,
+    mavlink.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION,
+}
+RALLY_COMMANDS = {mavlink.MAV_CMD_NAV_RALLY_POINT}
+COMMANDS_BY_TYPE = {
+    MISSION: NAV_COMMANDS | DO_COMMANDS,
+    FENCE: FENCE_COMMANDS,
+    RALLY: RALLY_COMMANDS,
+}
+CAPACITY = {MISSION: 10_000, FENCE: 1000, RALLY: 100}
+DUPLICATE_S = 0.05  # a duplicate item re-requests the expected one at most this often
+
+
+@dataclass(frozen=True)
+class MissionItem:
+    """One stored item, in MISSION_ITEM_INT terms: ``x``/``y`` are degE7 in global frames
+    (a legacy float MISSION_ITEM is converted on arrival and back on download)."""
+
+    seq: int
+    frame: int
+    command: int
+    current: int
+    autocontinue: int
+    param1: float
+    param2: float
+    param3: float
+    param4: float
+    x: int
+    y: int
+    z: float
+    mission_type: int = MISSION
+
+    @property
+    def lat_deg(self) -> float:
+        return self.x * 1e-7
+
+    @property
+    def lon_deg(self) -> float:
+        return self.y * 1e-7
+
+    @classmethod
+    def from_msg(cls, msg: Any) -> MissionItem | int:
+        """The item of a MISSION_ITEM(_INT) message, or the MAV_MISSION_* error it deserves."""
+        frame = int(msg.frame)
+        if msg.get_type() == "MISSION_ITEM":
+            fx, fy = float(msg.x), float(msg.y)
+            if not math.isfinite(fx):
+                return mavlink.MAV_MISSION_INVALID_PARAM5_X
+            if not math.isfinite(fy):
+                return mavlink.MAV_MISSION_INVALID_PARAM6_Y
+            if frame in GLOBAL_FRAMES:
+                x, y = round(fx * 1e7), round(fy * 1e7)
+                if abs(x) > 2**31 - 1:
+                    return mavlink.MAV_MISSION_INVALID_PARAM5_X
+                if abs(y) > 2**31 - 1:
+                    return mavlink.MAV_MISSION_INVALID_PARAM6_Y
+                frame = _TO_INT_FRAME.get(frame, frame)
+            else:
+                if abs(fx) > 2**31 - 1 or fx != round(fx):
+                    return mavlink.MAV_MISSION_INVALID_PARAM5_X
+                if abs(fy) > 2**31 - 1 or fy != round(fy):
+                    return mavlink.MAV_MISSION_INVALID_PARAM6_Y
+                x, y = int(fx), int(fy)
+        else:
+            x, y = int(msg.x), int(msg.y)
+        return cls(
+            int(msg.seq),
+            frame,
+            int(msg.command),
+            int(msg.current),
+            int(msg.autocontinue),
+            float(msg.param1),
+            float(msg.param2),
+            float(msg.param3),
+            float(msg.param4),
+            x,
+            y,
+            float(msg.z),
+            int(getattr(msg, "mission_type", MISSION)),
+        )
+
+    def to_msg(self, target: tuple[int, int], *, as_int: bool, current: int) -> Any:
+        args = (
+            target[0],
+            target[1],
+            self.seq,
+            self.frame,
+            self.command,
+            current,
+            self.autocontinue,
+            self.param1,
+            self.param2,
+            self.param3,
+            self.param4,
+        )
+        if as_int:
+            return mavlink.MAVLink_mission_item_int_message(
+                *args, self.x, self.y, self.z, self.mission_type
+            )
+        frame = self.frame
+        if frame in GLOBAL_FRAMES:
+            fx, fy = self.x * 1e-7, self.y * 1e-7
+            frame = _TO_FLOAT_FRAME.get(frame, frame)
+        else:
+            fx, fy = float(self.x), float(self.y)
+        args = (*args[:3], frame, *args[4:])
+        return mavlink.MAVLink_mission_item_message(*args, fx, fy, self.z, self.mission_type)
+
+
+def validate_item(item: MissionItem, count: int, *, home_slot: bool) -> int:
+    """MAV_MISSION_ACCEPTED, or the error code an uploaded item deserves."""
+    if home_slot:  # ArduPilot's item 0: the home position, anything goes
+        return mavlink.MAV_MISSION_ACCEPTED
+    cmd = item.command
+    if cmd not in COMMANDS_BY_TYPE[item.mission_type]:
+        return mavlink.MAV_MISSION_UNSUPPORTED
+    params = (item.param1, item.param2, item.param3, item.param4)
+    for i, p in enumerate(params):
+        if math.isinf(p):
+            return mavlink.MAV_MISSION_INVALID_PARAM1 + i
+    positional = cmd in POSITIONAL or item.mission_type != MISSION
+    if positional:
+        if item.frame not in GLOBAL_FRAMES:
+            return mavlink.MAV_MISSION_UNSUPPORTED_FRAME
+        if not -900_000_000 <= item.x <= 900_000_000:
+            return mavlink.MAV_MISSION_INVALID_PARAM5_X
+        if not -1_800_000_000 <= item.y <= 1_800_000_000:
+            return mavlink.MAV_MISSION_INVALID_PARAM6_Y
+        if not math.isfinite(item.z) and cmd != mavlink.MAV_CMD_NAV_LAND:
+            return mavlink.MAV_MISSION_INVALID_PARAM7
+    elif math.isinf(item.z):
+        return mavlink.MAV_MISSION_INVALID_PARAM7
+    if cmd == mavlink.MAV_CMD_DO_JUMP:
+        if not (math.isfinite(item.param1) and 0 <= item.param1 < count):
+            return mavlink.MAV_MISSION_INVALID_SEQUENCE
+    if cmd == mavlink.MAV_CMD_DO_CHANGE_SPEED and not math.isfinite(item.param2):
+        return mavlink.MAV_MISSION_INVALID_PARAM2
+    return mavlink.MAV_MISSION_ACCEPTED
+
+
+@dataclass
+class MissionStore:
+    """The three stored lists; ``version`` counts every change of each."""
+
+    lists: dict[int, list[MissionItem]] = field(default_factory=lambda: {t: [] for t in TYPES})
+    version: dict[int, int] = field(default_factory=lambda: {t: 0 for t in TYPES})
+
+    def replace(self, mission_type: int, items: list[MissionItem]) -> None:
+        self.lists[mission_type] = list(items)
+        self.version[mission_type] += 1
+
+
+@dataclass
+class _Upload:
+    partner: tuple[int, int]
+    mission_type: int
+    count: int
+    items: list[MissionItem] = field(default_factory=list)
+    last_request_s: float = 0.0
+    last_progress_s: float = 0.0
+
+
+class MissionServer:
+    """The vehicle side of the mission protocol.
+
+    send : called with each message to send (MISSION_REQUEST_INT, MISSION_ACK, ...).
+    home_item : the item served as seq 0 in ArduPilot flavour (None: PX4 flavour).
+    current : the current mission seq (for the ``current`` flag of downloaded items).
+    on_change : called with the mission type after a list was replaced.
+    counters : shared counters (``mission_*`` keys).
+    """
+
+    def __init__(
+        self,
+        *,
+        sysid: int,
+        send: Callable[[Any], None],
+        counters: collections.Counter[str],
+        home_item: Callable[[], MissionItem] | None = None,
+        current: Callable[[], int] = lambda: 0,
+        on_change: Callable[[int], None] = lambda _t: None,
+        item_timeout_s: float = 0.25,
+        upload_timeout_s: float = 5.0,
+        capacity: dict[int, int] | None = None,
+    ) -> None:
+        self.sysid = sysid
+        self.store = MissionStore()
+        self._send = send
+        self.counters = counters
+        self._home_item = home_item
+        self._current = current
+        self._on_change = on_change
+        self.item_timeout_s = item_timeout_s
+        self.upload_timeout_s = upload_timeout_s
+        self.capacity = dict(CAPACITY if capacity is None else capacity)
+        self._uploads: dict[int, _Upload] = {}
+        self._completed: dict[int, tuple[tuple[int, int], int, float]] = {}
+        self.handlers: dict[str, Callable[[Any, float], None]] = {
+            "MISSION_COUNT": self._on_count,
+            "MISSION_ITEM": self._on_item,
+            "MISSION_ITEM_INT": self._on_item,
+            "MISSION_REQUEST_LIST": self._on_request_list,
+            "MISSION_REQUEST": self._on_request,
+            "MISSION_REQUEST_INT": self._on_request,
+            "MISSION_ACK": self._on_ack,
+            "MISSION_CLEAR_ALL": self._on_clear,
+            "MISSION_WRITE_PARTIAL_LIST": self._on_partial,
+            "MISSION_REQUEST_PARTIAL_LIST": self._on_partial,
+        }
+
+    @property
+    def home_at_zero(self) -> bool:
+        return self._home_item is not None
+
+    def items(self, mission_type: int = MISSION) -> list[MissionItem]:
+        """The list as a download serves it (ArduPilot: home at 0)."""
+        stored = self.store.lists[mission_type]
+        if mission_type == MISSION and self._home_item is not None:
+            return [self._home_item(), *stored[1:]]
+        return list(stored)
+
+    def uploading(self, mission_type: int = MISSION) -> bool:
+        return mission_type in self._uploads
+
+    # ---- helpers
+    def _ack(self, to: tuple[int, int], result: int, mission_type: int) -> None:
+        self._send(mavlink.MAVLink_mission_ack_message(to[0], to[1], result, mission_type))
+        if result != mavlink.MAV_MISSION_ACCEPTED:
+            self.counters["mission_nack"] += 1
+
+    def _request(self, up: _Upload, now: float) -> None:
+        seq = len(up.items)
+        self._send(
+            mavlink.MAVLink_mission_request_int_message(
+                up.partner[0], up.partner[1], seq, up.mission_type
+            )
+        )
+        up.last_request_s = now
+
+    @staticmethod
+    def _src(msg: Any) -> tuple[int, int]:
+        return (msg.get_srcSystem(), msg.get_srcComponent())
+
+    def _for_us(self, msg: Any) -> bool:
+        return msg.target_system in (0, self.sysid) and msg.target_component in (0, 1)
+
+    def handle(self, msg: Any, now: float) -> bool:
+        """Handle a mission-protocol message; False if it is not one (or not for us)."""
+        h = self.handlers.get(msg.get_type())
+        if h is None:
+            return False
+        if not self._for_us(msg):
+            self.counters["rx_not_for_us"] += 1
+            return True
+        h(msg, now)
+        return True
+
+    # ---- upload
+    def _on_count(self, msg: Any, now: float) -> None:
+        src, mtype, count = self._src(msg), int(msg.mission_type), int(msg.count)
+        if mtype not in TYPES:
+            self._ack(src, mavlink.MAV_MISSION_UNSUPPORTED, mtype)
+            return
+        busy = self._uploads.get(mtype)
+        if busy is not None and busy.partner != src:
+            self._ack(src, mavlink.MAV_MISSION_DENIED, mtype)
+            return
+        if count > self.capacity[mtype]:
+            self._uploads.pop(mtype, None)
+            self._ack(src, mavlink.MAV_MISSION_NO_SPACE, mtype)
+            return
+        if count == 0:
+            self._uploads.pop(mtype, None)
+            self._commit(mtype, [], src, now)
+            return
+        if busy is not None:
+            self.counters["mission_upload_restarted"] += 1
+        up = _Upload(src, mtype, count, last_progress_s=now)
+        self._uploads[mtype] = up
+        self.counters["mission_uploads_started"] += 1
+        self._request(up, now)
+
+    def _on_item(self, msg: Any, now: float) -> None:
+        src, mtype = self._src(msg), int(getattr(msg, "mission_type", MISSION))
+        up = self._uploads.get(mtype)
+        seq = int(msg.seq)
+        if up is None or up.partner != src:
+            done = self._completed.get(mtype)
+            if (
+                up is None
+                and done is not None
+                and done[0] == src
+                and seq == done[1] - 1
+                and now - done[2] < 5.0
+            ):
+                self.counters["mission_reack"] += 1
+                self._ack(src, mavlink.MAV_MISSION_ACCEPTED, mtype)
+            else:
+                self.counters["mission_stray_item"] += 1
+            return
+        expected = len(up.items)
+        up.last_progress_s = now  # anything heard from the GCS keeps the upload alive
+        if seq != expected:
+            self.counters["mission_out_of_sequence"] += 1
+            # a later item: ask for the expected one at once; an earlier one (the GCS re-sent
+            # it because our request was lost): ask again, but at most every DUPLICATE_S
+            if seq > expected or now - up.last_request_s >= DUPLICATE_S:
+                self._request(up, now)
+            return
+        item = MissionItem.from_msg(msg)
+        if isinstance(item, int):
+            self._fail(up, item)
+            return
+        home_slot = self.home_at_zero and mtype == MISSION and seq == 0
+        err = validate_item(item, up.count, home_slot=home_slot)
+        if err != mavlink.MAV_MISSION_ACCEPTED:
+            self._fail(up, err)
+            return
+        up.items.append(item)
+        up.last_progress_s = now
+        if len(up.items) == up.count:
+            del self._uploads[mtype]
+            self._commit(mtype, up.items, src, now)
+        else:
+            self._request(up, now)
+
+    def _fail(self, up: _Upload, err: int) -> None:
+        self._uploads.pop(up.mission_type, None)
+        self.counters["mission_upload_rejected"] += 1
+        self._ack(up.partner, err, up.mission_type)
+
+    def _commit(
+        self, mtype: int, items: list[MissionItem], src: tuple[int, int], now: float
+    ) -> None:
+        self.store.replace(mtype, items)
+        self._completed[mtype] = (src, len(items), now)
+        self.counters["mission_uploads_accepted"] += 1
+        self._ack(src, mavlink.MAV_MISSION_ACCEPTED, mtype)
+        self._on_change(mtype)
+
+    def tick(self, now: float) -> None:
+        """Re-request lost items; abandon silent uploads."""
+        for mtype, up in list(self._uploads.items()):
+            if now - up.last_progress_s >= self.upload_timeout_s:
+                del self._uploads[mtype]
+                self.counters["mission_upload_timeout"] += 1
+                self._ack(up.partner, mavlink.MAV_MISSION_OPERATION_CANCELLED, mtype)
+            elif now - up.last_request_s >= self.item_timeout_s - 1e-9:
+                self.counters["mission_rerequest"] += 1
+                self._request(up, now)
+
+    def cancel_all(self) -> None:
+        """Forget uploads in progress (a reboot)."""
+        self._uploads.clear()
+        self._completed.clear()
+
+    # ---- download
+    def _on_request_list(self, msg: Any, now: float) -> None:
+        mtype = int(msg.mission_type)
+        src = self._src(msg)
+        if mtype not in TYPES:
+            self._ack(src, mavlink.MAV_MISSION_UNSUPPORTED, mtype)
+            return
+        count = len(self.items(mtype))
+        if mtype == MISSION and self.home_at_zero:
+            count = max(count, 1)
+        self.counters["mission_downloads"] += 1
+        self._send(mavlink.MAVLink_mission_count_message(src[0], src[1], count, mtype))
+
+    def _on_request(self, msg: Any, now: float) -> None:
+        mtype = int(msg.mission_type)
+        src = self._src(msg)
+        if mtype not in TYPES:
+            self._ack(src, mavlink.MAV_MISSION_UNSUPPORTED, mtype)
+            return
+        items = self.items(mtype)
+        if mtype == MISSION and self.home_at_zero and not items:
+            assert self._home_item is not None
+            items = [self._home_item()]
+        seq = int(msg.seq)
+        if not 0 <= seq < len(items):
+            self._ack(src, mavlink.MAV_MISSION_INVALID_SEQUENCE, mtype)
+            return
+        current = int(mtype == MISSION and seq == self._current())
+        as_int = msg.get_type() == "MISSION_REQUEST_INT"
+        self._send(items[seq].to_msg(src, as_int=as_int, current=current))
+
+    def _on_ack(self, msg: Any, now: float) -> None:
+        mtype = int(msg.mission_type)
+        up = self._uploads.get(mtype)
+        if up is not None and up.partner == self._src(msg) and msg.type != 0:
+            del self._uploads[mtype]
+            self.counters["mission_upload_cancelled"] += 1
+
+    def _on_clear(self, msg: Any, now: float) -> None:
+        mtype = int(msg.mission_type)
+        src = self._src(msg)
+        if mtype != ALL and mtype not in TYPES:
+            self._ack(src, mavlink.MAV_MISSION_UNSUPPORTED, mtype)
+            return
+        for t in TYPES if mtype == ALL else (mtype,):
+            self._uploads.pop(t, None)
+            self.store.replace(t, [])
+            self._on_change(t)
+        self._ack(src, mavlink.MAV_MISSION_ACCEPTED, mtype)
+
+    def _on_partial(self, msg: Any, now: float) -> None:
+        self._ack(self._src(msg), mavlink.MAV_MISSION_UNSUPPORTED, int(msg.mission_type))

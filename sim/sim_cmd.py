@@ -1,0 +1,271 @@
+"""``outrider sim``: the mission's vehicles as MAVLink autopilots (like ArduPilot SITL).
+
+Every vehicle of the mission file is a MAVLink 2 system on its own endpoint (vehicle i serves
+tcp:127.0.0.1:5760+10i by default); UAVs carry the sensor payload (component 191) that reports
+footprints and threat detections in Outrider's dialect. Connect QGroundControl, MAVProxy, MAVSDK
+or ``outrider gcs`` to it. When it listens it prints one line::
+
+    READY {"endpoints": [...], "sysids": [...], "speedup": K}
+
+and runs until interrupted (or ``--duration`` simulated seconds).
+
+``--payload-only --attach ENDPOINT`` runs only the sensor, attached to an external vehicle
+(e.g. ArduPilot SITL started at the mission world's location): it follows that vehicle's
+GLOBAL_POSITION_INT and reports what it sees of the simulated world into the same link.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import logging
+import signal
+import sys
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from planners.errors import ValidationError
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class SimCmdConfig:
+    mission: Path
+    speedup: float | None = None
+    rate_hz: float | None = None
+    autopilot: str | None = None
+    base_port: int | None = None
+    duration_s: float | None = None
+    signing_key_file: Path | None = None
+    signing_passphrase: str | None = None
+    signing_timestamp_file: Path | None = None
+    loss: float = 0.0
+    delay_ms: float = 0.0
+    duplicate: float = 0.0
+    fault_seed: int = 0
+    payload_only: bool = False
+    attach: str | None = None
+    sysid: int | None = None
+
+
+def _default_mission() -> Path:
+    from missions import mission_path
+
+    return mission_path("default")
+
+
+def add_parser(sub: Any) -> None:
+    p = sub.add_parser(
+        "sim",
+        help="run the mission's vehicles as MAVLink autopilots (like ArduPilot SITL)",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--mission", type=Path, default=None, help="mission file (default: default)")
+    p.add_argument("--speedup", type=float, help="simulated seconds per wall second")
+    p.add_argument("--rate-hz", type=float, help="simulation ticks per simulated second")
+    p.add_argument(
+        "--autopilot", choices=("ardupilot", "px4"), help="imitate this flight stack (all vehicles)"
+    )
+    p.add_argument(
+        "--base-port",
+        type=int,
+        help="TCP ports base+10i instead of the mission's endpoints (0: ephemeral ports)",
+    )
+    p.add_argument(
+        "--duration", type=float, help="stop after this many simulated (payload-only: wall) seconds"
+    )
+    key = p.add_mutually_exclusive_group()
+    key.add_argument("--signing-key-file", type=Path, help="MAVLink 2 signing key (64 hex digits)")
+    key.add_argument("--signing-passphrase", help="MAVLink 2 signing key from a passphrase")
+    p.add_argument(
+        "--signing-timestamp-file",
+        type=Path,
+        help="last signing timestamp (default: <keyfile>.timestamp with a key file)",
+    )
+    p.add_argument("--loss", type=float, default=0.0, help="fault: frame loss each way (0..1)")
+    p.add_argument("--delay-ms", type=float, default=0.0, help="fault: one-way delay [sim ms]")
+    p.add_argument("--duplicate", type=float, default=0.0, help="fault: duplication (0..1)")
+    p.add_argument("--fault-seed", type=int, default=0, help="seed of the fault injectors")
+    p.add_argument(
+        "--payload-only", action="store_true", help="only the sensor, attached to --attach"
+    )
+    p.add_argument("--attach", metavar="ENDPOINT", help="the external vehicle (mavutil spelling)")
+    p.add_argument("--sysid", type=int, help="payload-only: the vehicle to follow (default: first)")
+    p.set_defaults(
+        func=lambda a: run(
+            SimCmdConfig(
+                mission=a.mission or _default_mission(),
+                speedup=a.speedup,
+                rate_hz=a.rate_hz,
+                autopilot=a.autopilot,
+                base_port=a.base_port,
+                duration_s=a.duration,
+                signing_key_file=a.signing_key_file,
+                signing_passphrase=a.signing_passphrase,
+                signing_timestamp_file=a.signing_timestamp_file,
+                loss=a.loss,
+                delay_ms=a.delay_ms,
+                duplicate=a.duplicate,
+                fault_seed=a.fault_seed,
+                payload_only=a.payload_only,
+                attach=a.attach,
+                sysid=a.sysid,
+            )
+        )
+    )
+
+
+def sim_config(cfg: SimCmdConfig) -> Any:
+    """The :class:`~sim.mavlink_sim.SimConfig` of a command line (mission file + options)."""
+    from gcs.mission import load_mission
+    from sim.mavlink_link import key_from_passphrase, load_key_file
+    from sim.mavlink_sim import SimConfig
+    from sim.mavlink_vehicle import VehicleSpec
+
+    m = load_mission(cfg.mission)
+    specs = []
+    for i, v in enumerate(m.vehicles):
+        endpoint = v.endpoint
+        if cfg.base_port is not None:
+            port = 0 if cfg.base_port == 0 else cfg.base_port + 10 * i
+            if not 0 <= port <= 65535:
+                raise ValidationError(f"--base-port {cfg.base_port}: port {port} out of range")
+            endpoint = f"tcp:127.0.0.1:{port}"
+        specs.append(
+            VehicleSpec(
+                kind=v.type,
+                autopilot=cfg.autopilot or v.autopilot,
+                sysid=v.sysid,
+                endpoint=endpoint,
+                home_latlon=v.home,
+                home_alt_m=v.home_alt_m,
+                payload=v.payload,
+                name=v.name,
+            )
+        )
+    key = None
+    ts_file = cfg.signing_timestamp_file
+    if cfg.signing_key_file is not None:
+        key = load_key_file(cfg.signing_key_file)
+        ts_file = ts_file or Path(f"{cfg.signing_key_file}.timestamp")
+    elif cfg.signing_passphrase is not None:
+        key = key_from_passphrase(cfg.signing_passphrase)
+    return SimConfig(
+        vehicles=tuple(specs),
+        world_seed=m.world_seed,
+        world_size_m=m.world_size_m,
+        truth_seed=m.truth_seed,
+        speedup=cfg.speedup if cfg.speedup is not None else m.speedup,
+        rate_hz=cfg.rate_hz if cfg.rate_hz is not None else m.rate_hz,
+        fault_seed=cfg.fault_seed,
+        signing_key=key,
+        signing_timestamp_file=ts_file,
+    )
+
+
+def _ready(payload: dict[str, Any]) -> None:
+    print("READY " + json.dumps(payload), flush=True)
+
+
+def run(cfg: SimCmdConfig) -> int:
+    from sim.mavlink_sim import Simulator
+
+    if cfg.payload_only:
+        return run_payload_only(cfg)
+    if cfg.attach is not None:
+        raise ValidationError("--attach goes with --payload-only")
+    config = sim_config(cfg)
+    with Simulator(config) as sim:
+        faults: dict[str, Any] = {}
+        if cfg.loss:
+            faults["loss"] = cfg.loss
+        if cfg.delay_ms:
+            faults["delay_s"] = cfg.delay_ms / 1000.0
+        if cfg.duplicate:
+            faults["duplicate"] = cfg.duplicate
+        if faults:
+            for v in sim.vehicles:
+                v.faults.set(**faults)
+        _ready(
+            {
+                "endpoints": sim.endpoints,
+                "sysids": [v.sysid for v in sim.vehicles],
+                "speedup": config.speedup,
+            }
+        )
+        with _stop_on_signals(sim.stop_soon):
+            sim.run(duration_s=cfg.duration_s)
+    return 0
+
+
+@contextlib.contextmanager
+def _stop_on_signals(stop: Any) -> Iterator[None]:
+    """SIGTERM / SIGINT call ``stop`` while inside; the previous handlers come back after."""
+
+    def handler(signum: int, _frame: Any) -> None:
+        log.info("signal %d: stopping", signum)
+        stop()
+
+    saved: dict[Any, Any] = {}
+    try:
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            saved[sig] = signal.signal(sig, handler)
+    except ValueError:  # not the main thread (e.g. called from a test's thread)
+        pass
+    try:
+        yield
+    finally:
+        for sig, old in saved.items():
+            signal.signal(sig, old)
+
+
+def run_payload_only(cfg: SimCmdConfig) -> int:
+    import collections
+
+    import numpy as np
+
+    from gcs.clock import WallClock
+    from gcs.mission import load_mission
+    from sim.mavlink_link import FaultInjector, MavlinkChannel, open_transport
+    from sim.mavlink_payload import PayloadOnly
+    from sim.mavlink_sim import SimWorld
+
+    if cfg.attach is None:
+        raise ValidationError("--payload-only needs --attach ENDPOINT (the vehicle's link)")
+    m = load_mission(cfg.mission)
+    world = SimWorld.build(seed=m.world_seed, size_m=m.world_size_m, truth_seed=m.truth_seed)
+    counters: collections.Counter[str] = collections.Counter()
+    transport = open_transport(cfg.attach, role="client", counters=counters)
+    channel = MavlinkChannel(
+        transport,
+        sysid=cfg.sysid or 1,
+        counters=counters,
+        faults=FaultInjector(np.random.default_rng(cfg.fault_seed), counters),
+        route=False,
+    )
+    payload = PayloadOnly(channel, truth=world.truth, sysid=cfg.sysid)
+    clock = WallClock()
+    stopping: list[bool] = []
+    lat, lon = world.grid.world_to_latlon(*world.default_home_xy(0))
+    _ready({"attach": cfg.attach, "world_home": [float(lat), float(lon)]})
+    try:
+        with _stop_on_signals(lambda: stopping.append(True)):
+            while not stopping:
+                payload.service(clock.now())
+                if cfg.duration_s is not None and clock.now() >= cfg.duration_s:
+                    break
+                clock.sleep(0.01)
+    finally:
+        channel.close()
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    from gcs.cli import main
+
+    sys.exit(main(["sim", *sys.argv[1:]]))
