@@ -1,0 +1,249 @@
+"""Bytes <-> MAVLink messages for one peer, robust to whatever arrives.
+
+pymavlink's own parser gives up a whole expected frame length on a bad frame and can swallow
+the good packet after it; :class:`Codec` frames by hand instead: it scans for a start byte,
+checks the header, lets pymavlink decode (CRC, signature, fields) and on any failure resyncs
+one byte after the false start. Everything dropped is counted in :class:`RxCounters`.
+
+For datagram links each datagram is fed whole and whatever is left of it afterwards is a
+truncated frame (:meth:`Codec.feed` with ``datagram=True``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+from dataclasses import dataclass, fields
+from types import ModuleType
+from typing import Any, cast
+
+from pymavlink.dialects.v20 import common as common_dialect
+
+from gcs.link.signing import SigningSession
+
+__all__ = ["Codec", "RxCounters", "load_dialect"]
+
+log = logging.getLogger(__name__)
+
+STX_V1 = 0xFE
+STX_V2 = 0xFD
+HEADER_V1 = 6
+HEADER_V2 = 10
+SIGNATURE_LEN = 13
+IFLAG_SIGNED = 0x01
+MAX_BUFFER = 1 << 16  # a stream that never frames is cut here (counted as garbage)
+
+
+def load_dialect() -> ModuleType:
+    """The project's MAVLink dialect (common.xml plus Outrider's payload messages) when it is
+    built, else pymavlink's common dialect."""
+    import importlib
+
+    try:
+        return importlib.import_module("sim.dialect.outrider")
+    except ImportError:
+        return cast(ModuleType, common_dialect)
+
+
+@dataclass
+class RxCounters:
+    """What arrived and what was dropped, in frames (bytes for garbage)."""
+
+    messages: int = 0  # decoded and accepted
+    garbage_bytes: int = 0  # bytes outside any frame
+    bad_crc: int = 0
+    bad_frame: int = 0  # bad header, length or payload
+    truncated: int = 0  # a datagram ended inside a frame
+    unknown_msgid: int = 0  # a message id not in the dialect (CRC cannot be checked)
+    signature_rejected: int = 0  # unsigned or badly signed, not on the whitelist
+    invalid_fields: int = 0  # framed and decoded, but NaN/absurd values (counted by the user)
+    lost: int = 0  # gaps in the senders' sequence numbers
+
+    def add(self, other: RxCounters) -> None:
+        for f in fields(self):
+            setattr(self, f.name, getattr(self, f.name) + getattr(other, f.name))
+
+    def as_dict(self) -> dict[str, int]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+def _signed_codec_class(dialect: ModuleType) -> type:
+    base = dialect.MAVLink
+
+    class _MAVLink(base):  # type: ignore[misc, valid-type]
+        """pymavlink's MAVLink with the signature checked *before* the stream timestamp is
+        advanced: upstream stores the timestamp of any signed packet, so one forged packet
+        with a far-future timestamp would make every genuine packet after it "old"."""
+
+        def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
+            signing = self.signing
+            h = hashlib.new("sha256")
+            h.update(signing.secret_key)
+            h.update(msgbuf[:-6])
+            if h.digest()[:6] != bytes(msgbuf[-6:]):
+                return False
+            tlow, thigh = self.mav_sign_unpacker.unpack(msgbuf[-12:-6])
+            timestamp = tlow + (thigh << 32)
+            link_id = msgbuf[-13]
+            key = (link_id, srcSystem, srcComponent)
+            last = signing.stream_timestamps.get(key)
+            if last is not None:
+                if timestamp <= last:
+                    return False  # replay or reordering
+            elif timestamp + 6000 * 1000 < signing.timestamp:
+                return False  # a new stream more than a minute behind us
+            signing.stream_timestamps[key] = timestamp
+            signing.timestamp = max(signing.timestamp, timestamp)
+            return True
+
+    return _MAVLink
+
+
+_CODEC_CLASSES: dict[str, type] = {}
+
+
+class Codec:
+    """Framing, decoding, encoding and (optionally) signing for one peer of a link."""
+
+    def __init__(
+        self,
+        *,
+        src_system: int,
+        src_component: int,
+        dialect: ModuleType | None = None,
+        signing: SigningSession | None = None,
+        counters: RxCounters | None = None,
+    ) -> None:
+        self.dialect = dialect or load_dialect()
+        cls = _CODEC_CLASSES.get(self.dialect.__name__)
+        if cls is None:
+            cls = _CODEC_CLASSES[self.dialect.__name__] = _signed_codec_class(self.dialect)
+        self.mav: Any = cls(None, srcSystem=src_system, srcComponent=src_component)
+        self.signing = signing
+        if signing is not None:
+            signing.attach(self.mav)
+        self.counters = counters if counters is not None else RxCounters()
+        self._buf = bytearray()
+        self._last_seq: dict[tuple[int, int], int] = {}
+        self._max_payload: dict[int, int] = {
+            msgid: cls.unpacker.size for msgid, cls in self.dialect.mavlink_map.items()
+        }
+
+    def close(self) -> None:
+        if self.signing is not None:
+            self.signing.detach(self.mav)
+
+    # -- sending ---------------------------------------------------------------------------
+    def encode(self, msg: Any) -> bytes:
+        """The wire bytes of ``msg`` (MAVLink 2, signed when the link signs)."""
+        buf: bytes = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        return buf
+
+    # -- receiving -------------------------------------------------------------------------
+    def feed(self, data: bytes, *, datagram: bool = False) -> list[Any]:
+        """Messages framed from ``data`` (and what was buffered before)."""
+        buf = self._buf
+        buf += data
+        out: list[Any] = []
+        c = self.counters
+        mav = self.mav
+        dialect_error = self.dialect.MAVError
+        pos = 0
+        n = len(buf)
+        truncated = False
+        while pos < n:
+            b = buf[pos]
+            if b != STX_V2 and b != STX_V1:
+                nxt = _next_stx(buf, pos)
+                c.garbage_bytes += nxt - pos
+                pos = nxt
+                continue
+            if b == STX_V2:
+                if n - pos < 3:
+                    break
+                incompat = buf[pos + 2]
+                if incompat & ~IFLAG_SIGNED:
+                    c.bad_frame += 1
+                    pos += 1
+                    continue
+                if n - pos < HEADER_V2:
+                    break
+                length = buf[pos + 1]
+                msgid = buf[pos + 7] | (buf[pos + 8] << 8) | (buf[pos + 9] << 16)
+                signed = SIGNATURE_LEN if incompat & IFLAG_SIGNED else 0
+                total = HEADER_V2 + length + 2 + signed
+            else:
+                if n - pos < HEADER_V1:
+                    break
+                length = buf[pos + 1]
+                msgid = buf[pos + 5]
+                total = HEADER_V1 + length + 2
+            # a header naming no message of the dialect, or a payload longer than that
+            # message, is a false start (or a message we could not check anyway): resync now
+            # instead of waiting for a frame length that may never be right
+            size = self._max_payload.get(msgid)
+            if size is None or length > size:
+                if size is None:
+                    c.unknown_msgid += 1
+                else:
+                    c.bad_frame += 1
+                pos += 1
+                continue
+            if n - pos < total:
+                if not datagram:
+                    break  # wait for the rest of the frame
+                truncated = True  # a datagram ends inside it: a false start or a cut frame
+                pos += 1
+                continue
+            frame = buf[pos : pos + total]
+            try:
+                msg = mav.decode(frame)
+            except dialect_error as exc:
+                reason = str(getattr(exc, "message", exc))
+                if "signature" in reason:
+                    c.signature_rejected += 1
+                    pos += total  # the CRC was good: the frame boundary is right
+                elif "CRC" in reason:
+                    c.bad_crc += 1
+                    pos += 1
+                else:
+                    c.bad_frame += 1
+                    pos += 1
+                continue
+            except Exception as exc:  # pymavlink raising something else on hostile bytes
+                log.debug("undecodable frame: %r", exc)
+                c.bad_frame += 1
+                pos += 1
+                continue
+            pos += total
+            hdr = msg.get_header()
+            key = (hdr.srcSystem, hdr.srcComponent)
+            last = self._last_seq.get(key)
+            if last is not None:
+                gap = (hdr.seq - last - 1) % 256
+                if gap < 128:  # larger "gaps" are reordering or a restarted sender
+                    c.lost += gap
+            self._last_seq[key] = hdr.seq
+            c.messages += 1
+            out.append(msg)
+        if datagram:
+            if truncated or pos < n:
+                c.truncated += 1
+            buf.clear()
+        else:
+            del buf[:pos]
+            if len(buf) > MAX_BUFFER:
+                c.garbage_bytes += len(buf)
+                buf.clear()
+        return out
+
+
+def _next_stx(buf: bytearray, pos: int) -> int:
+    a = buf.find(STX_V2, pos)
+    b = buf.find(STX_V1, pos)
+    if a < 0:
+        return b if b >= 0 else len(buf)
+    if b < 0:
+        return a
+    return min(a, b)

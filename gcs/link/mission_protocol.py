@@ -1,0 +1,335 @@
+"""The MAVLink mission protocol, GCS side, as clock-driven state machines (no I/O).
+
+Each transfer (:class:`Upload`, :class:`Download`, :class:`Clear`) is fed the vehicle's
+messages (:meth:`~Transfer.on_message`) and the time (:meth:`~Transfer.on_tick`), and returns
+the messages to send. It never sleeps and never reads a clock: ``now`` is passed in (wall
+seconds), so the same code runs in the fleet's I/O thread and in tests on a manual clock.
+
+Per https://mavlink.io/en/services/mission.html:
+
+* Upload: MISSION_COUNT (resent after the default timeout, 1500 ms, or once the RTT is known
+  and timeouts are adaptive, after the RTT timeout but at least 100 ms), then answer every
+  MISSION_REQUEST_INT / MISSION_REQUEST with the item asked for: re-requests are answered with
+  a re-send. Waiting for the next request (or the final MISSION_ACK) the item timeout applies
+  (250 ms, or the measured RTT when adaptive, never more): on expiry the last item is sent again
+  (a vehicle that has it re-requests the one it wants). The transfer gives up after the
+  silence the spec's retries amount to (timeout x (5 + 1)); anything heard restarts that.
+* Download: MISSION_REQUEST_LIST, MISSION_COUNT, then MISSION_REQUEST_INT for each item in
+  order (re-requested on timeout; out-of-sequence items dropped), then MISSION_ACK.
+* Clear: MISSION_CLEAR_ALL until MISSION_ACK.
+* Any MISSION_ACK with an error ends the transfer with that result, except
+  MAV_MISSION_INVALID_SEQUENCE during an upload, which ArduPilot sends for a duplicate item
+  without abandoning the upload.
+
+Duplicates are damped so a spurious re-send cannot circulate for ever: a request for an item
+sent less than one RTT timeout ago is not answered again (the timer re-sends it anyway).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from gcs.link.messages import (
+    MissionAck,
+    MissionCount,
+    MissionItem,
+    MissionRequest,
+    ReceivedItem,
+    enum_name,
+)
+from gcs.link.timing import LinkTiming, RttEstimator
+
+__all__ = ["Clear", "Download", "Outcome", "Transfer", "TransferState", "Upload"]
+
+Message = Any
+
+
+class TransferState(StrEnum):
+    RUNNING = "running"
+    DONE = "done"  # succeeded
+    FAILED = "failed"
+    UNCERTAIN = "uncertain"  # upload: every item went out, the final ACK never came (read back)
+
+
+@dataclass(frozen=True)
+class Outcome:
+    state: TransferState
+    result: str  # MAV_MISSION_RESULT name, or TIMEOUT / ACK_LOST / ABSURD_COUNT
+    items: tuple[MissionItem, ...] = ()  # downloads
+    retransmissions: int = 0
+
+
+@dataclass
+class _Retry:
+    deadline: float = 0.0  # when to re-send
+    heard_at: float = 0.0  # when the vehicle last answered in this transfer
+    give_up_after_s: float = 0.0  # of silence
+
+
+@dataclass
+class Transfer:
+    """Base of the three transfers. ``target`` is (sysid, compid) of the vehicle."""
+
+    target: tuple[int, int]
+    mission_type: int
+    timing: LinkTiming
+    rtt: RttEstimator
+    outcome: Outcome | None = None
+    retransmissions: int = 0
+    _retry: _Retry = field(default_factory=_Retry)
+
+    @property
+    def done(self) -> bool:
+        return self.outcome is not None
+
+    @property
+    def deadline(self) -> float:
+        return self._retry.deadline
+
+    def _finish(self, state: TransferState, result: str, items: Sequence[MissionItem] = ()) -> None:
+        self.outcome = Outcome(state, result, tuple(items), self.retransmissions)
+
+    def _item_timeout(self) -> float:
+        t = self.timing
+        if not t.adaptive_item_timeout:
+            return t.mission_item_timeout_s
+        return self.rtt.timeout(floor_s=t.min_timeout_s, cap_s=t.mission_item_timeout_s)
+
+    def _arm(self, now: float, *, item: bool, heard: bool) -> None:
+        """Start the re-send timer: the item timeout (adaptive) or the default one.
+
+        The transfer gives up after as much silence as the spec's timeout times (retries + 1)
+        (1.5 s while items flow, 9 s otherwise), however often an adaptive timer re-sent.
+        """
+        t = self.timing
+        cap = t.mission_item_timeout_s if item else t.mission_timeout_s
+        if heard:
+            self._retry.heard_at = now
+        self._retry.give_up_after_s = cap * (t.mission_retries + 1)
+        self._retry.deadline = now + (self._item_timeout() if item else self._default_timeout())
+
+    def _default_timeout(self) -> float:
+        """The default timeout, or (adaptive, once the vehicle's RTT is known from earlier
+        exchanges) the RTT timeout, not below 100 ms."""
+        t = self.timing
+        if not t.adaptive_item_timeout or self.rtt.samples == 0:
+            return t.mission_timeout_s
+        return self.rtt.timeout(floor_s=max(0.1, t.min_timeout_s), cap_s=t.mission_timeout_s)
+
+    def _sample(self, rtt_s: float) -> None:
+        """Feed a round trip to the estimator, unless it is long enough to hide one of the
+        vehicle's own re-requests (they come every ~250 ms and we cannot see them: a lost
+        request followed by the vehicle's repeat looks like one slow round trip)."""
+        if rtt_s < 0.8 * self.timing.mission_item_timeout_s:
+            self.rtt.add(rtt_s)
+
+    def _heard(self, now: float) -> None:
+        self._retry.heard_at = now
+
+    def _expired(self, now: float) -> bool:
+        """True when the timer ran out and it is time to re-send; finishes when the vehicle has
+        been silent for too long."""
+        if self.done or now < self._retry.deadline:
+            return False
+        if now - self._retry.heard_at >= self._retry.give_up_after_s - 1e-9:
+            self._on_exhausted()
+            return False
+        self.retransmissions += 1
+        return True
+
+    def _on_exhausted(self) -> None:
+        self._finish(TransferState.FAILED, "TIMEOUT")
+
+    def _mine(self, value: object) -> bool:
+        mt = getattr(value, "mission_type", None)
+        return mt is None or mt == self.mission_type
+
+    def _ack(self, result: int) -> Message:
+        return mavlink.MAVLink_mission_ack_message(*self.target, result, self.mission_type)
+
+    def start(self, now: float) -> list[Message]:
+        raise NotImplementedError
+
+    def on_message(self, value: object, now: float) -> list[Message]:
+        raise NotImplementedError
+
+    def on_tick(self, now: float) -> list[Message]:
+        raise NotImplementedError
+
+
+@dataclass
+class Upload(Transfer):
+    items: tuple[MissionItem, ...] = ()
+    current_seq: int | None = None  # flagged ``current`` on upload (PX4 starts there)
+    _sent_at: dict[int, float] = field(default_factory=dict)  # seq -> last send time
+    _sent_count: dict[int, int] = field(default_factory=dict)
+    _last_seq: int = -1  # the item last sent
+    _count_sent_at: float = 0.0
+    _count_sends: int = 0
+    _awaiting_ack: bool = False
+
+    def _count_msg(self) -> Message:
+        return mavlink.MAVLink_mission_count_message(
+            *self.target, len(self.items), self.mission_type
+        )
+
+    def start(self, now: float) -> list[Message]:
+        self._count_sent_at, self._count_sends = now, 1
+        self._arm(now, item=False, heard=True)
+        return [self._count_msg()]
+
+    def _send_item(self, seq: int, now: float) -> Message:
+        self._sent_at[seq] = now
+        self._sent_count[seq] = self._sent_count.get(seq, 0) + 1
+        self._last_seq = seq
+        return self.items[seq].to_mavlink(*self.target, seq, current=seq == self.current_seq)
+
+    def on_message(self, value: object, now: float) -> list[Message]:
+        if self.done or not self._mine(value):
+            return []
+        if isinstance(value, MissionRequest):
+            seq = value.seq
+            if not 0 <= seq < len(self.items):
+                return []  # absurd: ignored (the caller counts it)
+            progress = seq > self._last_seq
+            if seq == 0 and self._last_seq < 0 and self._count_sends == 1:
+                self._sample(now - self._count_sent_at)
+            elif progress and self._sent_count.get(seq - 1) == 1:
+                self._sample(now - self._sent_at[seq - 1])
+            if not progress:
+                sent = self._sent_at.get(seq)
+                if sent is not None and now - sent < self._item_timeout():
+                    self._heard(now)
+                    return []  # a duplicate of a request already answered
+                self.retransmissions += 1
+            self._awaiting_ack = seq == len(self.items) - 1
+            # any request shows the link is alive: the retries count silent timeouts only
+            self._arm(now, item=True, heard=True)
+            return [self._send_item(seq, now)]
+        if isinstance(value, MissionAck):
+            if value.result == mavlink.MAV_MISSION_ACCEPTED:
+                if self._last_seq == len(self.items) - 1 or not self.items:
+                    self._finish(TransferState.DONE, value.result_name)
+                return []
+            if value.result == mavlink.MAV_MISSION_INVALID_SEQUENCE:
+                return []  # ArduPilot NACKs a duplicate item and carries on
+            if self._awaiting_ack and self._sent_count.get(self._last_seq, 0) > 1:
+                # after re-sending the last item, an error may only mean "not receiving any
+                # more" (the first ACK was lost): the read-back decides
+                self._finish(TransferState.UNCERTAIN, value.result_name)
+                return []
+            self._finish(TransferState.FAILED, value.result_name)
+        return []
+
+    def on_tick(self, now: float) -> list[Message]:
+        if not self._expired(now):
+            return []
+        if self._last_seq < 0:
+            self._count_sends += 1
+            self._arm(now, item=False, heard=False)
+            return [self._count_msg()]
+        self._arm(now, item=True, heard=False)
+        return [self._send_item(self._last_seq, now)]
+
+    def _on_exhausted(self) -> None:
+        if self._awaiting_ack:
+            self._finish(TransferState.UNCERTAIN, "ACK_LOST")
+        else:
+            self._finish(TransferState.FAILED, "TIMEOUT")
+
+
+@dataclass
+class Download(Transfer):
+    _count: int | None = None
+    _items: list[MissionItem] = field(default_factory=list)
+    _requested_at: float = 0.0
+    _request_sends: int = 0
+
+    def start(self, now: float) -> list[Message]:
+        self._arm(now, item=False, heard=True)
+        self._requested_at, self._request_sends = now, 1
+        return [mavlink.MAVLink_mission_request_list_message(*self.target, self.mission_type)]
+
+    def _request(self, now: float, *, fresh: bool) -> Message:
+        if fresh:
+            self._request_sends = 0
+        self._requested_at = now
+        self._request_sends += 1
+        self._arm(now, item=True, heard=fresh)
+        return mavlink.MAVLink_mission_request_int_message(
+            *self.target, len(self._items), self.mission_type
+        )
+
+    def on_message(self, value: object, now: float) -> list[Message]:
+        if self.done or not self._mine(value):
+            return []
+        if isinstance(value, MissionCount):
+            if self._count is not None:
+                return []  # a repeat (our REQUEST_LIST was re-sent)
+            if value.count > self.timing.max_mission_items:
+                self._finish(TransferState.FAILED, "ABSURD_COUNT")
+                return [self._ack(mavlink.MAV_MISSION_NO_SPACE)]
+            if self._request_sends == 1:
+                self._sample(now - self._requested_at)
+            self._count = value.count
+            if value.count == 0:
+                self._finish(TransferState.DONE, "MAV_MISSION_ACCEPTED")
+                return [self._ack(mavlink.MAV_MISSION_ACCEPTED)]
+            return [self._request(now, fresh=True)]
+        if isinstance(value, ReceivedItem) and self._count is not None:
+            expected = len(self._items)
+            self._heard(now)
+            if value.seq != expected:
+                if now - self._requested_at >= self._item_timeout():
+                    return [self._request(now, fresh=False)]
+                return []
+            if self._request_sends == 1:
+                self._sample(now - self._requested_at)
+            self._items.append(value.item)
+            if len(self._items) == self._count:
+                self._finish(TransferState.DONE, "MAV_MISSION_ACCEPTED", self._items)
+                return [self._ack(mavlink.MAV_MISSION_ACCEPTED)]
+            return [self._request(now, fresh=True)]
+        if isinstance(value, MissionAck) and value.result != mavlink.MAV_MISSION_ACCEPTED:
+            self._finish(TransferState.FAILED, value.result_name)
+        return []
+
+    def on_tick(self, now: float) -> list[Message]:
+        if not self._expired(now):
+            return []
+        if self._count is None:
+            self._arm(now, item=False, heard=False)
+            self._request_sends += 1
+            return [mavlink.MAVLink_mission_request_list_message(*self.target, self.mission_type)]
+        return [self._request(now, fresh=False)]
+
+
+@dataclass
+class Clear(Transfer):
+    def start(self, now: float) -> list[Message]:
+        self._arm(now, item=False, heard=True)
+        return [mavlink.MAVLink_mission_clear_all_message(*self.target, self.mission_type)]
+
+    def on_message(self, value: object, now: float) -> list[Message]:
+        if self.done or not isinstance(value, MissionAck) or not self._mine(value):
+            return []
+        if value.result == mavlink.MAV_MISSION_ACCEPTED:
+            self._finish(TransferState.DONE, value.result_name)
+        else:
+            self._finish(TransferState.FAILED, value.result_name)
+        return []
+
+    def on_tick(self, now: float) -> list[Message]:
+        if not self._expired(now):
+            return []
+        self._arm(now, item=False, heard=False)
+        return [mavlink.MAVLink_mission_clear_all_message(*self.target, self.mission_type)]
+
+
+def result_name(result: int) -> str:
+    return enum_name("MAV_MISSION_RESULT", result)

@@ -1,0 +1,216 @@
+"""MAVLink 2 message signing on the GCS side: keys, timestamps, the unsigned whitelist.
+
+A key is 32 bytes. It comes from a key file (one line of 64 hex digits; ``#`` lines are
+comments) or from a passphrase (``SHA-256(passphrase)``, what MAVProxy's ``signing setup``
+does). The signing timestamp counts 10 microsecond units since 2015-01-01 00:00 UTC; the spec
+wants it never to go backwards for a key, across restarts too, so the last one used is kept in
+a sidecar file (``<keyfile>.timestamp`` unless given) and the next run starts past it.
+
+Incoming packets on a signed link must carry a good signature; unsigned (or badly signed)
+packets are refused, except HEARTBEAT and RADIO_STATUS (a radio injects those unsigned), which
+are accepted and counted. pymavlink does the cryptography (``MAVLink.signing``); this module
+configures it and reads its counters.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import re
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from gcs.clock import Clock, UnixClock
+from gcs.link.errors import SigningKeyError
+
+__all__ = [
+    "ACCEPT_UNSIGNED",
+    "KEY_BYTES",
+    "SigningConfig",
+    "SigningCounters",
+    "SigningSession",
+    "key_from_passphrase",
+    "load_key_file",
+    "signing_timestamp",
+    "write_key_file",
+]
+
+log = logging.getLogger(__name__)
+
+KEY_BYTES = 32
+MAVLINK_EPOCH_UNIX_S = 1_420_070_400  # 2015-01-01T00:00:00Z
+ACCEPT_UNSIGNED = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
+_HEX_KEY = re.compile(r"^[0-9a-fA-F]{64}$")
+
+
+def key_from_passphrase(passphrase: str) -> bytes:
+    """The 32-byte key of a passphrase: SHA-256 of its UTF-8 bytes."""
+    if not passphrase:
+        raise SigningKeyError("a signing passphrase must not be empty")
+    return hashlib.sha256(passphrase.encode("utf-8")).digest()
+
+
+def load_key_file(path: str | os.PathLike[str]) -> bytes:
+    """Read a key file: one line of 64 hex digits (blank and ``#`` lines ignored)."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise SigningKeyError(f"{p}: signing key file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SigningKeyError(f"{p}: cannot read signing key file ({exc})") from None
+    lines = [ln.strip() for ln in text.splitlines()]
+    lines = [ln for ln in lines if ln and not ln.startswith("#")]
+    if len(lines) != 1 or not _HEX_KEY.match(lines[0]):
+        raise SigningKeyError(
+            f"{p}: a signing key file holds one line of 64 hex digits (a 32-byte key)"
+        )
+    return bytes.fromhex(lines[0])
+
+
+def write_key_file(path: str | os.PathLike[str], key: bytes) -> Path:
+    """Write ``key`` as a key file readable only by its owner."""
+    if len(key) != KEY_BYTES:
+        raise SigningKeyError(f"a signing key is {KEY_BYTES} bytes, got {len(key)}")
+    p = Path(path)
+    fd = os.open(p, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w", encoding="utf-8") as f:
+        f.write("# MAVLink 2 signing key (32 bytes, hex)\n" + key.hex() + "\n")
+    return p
+
+
+def signing_timestamp(unix_s: float) -> int:
+    """MAVLink signing timestamp (10 us units since 2015-01-01 UTC) of a Unix time."""
+    return max(0, int((unix_s - MAVLINK_EPOCH_UNIX_S) * 100_000))
+
+
+@dataclass(frozen=True)
+class SigningConfig:
+    """How a link signs: the key, where its timestamp persists, which unsigned ids pass.
+
+    ``timestamp_file`` None keeps timestamps in memory only (tests).
+    """
+
+    key: bytes
+    timestamp_file: Path | None = None
+    accept_unsigned: frozenset[int] = ACCEPT_UNSIGNED
+    sign_outgoing: bool = True
+
+    def __post_init__(self) -> None:
+        if len(self.key) != KEY_BYTES:
+            raise SigningKeyError(f"a signing key is {KEY_BYTES} bytes, got {len(self.key)}")
+
+    @classmethod
+    def from_key_file(
+        cls, path: str | os.PathLike[str], *, timestamp_file: str | os.PathLike[str] | None = None
+    ) -> SigningConfig:
+        p = Path(path)
+        ts = p.with_name(p.name + ".timestamp") if timestamp_file is None else Path(timestamp_file)
+        return cls(load_key_file(p), ts)
+
+    @classmethod
+    def from_passphrase(
+        cls, passphrase: str, *, timestamp_file: str | os.PathLike[str] | None = None
+    ) -> SigningConfig:
+        ts = Path(timestamp_file) if timestamp_file is not None else None
+        return cls(key_from_passphrase(passphrase), ts)
+
+
+@dataclass
+class SigningCounters:
+    """What signing did on the receive side (summed over a link's peers)."""
+
+    good: int = 0  # signed, verified
+    bad_signature: int = 0  # signed, but wrong key or replayed timestamp
+    unsigned_accepted: int = 0  # unsigned or bad, but on the whitelist (HEARTBEAT, RADIO_STATUS)
+    rejected: int = 0  # refused: unsigned or bad signature, not on the whitelist
+
+    def add(self, other: SigningCounters) -> None:
+        self.good += other.good
+        self.bad_signature += other.bad_signature
+        self.unsigned_accepted += other.unsigned_accepted
+        self.rejected += other.rejected
+
+
+@dataclass
+class SigningSession:
+    """The signing state of one GCS process for one key: configures each peer's codec and keeps
+    the timestamp monotonic across codecs and restarts."""
+
+    config: SigningConfig
+    link_id: int = 0
+    clock: Clock = field(default_factory=UnixClock)
+    _codecs: list[mavlink.MAVLink] = field(default_factory=list)
+    _floor: int = 0
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.link_id <= 255:
+            raise SigningKeyError(f"signing link_id must be 0..255, got {self.link_id}")
+        self._floor = self._persisted() + 1
+
+    def _persisted(self) -> int:
+        path = self.config.timestamp_file
+        if path is None or not path.exists():
+            return 0
+        try:
+            return int(path.read_text().strip() or 0)
+        except (OSError, ValueError):
+            log.warning("%s: unreadable signing timestamp, starting from the clock", path)
+            return 0
+
+    def now(self) -> int:
+        return max(signing_timestamp(self.clock.now()), self._floor)
+
+    def attach(self, mav: mavlink.MAVLink) -> None:
+        """Sign ``mav``'s outgoing packets and check its incoming ones."""
+        accept = self.config.accept_unsigned
+        signing = mav.signing
+        signing.secret_key = self.config.key
+        signing.sign_outgoing = self.config.sign_outgoing
+        signing.link_id = self.link_id
+        signing.timestamp = max(self.now(), *(c.signing.timestamp for c in self._codecs), 0)
+        signing.allow_unsigned_callback = lambda _mav, msgid: msgid in accept
+        self._codecs.append(mav)
+
+    def detach(self, mav: mavlink.MAVLink) -> None:
+        if mav in self._codecs:
+            self._floor = max(self._floor, mav.signing.timestamp)
+            self._codecs.remove(mav)
+
+    def refresh(self) -> None:
+        """Move every codec's timestamp up to the clock (pymavlink only adds 1 per packet)."""
+        now = self.now()
+        for mav in self._codecs:
+            if mav.signing.timestamp < now:
+                mav.signing.timestamp = now
+
+    def last_timestamp(self) -> int:
+        return int(max([self._floor, *(c.signing.timestamp for c in self._codecs)]))
+
+    def persist(self) -> None:
+        """Write the last timestamp used to the timestamp file (atomically)."""
+        path = self.config.timestamp_file
+        if path is None:
+            return
+        tmp = path.with_name(path.name + ".part")
+        tmp.write_text(f"{self.last_timestamp()}\n")
+        tmp.replace(path)
+
+    @staticmethod
+    def counters(codecs: Iterable[mavlink.MAVLink]) -> SigningCounters:
+        out = SigningCounters()
+        for mav in codecs:
+            s = mav.signing
+            out.add(
+                SigningCounters(
+                    good=s.goodsig_count,
+                    bad_signature=s.badsig_count,
+                    unsigned_accepted=s.unsigned_count,
+                    rejected=s.reject_count,
+                )
+            )
+        return out

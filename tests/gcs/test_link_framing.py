@@ -1,0 +1,139 @@
+"""The GCS's framer survives every kind of bad input, drops it and counts it."""
+
+from __future__ import annotations
+
+import math
+import random
+import struct
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pymavlink.dialects.v20 import common as mavlink
+
+from gcs.link.framing import Codec, load_dialect
+from gcs.link.messages import InvalidMessage, decode
+
+
+def _vehicle(sysid: int = 1) -> mavlink.MAVLink:
+    return mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
+
+
+def _pack(mav: mavlink.MAVLink, msg: object) -> bytes:
+    buf = msg.pack(mav)  # type: ignore[attr-defined]
+    mav.seq = (mav.seq + 1) % 256
+    return bytes(buf)
+
+
+def _heartbeat(mav: mavlink.MAVLink) -> bytes:
+    return _pack(mav, mavlink.MAVLink_heartbeat_message(2, 3, 1, 4, 4, 3))
+
+
+def _codec() -> Codec:
+    return Codec(src_system=255, src_component=190)
+
+
+def test_uses_the_project_dialect_when_present() -> None:
+    assert hasattr(load_dialect(), "MAVLINK_MSG_ID_OUTRIDER_FOOTPRINT")
+
+
+def test_garbage_bad_crc_and_truncation_are_dropped_and_counted() -> None:
+    mav = _vehicle()
+    good = [_heartbeat(mav) for _ in range(3)]
+    bad_crc = bytearray(_heartbeat(mav))
+    bad_crc[-1] ^= 0xFF
+    truncated = _heartbeat(mav)[:-5]
+    stream = b"\x00\x01garbage" + good[0] + bytes(bad_crc) + good[1] + b"\xfd\xfe\xfd" + good[2]
+    codec = _codec()
+    msgs = codec.feed(stream, datagram=True)
+    assert [m.get_type() for m in msgs] == ["HEARTBEAT"] * 3
+    c = codec.counters
+    assert c.bad_crc == 1 and c.garbage_bytes >= 9 and c.messages == 3
+    codec.feed(truncated, datagram=True)
+    assert c.truncated >= 1
+    # a stream link keeps the partial frame and completes it with the next bytes
+    whole = _heartbeat(mav)
+    assert codec.feed(whole[:7]) == []
+    assert [m.get_type() for m in codec.feed(whole[7:])] == ["HEARTBEAT"]
+
+
+def test_a_false_start_does_not_swallow_the_next_frame() -> None:
+    # 0xFD with a length of 255 right before a good frame: pymavlink's own parser would skip
+    # the claimed length; this framer resyncs one byte later
+    mav = _vehicle()
+    good = _heartbeat(mav)
+    for datagram in (True, False):
+        codec = _codec()
+        msgs = codec.feed(b"\xfd\xff\x00" + good + _heartbeat(mav) * 20, datagram=datagram)
+        assert len(msgs) >= 20
+        assert msgs[0].get_type() == "HEARTBEAT"
+
+
+def test_unknown_message_ids_are_counted_and_skipped() -> None:
+    # a syntactically fine MAVLink 2 frame with a message id no dialect has
+    payload = b"\x01\x02\x03"
+    header = struct.pack("<BBBBBBBHB", 0xFD, len(payload), 0, 0, 7, 1, 1, 0x3FFF, 0x0F)
+    frame = header + payload + b"\x00\x00"
+    codec = _codec()
+    mav = _vehicle()
+    msgs = codec.feed(frame + _heartbeat(mav), datagram=True)
+    assert [m.get_type() for m in msgs] == ["HEARTBEAT"]
+    assert codec.counters.unknown_msgid == 1
+
+
+def test_sequence_gaps_count_as_lost() -> None:
+    mav = _vehicle()
+    frames = [_heartbeat(mav) for _ in range(10)]
+    codec = _codec()
+    codec.feed(b"".join(frames[:3] + frames[6:]))
+    assert codec.counters.lost == 3
+
+
+@pytest.mark.parametrize(
+    "msg",
+    [
+        mavlink.MAVLink_attitude_message(1000, math.nan, 0.0, 0.0, 0.0, 0.0, 0.0),
+        mavlink.MAVLink_vfr_hud_message(math.inf, 0.0, 0, 0, 0.0, 0.0),
+        mavlink.MAVLink_global_position_int_message(0, 2_000_000_000, 0, 0, 0, 0, 0, 0, 0),
+        mavlink.MAVLink_home_position_message(0, 1_900_000_000, 0, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0),
+    ],
+)
+def test_nan_and_impossible_fields_are_invalid(msg: object) -> None:
+    codec = _codec()
+    (raw,) = codec.feed(_pack(_vehicle(), msg))
+    with pytest.raises(InvalidMessage):
+        decode(raw)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), datagram=st.booleans())
+def test_frames_survive_interleaved_garbage(seed: int, datagram: bool) -> None:
+    """Random garbage (start bytes included) between good frames never costs a good frame
+    except by the negligible chance of a forged frame passing its CRC."""
+    rng = random.Random(seed)
+    mav = _vehicle()
+    chunks = []
+    n_good = 30
+    for i in range(n_good):
+        junk = bytes(rng.choice([0xFD, 0xFE, rng.randrange(256)]) for _ in range(rng.randrange(12)))
+        chunks.append(junk)
+        chunks.append(
+            _pack(mav, mavlink.MAVLink_mission_item_reached_message(i))
+            if i % 2
+            else _heartbeat(mav)
+        )
+    codec = _codec()
+    if datagram:
+        msgs = codec.feed(b"".join(chunks), datagram=True)
+    else:  # a stream, cut at random places
+        # a false start waits for at most a frame's length (<= 280 bytes) of what follows:
+        # the traffic after it flushes it (here: 20 more heartbeats)
+        data = b"".join(chunks) + _heartbeat(mav) * 20
+        msgs = []
+        pos = 0
+        while pos < len(data):
+            step = rng.randrange(1, 64)
+            msgs += codec.feed(data[pos : pos + step])
+            pos += step
+    reached = [m.seq for m in msgs if m.get_type() == "MISSION_ITEM_REACHED"]
+    assert reached == list(range(1, n_good, 2))

@@ -1,0 +1,240 @@
+"""The mission protocol, commands and start sequences of the GCS link against the bundled
+simulator over real sockets (ArduPilot and PX4 flavours)."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from gcs.clock import WallClock
+from gcs.link import CommandFailed, MissionItem, MissionTransferFailed
+from gcs.link.events import MissionItemReachedEvent
+from tests.gcs.link_sim import (
+    SimVehicle,
+    fleet_for,
+    line_mission,
+    poll,
+    road_mission,
+    running_sim,
+)
+
+
+def _same(a: list[MissionItem], b: list[MissionItem]) -> bool:
+    return len(a) == len(b) and all(x.matches(y) for x, y in zip(a, b, strict=True))
+
+
+@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+def test_upload_download_clear_round_trip(autopilot: str) -> None:
+    with (
+        running_sim(SimVehicle("fixed_wing", autopilot, 1), speedup=10.0) as sim,
+        fleet_for(sim) as fleet,
+    ):
+        v = fleet.vehicle(1)
+        st = v.wait_until(lambda s: s.latitude_deg is not None, timeout_s=5.0)
+        items = [MissionItem.takeoff(40.0), *line_mission(st.latitude_deg, st.longitude_deg, 99)]
+        items[5] = MissionItem.change_speed(18.0)
+        report = v.upload_mission(items)
+        assert report.verified and report.result == "MAV_MISSION_ACCEPTED"
+        assert report.upload_seconds < 0.5
+        assert _same(v.download_mission(), items)
+        stored = sim.vehicles[0].missions.store.lists[0]
+        if autopilot == "ardupilot":  # home lives at seq 0, the caller never sees it
+            assert len(stored) == 101 and stored[0].command == mavlink.MAV_CMD_NAV_WAYPOINT
+        else:
+            assert len(stored) == 100
+        assert v.state().mission_count == 100
+        v.clear_mission()
+        assert v.download_mission() == []
+        assert v.mission_items == ()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+def test_uploads_under_20_percent_loss_read_back_identical(autopilot: str) -> None:
+    """The simulator drops 20% of the frames in each direction; 100 items go up and come
+    back identical, within the 10 s target."""
+    with (
+        running_sim(SimVehicle("ugv", autopilot, 1), speedup=10.0) as sim,
+        fleet_for(sim) as fleet,
+    ):
+        v = fleet.vehicle(1)
+        st = v.wait_until(lambda s: s.latitude_deg is not None, timeout_s=5.0)
+        items = line_mission(st.latitude_deg, st.longitude_deg, 100, step_m=5.0, alt_m=0.0)
+        sv = sim.vehicles[0]
+        sv.faults.set(loss=0.2)
+        wall = WallClock()
+        report = v.upload_mission(items)
+        elapsed = wall.now()
+        assert report.verified and elapsed < 10.0
+        assert report.retransmissions > 0
+        assert _same(v.download_mission(), items)
+        # commands get through the same loss by their re-sends
+        results = [v.hold() for _ in range(3)]
+        assert all(r.accepted for r in results)
+        assert sv.counters["rx_fault_dropped"] > 20 and sv.counters["tx_fault_dropped"] > 20
+        sv.faults.set(loss=0.0)
+
+
+def test_rejected_uploads_name_the_vehicles_reason() -> None:
+    with (
+        running_sim(SimVehicle("ugv", "ardupilot", 1), speedup=10.0) as sim,
+        fleet_for(sim, names=["ugv"]) as fleet,
+    ):
+        v = fleet.vehicle("ugv")
+        st = v.wait_until(lambda s: s.latitude_deg is not None, timeout_s=5.0)
+        good = line_mission(st.latitude_deg, st.longitude_deg, 3, alt_m=0.0)
+        v.upload_mission(good)
+        bogus = MissionItem(31337, mavlink.MAV_FRAME_MISSION)  # no such MAV_CMD
+        with pytest.raises(MissionTransferFailed, match="ugv: mission upload failed: "
+                           "MAV_MISSION_UNSUPPORTED") as exc:  # fmt: skip
+            v.upload_mission([*good, bogus])
+        assert exc.value.result == "MAV_MISSION_UNSUPPORTED"
+        too_many = [good[0]] * 10_001
+        with pytest.raises(MissionTransferFailed, match="MAV_MISSION_NO_SPACE"):
+            v.upload_mission(too_many, verify=False)
+        assert _same(v.download_mission(), good)  # a rejected upload changes nothing
+
+
+def test_commands_are_acknowledged_or_fail_with_the_result() -> None:
+    with (
+        running_sim(SimVehicle("ugv", "ardupilot", 1), speedup=10.0) as sim,
+        fleet_for(sim, names=["ugv"]) as fleet,
+    ):
+        v = fleet.vehicle("ugv")
+        with pytest.raises(CommandFailed, match="ugv: MAV_CMD_NAV_TAKEOFF failed: "
+                           "MAV_RESULT_UNSUPPORTED") as exc:  # fmt: skip
+            v.takeoff(10.0)
+        assert exc.value.result == "MAV_RESULT_UNSUPPORTED"
+        v.set_mode("HOLD")
+        assert v.wait_until(lambda s: s.mode == "HOLD", timeout_s=3.0).mode == "HOLD"
+        with pytest.raises(CommandFailed, match="MAV_RESULT_"):
+            v.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (7.0,))  # nonsense param
+        res = v.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (7.0,), check=False)
+        assert res.result_name == "MAV_RESULT_DENIED" and res.attempts == 1
+        assert v.rtt.samples > 0 and v.rtt.srtt_s is not None and v.rtt.srtt_s < 0.1
+
+
+CASES = [
+    ("ugv", "ardupilot"), ("fixed_wing", "ardupilot"), ("multicopter", "ardupilot"),
+    ("ugv", "px4"), ("fixed_wing", "px4"), ("multicopter", "px4"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("kind", "autopilot"), CASES)
+def test_start_sequences_fly_the_mission_to_its_end(kind: str, autopilot: str) -> None:
+    """Upload, arm / take off / start the way each autopilot and type needs, and see every
+    item reached (about 1-2 s wall each at 40x)."""
+    with (
+        running_sim(SimVehicle(kind, autopilot, 1), speedup=40.0) as sim,
+        fleet_for(sim) as fleet,
+    ):
+        v = fleet.vehicle(1)
+        st = v.wait_until(lambda s: None not in (s.latitude_deg, s.home_altitude_amsl_m),
+                          timeout_s=5.0)  # fmt: skip
+        step = 400.0 if kind == "fixed_wing" else 60.0
+        alt = 40.0
+        if kind == "ugv":
+            items = road_mission(3, every=6)  # along the road (other ground may be impassable)
+        else:
+            items = line_mission(st.latitude_deg, st.longitude_deg, 3, step_m=step, alt_m=alt,
+                                 bearing_deg=45.0)  # fmt: skip
+        fleet.events()
+        report = v.fly_mission(items)
+        last = len(report.items) - 1
+        reached: list[int] = []
+
+        def done() -> bool:
+            reached.extend(
+                e.index for e in fleet.events() if isinstance(e, MissionItemReachedEvent)
+            )
+            return last in reached
+
+        assert poll(done, timeout_s=20.0), (reached, v.state())
+        st = v.state()
+        assert st.armed or kind == "fixed_wing"  # a plane may land and disarm at the end
+        assert sorted(set(reached))[-3:] == [last - 2, last - 1, last]
+
+
+def test_retargeting_a_moving_vehicle_keeps_it_going() -> None:
+    """A UGV drives its mission along the road; mid-way the route is replanned (the rest of the
+    road, sampled differently). It never stops, and keeps heading for the waypoint it was
+    driving to until it gets there; the new route then takes over."""
+    with (
+        running_sim(SimVehicle("ugv", "ardupilot", 1), speedup=20.0) as sim,
+        fleet_for(sim, names=["ugv"]) as fleet,
+    ):
+        v = fleet.vehicle("ugv")
+        v.wait_until(lambda s: s.latitude_deg is not None, timeout_s=5.0)
+        first = road_mission(8, every=8)
+        v.fly_mission(first)
+        st = v.wait_until(
+            lambda s: (s.mission_index or 0) >= 2 and (s.ground_speed_m_s or 0) > 1.0,
+            timeout_s=120.0,
+        )
+        cruise = st.ground_speed_m_s
+        current = st.mission_index
+        target = first[current]
+        rest = road_mission(40, every=5)[(current + 1) * 8 // 5 + 1 :][:6]
+        samples: list[tuple[float, float, float, float, int | None]] = []
+        wall = WallClock()
+
+        def record(duration_s: float) -> None:
+            t0 = wall.now()
+            while wall.now() - t0 < duration_s:
+                s = v.state()
+                samples.append((s.latitude_deg or 0.0, s.longitude_deg or 0.0,
+                                s.velocity_north_m_s or 0.0, s.velocity_east_m_s or 0.0,
+                                s.mission_index))  # fmt: skip
+                poll(lambda: False, timeout_s=0.005)
+
+        record(0.1)
+        report = v.retarget(rest)
+        record(0.2)
+        assert v.mission_items is not None and len(v.mission_items) == current + 1 + len(rest)
+        assert report.verified
+        speeds = [math.hypot(vn, ve) for _, _, vn, ve, _ in samples]
+        assert min(speeds) > 0.5 * cruise, (min(speeds), cruise)
+        coslat = math.cos(math.radians(target.latitude_deg))
+        away = []
+        for lat, lon, vn, ve, index in samples:
+            if index is not None and index > current:
+                break  # reached it: the new route's next waypoint takes over
+            dn = target.latitude_deg - lat
+            de = (target.longitude_deg - lon) * coslat
+            away.append(vn * dn + ve * de <= 0)
+        # a jolt is a sustained turn; the UGV model's heading may flicker for a single tick
+        # where a straight leg grazes an impassable cell (seen without any retarget too)
+        assert not any(a and b for a, b in itertools.pairwise(away)), away
+        assert sum(away) <= 0.05 * len(away) + 1, away
+        v.wait_until(lambda s: (s.mission_index or 0) > current + 1, timeout_s=120.0)
+
+
+def test_guided_commands_move_the_vehicle() -> None:
+    with (
+        running_sim(SimVehicle("multicopter", "ardupilot", 1), speedup=20.0) as sim,
+        fleet_for(sim) as fleet,
+    ):
+        v = fleet.vehicle(1)
+        st = v.wait_until(lambda s: s.latitude_deg is not None, timeout_s=5.0)
+        v.set_mode("GUIDED")
+        v.arm()
+        v.takeoff(30.0)
+        v.wait_until(lambda s: (s.relative_altitude_m or 0) > 25.0, timeout_s=20.0)
+        lat, lon = st.latitude_deg + 0.0005, st.longitude_deg
+        v.reposition(lat, lon, 30.0)
+        v.wait_until(lambda s: abs((s.latitude_deg or 0) - lat) < 2e-5, timeout_s=20.0)
+        lat2 = lat + 0.0005
+        v.set_position_target(lat2, lon, 35.0)
+        v.wait_until(
+            lambda s: (
+                abs((s.latitude_deg or 0) - lat2) < 2e-5
+                and abs((s.relative_altitude_m or 0) - 35.0) < 1.0
+            ),
+            timeout_s=20.0,
+        )
+        assert v.state().mode == "GUIDED"
+        v.return_to_launch()
+        assert v.wait_until(lambda s: s.mode == "RTL", timeout_s=3.0).mode == "RTL"

@@ -1,0 +1,285 @@
+"""The GCS mission-protocol state machines on a manual clock against a scripted vehicle.
+
+These are unit tests of the state machines (deterministic, no sockets); the same code against
+the real simulator over real sockets is in test_link_mission.py.
+"""
+
+from __future__ import annotations
+
+import heapq
+import random
+from dataclasses import dataclass, field
+from typing import Any
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pymavlink.dialects.v20 import common as mavlink
+
+from gcs.link.messages import (
+    MissionAck,
+    MissionCount,
+    MissionItem,
+    MissionRequest,
+    ReceivedItem,
+)
+from gcs.link.mission_protocol import Clear, Download, TransferState, Upload
+from gcs.link.timing import LinkTiming, RttEstimator
+
+TARGET = (1, 1)
+MISSION = mavlink.MAV_MISSION_TYPE_MISSION
+
+
+def _items(n: int) -> tuple[MissionItem, ...]:
+    return tuple(MissionItem.waypoint(47.0 + i * 1e-4, 8.0 + i * 2e-4, 30.0 + i) for i in range(n))
+
+
+@dataclass
+class ScriptedVehicle:
+    """The vehicle side of the mission protocol, as the spec describes it (250 ms re-requests,
+    5 retries counted from the last item heard)."""
+
+    stored: list[MissionItem] = field(default_factory=list)
+    max_items: int = 1000
+    reject_with: int | None = None  # MISSION_ACK type sent for the last item instead of ACCEPTED
+    _rx: list[MissionItem] | None = None
+    _count: int = 0
+    _deadline: float = 0.0
+    _retries: int = 0
+
+    def receive(self, msg: Any, now: float) -> list[Any]:
+        t = msg.get_type()
+        if t == "MISSION_COUNT":
+            if msg.count > self.max_items:
+                return [MissionAck(mavlink.MAV_MISSION_NO_SPACE, MISSION, 255, 190)]
+            if msg.count == 0:
+                self.stored = []
+                return [MissionAck(mavlink.MAV_MISSION_ACCEPTED, MISSION, 255, 190)]
+            self._rx, self._count = [], msg.count
+            return [self._request(now)]
+        if t == "MISSION_ITEM_INT":
+            if self._rx is None:  # idle: re-ack a repeated last item
+                if self.stored and msg.seq == len(self.stored) - 1:
+                    return [MissionAck(mavlink.MAV_MISSION_ACCEPTED, MISSION, 255, 190)]
+                return []
+            if msg.seq != len(self._rx):
+                return [self._request(now)]  # out of sequence: re-request the expected one
+            self._retries = 5  # anything heard resets the vehicle's retries
+            self._rx.append(
+                MissionItem(msg.command, msg.frame, msg.param1, msg.param2, msg.param3,
+                            msg.param4, msg.x, msg.y, msg.z, bool(msg.autocontinue))
+            )  # fmt: skip
+            if len(self._rx) == self._count:
+                done, self._rx = self._rx, None
+                if self.reject_with is not None:
+                    return [MissionAck(self.reject_with, MISSION, 255, 190)]
+                self.stored = done
+                return [MissionAck(mavlink.MAV_MISSION_ACCEPTED, MISSION, 255, 190)]
+            return [self._request(now)]
+        if t == "MISSION_REQUEST_LIST":
+            return [MissionCount(len(self.stored), MISSION, 255, 190)]
+        if t == "MISSION_REQUEST_INT":
+            if 0 <= msg.seq < len(self.stored):
+                return [ReceivedItem(msg.seq, 255, 190, self.stored[msg.seq])]
+            return [MissionAck(mavlink.MAV_MISSION_INVALID_SEQUENCE, MISSION, 255, 190)]
+        if t == "MISSION_CLEAR_ALL":
+            self.stored = []
+            return [MissionAck(mavlink.MAV_MISSION_ACCEPTED, MISSION, 255, 190)]
+        return []
+
+    def _request(self, now: float) -> MissionRequest:
+        assert self._rx is not None
+        self._deadline, self._retries = now + 0.25, 5
+        return MissionRequest(len(self._rx), MISSION, 255, 190, True)
+
+    def tick(self, now: float) -> list[Any]:
+        if self._rx is None or now < self._deadline:
+            return []
+        if self._retries == 0:
+            self._rx = None  # gives up
+            return []
+        self._retries -= 1
+        self._deadline = now + 0.25
+        return [MissionRequest(len(self._rx), MISSION, 255, 190, True)]
+
+
+def run(
+    transfer: Any,
+    vehicle: ScriptedVehicle,
+    *,
+    loss: float = 0.0,
+    latency_s: float = 0.002,
+    seed: int = 0,
+    drop: set[int] | None = None,
+    limit_s: float = 120.0,
+) -> float:
+    """Drive ``transfer`` against ``vehicle`` over a lossy, delayed channel until it ends;
+    returns the simulated time taken. ``drop`` lists packet numbers to lose on purpose."""
+    rng = random.Random(seed)
+    queue: list[tuple[float, int, str, Any]] = []
+    n = 0
+    now = 0.0
+
+    def send(to: str, msgs: list[Any]) -> None:
+        nonlocal n
+        for m in msgs:
+            n += 1
+            if (drop is not None and n in drop) or rng.random() < loss:
+                continue
+            heapq.heappush(queue, (now + latency_s, n, to, m))
+
+    send("vehicle", transfer.start(now))
+    while not transfer.done and now < limit_s:
+        nxt = min([queue[0][0]] if queue else [], default=now + 0.005)
+        now = max(now, min(nxt, now + 0.005))
+        while queue and queue[0][0] <= now:
+            _, _, to, m = heapq.heappop(queue)
+            if to == "vehicle":
+                send("gcs", vehicle.receive(m, now))
+            else:
+                send("vehicle", transfer.on_message(m, now))
+        send("gcs", vehicle.tick(now))
+        send("vehicle", transfer.on_tick(now))
+    return now
+
+
+def _upload(items: tuple[MissionItem, ...], timing: LinkTiming | None = None) -> Upload:
+    return Upload(TARGET, MISSION, timing or LinkTiming(), RttEstimator(), items=items)
+
+
+def test_lossless_upload_download_clear() -> None:
+    v = ScriptedVehicle()
+    up = _upload(_items(100))
+    t = run(up, v)
+    assert up.outcome is not None and up.outcome.state is TransferState.DONE
+    assert up.outcome.retransmissions == 0 and t < 1.0
+    assert all(a.matches(b) for a, b in zip(v.stored, _items(100), strict=True))
+    dl = Download(TARGET, MISSION, LinkTiming(), RttEstimator())
+    run(dl, v)
+    assert dl.outcome is not None and dl.outcome.state is TransferState.DONE
+    assert all(a.matches(b) for a, b in zip(dl.outcome.items, _items(100), strict=True))
+    cl = Clear(TARGET, MISSION, LinkTiming(), RttEstimator())
+    run(cl, v)
+    assert cl.outcome is not None and cl.outcome.state is TransferState.DONE and v.stored == []
+    empty = Download(TARGET, MISSION, LinkTiming(), RttEstimator())
+    run(empty, v)
+    assert empty.outcome is not None and empty.outcome.items == ()
+
+
+def test_a_lost_count_is_resent_after_the_default_timeout() -> None:
+    v = ScriptedVehicle()
+    up = _upload(_items(3))
+    t = run(up, v, drop={1})
+    assert up.outcome is not None and up.outcome.state is TransferState.DONE
+    assert 1.5 <= t < 1.6
+
+
+def test_a_lost_final_ack_is_recovered_by_resending_the_last_item() -> None:
+    v = ScriptedVehicle()
+    up = _upload(_items(2))
+    # packets: 1 COUNT, 2 REQ0, 3 ITEM0, 4 REQ1, 5 ITEM1, 6 ACK(lost)
+    run(up, v, drop={6})
+    assert up.outcome is not None and up.outcome.state is TransferState.DONE
+    assert up.outcome.retransmissions >= 1
+
+
+def test_rejections_carry_the_vehicles_reason() -> None:
+    up = _upload(_items(20))
+    run(up, ScriptedVehicle(max_items=10))
+    assert up.outcome is not None
+    assert (up.outcome.state, up.outcome.result) == (TransferState.FAILED, "MAV_MISSION_NO_SPACE")
+    up = _upload(_items(3))
+    run(up, ScriptedVehicle(reject_with=mavlink.MAV_MISSION_INVALID_PARAM5_X))
+    assert up.outcome is not None and up.outcome.result == "MAV_MISSION_INVALID_PARAM5_X"
+
+
+def test_no_answer_times_out_after_the_retries() -> None:
+    class Mute(ScriptedVehicle):
+        def receive(self, msg: Any, now: float) -> list[Any]:
+            return []
+
+    up = _upload(_items(3))
+    t = run(up, Mute())
+    assert up.outcome is not None and up.outcome.result == "TIMEOUT"
+    assert t == pytest.approx(1.5 * 6, abs=0.05)  # the first send and 5 retries
+    dl = Download(TARGET, MISSION, LinkTiming(), RttEstimator())
+    run(dl, Mute())
+    assert dl.outcome is not None and dl.outcome.result == "TIMEOUT"
+
+
+def test_absurd_counts_are_refused() -> None:
+    class Liar(ScriptedVehicle):
+        def receive(self, msg: Any, now: float) -> list[Any]:
+            if msg.get_type() == "MISSION_REQUEST_LIST":
+                return [MissionCount(65535, MISSION, 255, 190)]
+            return []
+
+    dl = Download(TARGET, MISSION, LinkTiming(), RttEstimator())
+    out: list[Any] = []
+    dl.start(0.0)
+    out = dl.on_message(MissionCount(65535, MISSION, 255, 190), 0.01)
+    assert dl.outcome is not None and dl.outcome.result == "ABSURD_COUNT"
+    assert out[0].get_type() == "MISSION_ACK" and out[0].type == mavlink.MAV_MISSION_NO_SPACE
+    # requests for items that do not exist are ignored during an upload
+    up = _upload(_items(2))
+    up.start(0.0)
+    assert up.on_message(MissionRequest(7, MISSION, 255, 190, True), 0.01) == []
+    # another mission type's messages are not ours
+    assert (
+        up.on_message(MissionRequest(0, mavlink.MAV_MISSION_TYPE_FENCE, 255, 190, True), 0.01) == []
+    )
+
+
+def test_duplicate_requests_are_damped_and_re_requests_answered() -> None:
+    up = _upload(_items(3))
+    up.start(0.0)
+    first = up.on_message(MissionRequest(0, MISSION, 255, 190, True), 0.010)
+    assert len(first) == 1 and first[0].seq == 0
+    assert up.on_message(MissionRequest(0, MISSION, 255, 190, True), 0.011) == []  # duplicate
+    again = up.on_message(MissionRequest(0, MISSION, 255, 190, True), 0.300)  # a re-request
+    assert len(again) == 1 and again[0].seq == 0
+    # ArduPilot's NACK of a duplicate item does not end the upload
+    assert (
+        up.on_message(MissionAck(mavlink.MAV_MISSION_INVALID_SEQUENCE, MISSION, 255, 190), 0.31)
+        == []
+    )
+    assert not up.done
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10**6), n=st.integers(1, 60), adaptive=st.booleans())
+def test_uploads_under_20_percent_loss_arrive_whole_or_fail_cleanly(
+    seed: int, n: int, adaptive: bool
+) -> None:
+    items = _items(n)
+    v = ScriptedVehicle()
+    up = _upload(items, LinkTiming(adaptive_item_timeout=adaptive))
+    run(up, v, loss=0.2, seed=seed)
+    assert up.outcome is not None
+    if up.outcome.state is TransferState.DONE:
+        assert len(v.stored) == n and all(
+            a.matches(b) for a, b in zip(v.stored, items, strict=True)
+        )
+    else:  # possible, rarely: six losses in a row
+        assert up.outcome.result in ("TIMEOUT", "ACK_LOST")
+
+
+def test_adaptive_timeouts_speed_up_lossy_uploads() -> None:
+    """With the spec's fixed 250 ms item timeouts on both ends, 20% loss each way fails a
+    round trip 36% of the time, and six failures in a row on one of 100 items (the vehicle
+    then gives up) happen in about one upload in five. Re-sending on the measured RTT
+    instead gives the vehicle many copies inside its own timeout."""
+    times: dict[bool, list[float]] = {False: [], True: []}
+    failed = {False: 0, True: 0}
+    for adaptive in (False, True):
+        for seed in range(8):
+            up = _upload(_items(100), LinkTiming(adaptive_item_timeout=adaptive))
+            t = run(up, ScriptedVehicle(), loss=0.2, seed=seed)
+            assert up.outcome is not None
+            if up.outcome.state is TransferState.DONE:
+                times[adaptive].append(t)
+            else:
+                failed[adaptive] += 1
+    assert failed[True] == 0
+    assert max(times[True]) < 10.0
+    assert sum(times[True]) / len(times[True]) < 0.5 * sum(times[False]) / len(times[False])
