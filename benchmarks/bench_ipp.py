@@ -38,8 +38,7 @@ from planners.ipp import (
     IppParams,
     IppPlanner,
     _ancestors,
-    _new_reward,
-    _sweep,
+    _edge_gain,
 )
 from planners.reward import RewardMap
 from planners.terrain import TerrainMap
@@ -95,71 +94,22 @@ def _edges_kernel(  # pragma: no cover - compiled
     gth,
     nf,
     ni,
-    rows_pool,
-    iv_lo,
-    iv_hi,
-    iv_pool,
+    pools,
     csum,
     geo,
-    rows,
-    cols,
-    ivs,
-    cnt,
-    e_rows,
-    e_iv,
-    e_ptr,
-    anc,
-    gather,
-    cursor,
+    shape,
+    scratch,
 ):
+    """Sweep and score (against its branch) one 1 km edge per parent in ``par``."""
     total = 0.0
     depth = 0
+    anc = scratch[5]
     for i in range(par.size):
         p = par[i]
         w, s1, s2, s3 = dubins_shortest(nf[0, p], nf[1, p], nf[2, p], gx[i], gy[i], gth[i], geo[3])
         length = min(1000.0, s1 + s2 + s3)
-        nr, _, _ = _sweep(
-            nf[0, p],
-            nf[1, p],
-            nf[2, p],
-            w,
-            s1,
-            s2,
-            s3,
-            length,
-            geo[3],
-            geo[4],
-            geo[5],
-            geo[0],
-            geo[1],
-            geo[2],
-            rows,
-            cols,
-            ivs,
-            cnt,
-            e_rows,
-            e_iv,
-            e_ptr,
-        )
-        na = _ancestors(ni, p, anc)
-        depth += na
-        total += _new_reward(
-            csum,
-            e_rows,
-            e_iv,
-            e_ptr,
-            nr,
-            anc,
-            na,
-            ni[2],
-            ni[3],
-            rows_pool,
-            iv_lo,
-            iv_hi,
-            iv_pool,
-            gather,
-            cursor,
-        )
+        total += _edge_gain(p, w, s1, s2, s3, length, nf, ni, pools, csum, geo, shape, scratch)
+        depth += _ancestors(ni, p, anc)
     return total, depth
 
 
@@ -203,12 +153,11 @@ def bench_edges(grid: Grid, R: np.ndarray, pose: tuple[float, float, float]) -> 
         ang,
         tree.nf,
         tree.ni,
-        *tree.pools,
+        tree.pools,
         csum,
         planner._geo,
-        grid.rows,
-        grid.cols,
-        *planner._scratch,
+        grid.shape,
+        planner._scratch,
     )
     t, (_, depth) = time_call(lambda: _edges_kernel(*args), repeat=3)
     m = 40

@@ -71,6 +71,25 @@ __all__ = [
     "setup_trial",
 ]
 
+# the per-trial metrics summarised for every condition (planners/metrics.py)
+METRIC_KEYS = (
+    "O",
+    "T",
+    "E",
+    "E_base",
+    "E_threat",
+    "P_det",
+    "C_UGV",
+    "t_75",
+    "C_red",
+    "IG",
+    "eta_useful",
+    "TDR",
+    "T_prio",
+    "replans",
+    "detected",
+)
+
 PAPER_TABLES: dict[str, dict[str, Any]] = {
     # Table II: oracle-normalised safety [%]
     "exposure": {
@@ -530,23 +549,7 @@ def summarise(rows: list[dict[str, Any]], spec: ExperimentSpec) -> dict[str, dic
     for c in spec.conditions:
         rs = [r for r in rows if r["condition"] == c.name]
         s: dict[str, Any] = {"n": len(rs)}
-        for key in (
-            "O",
-            "E",
-            "E_base",
-            "E_threat",
-            "T",
-            "P_det",
-            "C_UGV",
-            "t_75",
-            "C_red",
-            "IG",
-            "eta_useful",
-            "TDR",
-            "T_prio",
-            "replans",
-            "detected",
-        ):
+        for key in METRIC_KEYS:
             s[key] = _ci95(float(r[key]) if r[key] is not None else math.nan for r in rs)
         s["beta_E_base"] = tuple(1500.0 * v for v in s["E_base"])
         s["beta_E_threat"] = tuple(1500.0 * v for v in s["E_threat"])
@@ -606,23 +609,7 @@ def table_markdown(spec: ExperimentSpec, summary: dict[str, dict[str, Any]]) -> 
             theirs = [str(v) for v in paper["rows"].get(c.name, ["-"] * len(cols))]
             lines.append(f"| {c.name} | " + " | ".join(ours) + " | " + " | ".join(theirs) + " |")
         lines.append("")
-    keys = [
-        "O",
-        "T",
-        "E",
-        "E_base",
-        "E_threat",
-        "P_det",
-        "C_UGV",
-        "t_75",
-        "C_red",
-        "IG",
-        "eta_useful",
-        "TDR",
-        "T_prio",
-        "replans",
-        "detected",
-    ]
+    keys = list(METRIC_KEYS)
     lines.append("All metrics (mean ± 95% CI; C_UGV, C_red, IG, eta_useful, TDR in %):")
     lines.append("")
     lines.append(
