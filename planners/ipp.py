@@ -518,7 +518,7 @@ def _ancestors(ni: IntArray, node: int, anc: IntArray) -> int:
 
 
 @numba.njit(cache=True, nogil=True)
-def _edge_gain(
+def _sweep_and_score(
     parent: int,
     word: int,
     s1: float,
@@ -532,8 +532,9 @@ def _edge_gain(
     geo: FloatArray,
     shape: tuple[int, int],
     scratch: tuple[IntArray, IntArray, IntArray, IntArray, IntArray, IntArray, IntArray, IntArray],
-) -> float:
-    """New reward of a candidate edge from ``parent`` (nothing is appended)."""
+) -> tuple[float, int]:
+    """Sweep a candidate edge from ``parent`` into the scratch rows/intervals and score it
+    against its branch; returns (new reward, swept rows). Nothing is appended."""
     rows_pool, iv_lo, iv_hi, iv_pool = pools
     ivs, cnt, e_rows, e_iv, e_ptr, anc, gather, cursor = scratch
     nr, _, _ = _sweep(
@@ -560,7 +561,7 @@ def _edge_gain(
         e_ptr,
     )
     n_anc = _ancestors(ni, parent, anc)
-    return _new_reward(
+    gain = _new_reward(
         csum,
         e_rows,
         e_iv,
@@ -577,6 +578,29 @@ def _edge_gain(
         gather,
         cursor,
     )
+    return gain, nr
+
+
+@numba.njit(cache=True, nogil=True)
+def _edge_gain(
+    parent: int,
+    word: int,
+    s1: float,
+    s2: float,
+    s3: float,
+    length: float,
+    nf: FloatArray,
+    ni: IntArray,
+    pools: tuple[IntArray, IntArray, IntArray, IntArray],
+    csum: FloatArray,
+    geo: FloatArray,
+    shape: tuple[int, int],
+    scratch: tuple[IntArray, IntArray, IntArray, IntArray, IntArray, IntArray, IntArray, IntArray],
+) -> float:
+    """New reward of a candidate edge from ``parent`` (nothing is appended)."""
+    return _sweep_and_score(
+        parent, word, s1, s2, s3, length, nf, ni, pools, csum, geo, shape, scratch
+    )[0]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -602,20 +626,8 @@ def _try_add(
     Returns the new node count, or -1 when a pool or the node array is full.
     """
     rows_pool, iv_lo, iv_hi, iv_pool = pools
-    ivs, cnt, e_rows, e_iv, e_ptr, anc, gather, cursor = scratch
-    ox, oy, cell, rho, step, radius, budget, margin, prune_r, prune_h = (
-        geo[0],
-        geo[1],
-        geo[2],
-        geo[3],
-        geo[4],
-        geo[5],
-        geo[6],
-        geo[7],
-        geo[8],
-        geo[9],
-    )
-    rows, cols = shape
+    e_rows, e_iv, e_ptr = scratch[2], scratch[3], scratch[4]
+    cell, rho, budget, margin, prune_r, prune_h = geo[2], geo[3], geo[6], geo[7], geo[8], geo[9]
     if n_nodes >= nf.shape[1]:
         return -1
     x0 = nf[F_X, parent]
@@ -626,49 +638,12 @@ def _try_add(
         length = room
     if length < cell:
         return n_nodes
-    nr, niv, _ = _sweep(
-        x0,
-        y0,
-        t0,
-        word,
-        s1,
-        s2,
-        s3,
-        length,
-        rho,
-        step,
-        radius,
-        ox,
-        oy,
-        cell,
-        rows,
-        cols,
-        ivs,
-        cnt,
-        e_rows,
-        e_iv,
-        e_ptr,
+    gain, nr = _sweep_and_score(
+        parent, word, s1, s2, s3, length, nf, ni, pools, csum, geo, shape, scratch
     )
+    niv = e_ptr[nr]
     if pool_used[0] + nr > rows_pool.size or pool_used[1] + niv > iv_pool.shape[0]:
         return -1
-    n_anc = _ancestors(ni, parent, anc)
-    gain = _new_reward(
-        csum,
-        e_rows,
-        e_iv,
-        e_ptr,
-        nr,
-        anc,
-        n_anc,
-        ni[I_RS],
-        ni[I_NROWS],
-        rows_pool,
-        iv_lo,
-        iv_hi,
-        iv_pool,
-        gather,
-        cursor,
-    )
     x, y, th = dubins_pose_at(x0, y0, t0, word, s1, s2, s3, rho, length)
     cost = nf[F_COST, parent] + length
     rew = nf[F_REW, parent] + gain
