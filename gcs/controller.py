@@ -86,6 +86,10 @@ class ControllerConfig:
     uav_alt_m : commanded UAV altitude above home [m].
     semantic_threat_cost : for ``semantic``, the risk value (per beta) inside detected threat
         zones, as a multiple of the road's prior lambda_risk.
+    replan_belief_change : for ``exposure``, also replan when the belief exposure of the route
+        still ahead (sum of lambda_risk dt over its cells) has changed by more than this fraction
+        since the route was planned (PARAMETERS.md, "ours, optional": 10%); 0 disables it. A
+        replan that finds the same route sends nothing and only takes the new reference.
     seed : seeds the UAV planners' generators (one child seed per UAV).
     """
 
@@ -102,9 +106,14 @@ class ControllerConfig:
     planning_period_s: float = 5.0
     uav_alt_m: float = 120.0
     semantic_threat_cost: float = 20.0
+    replan_belief_change: float = 0.10
     seed: int = 0
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.replan_belief_change) and self.replan_belief_change >= 0):
+            raise ValidationError(
+                f"replan_belief_change must be >= 0 (0 disables), got {self.replan_belief_change}"
+            )
         if self.n_uavs < 0:
             raise ValidationError(f"n_uavs must be >= 0, got {self.n_uavs}")
         if not (math.isfinite(self.planning_period_s) and self.planning_period_s > 0):
@@ -220,6 +229,10 @@ class MissionController:
         self._dirty: list[tuple[slice, slice]] = []
         self._reward_stale = True
         self.replans = 0
+        self.belief_replans = 0  # of ``replans``: those the belief-change trigger started
+        self._route_dt: FloatArray = np.zeros(0)
+        self._route_lam_ref: FloatArray = np.zeros(0)
+        self._belief_moved = False
         self.detected: dict[int, float] = {}  # threat id -> mission time of detection
         self.plan_stats: list[CycleStats] = []
 
@@ -285,12 +298,34 @@ class MissionController:
 
     def _set_route(self, route: Route) -> None:
         self.route = route
+        self._take_reference(route.cells)
         self.rewards.set_route(route.cells)
         self.regions = build_regions(self.grid, route.cells, self.config.coordination)
 
-    def _replan(self, ugv: Telemetry) -> UgvRouteCommand | None:
+    def _take_reference(self, cells: NDArray[np.intp]) -> None:
+        """Remember the route's step times and the belief along it (the trigger's reference)."""
+        cells = np.asarray(cells, dtype=np.intp)
+        self._route_dt = self.ugv_planner.evaluate_steps(cells)
+        self._route_lam_ref = np.asarray(self._ugv_lambda())[cells[:-1, 0], cells[:-1, 1]]
+
+    def _belief_changed(self) -> bool:
+        """Has the belief exposure of the route still ahead moved by more than the threshold?"""
+        assert self.route is not None
+        j = self._leg
+        s = self._wp_idx[j - 1] if j > 0 else 0
+        cells = self.route.cells
+        dt = self._route_dt[s:]
+        if dt.size == 0:
+            return False
+        ref = float((self._route_lam_ref[s:] * dt).sum())
+        lam = np.asarray(self._ugv_lambda())[cells[s:-1, 0], cells[s:-1, 1]]
+        now = float((lam * dt).sum())
+        return abs(now - ref) > self.config.replan_belief_change * ref
+
+    def _replan(self, ugv: Telemetry, *, keep_if_same: bool = False) -> UgvRouteCommand | None:
         """Keep the waypoints of the next ``committed_prefix_m`` of the commanded route (the
-        UGV drives on along the same legs, never back) and replan from the last one kept."""
+        UGV drives on along the same legs, never back) and replan from the last one kept.
+        ``keep_if_same``: if the new route is the old one, send nothing (take the reference)."""
         assert self.route is not None
         j = self._ugv_leg(ugv)
         wps, idx = self._wp_xy, self._wp_idx
@@ -306,6 +341,9 @@ class MissionController:
         if isinstance(suffix, NoPath):
             return None
         cells = np.concatenate([old[start : idx[m]], suffix.cells], axis=0)
+        if keep_if_same and np.array_equal(cells, old[start:]):
+            self._take_reference(old)
+            return None
         route = self.ugv_planner.evaluate(cells, self._ugv_lambda())
         self._set_route(
             Route(route.cells, route.time_s, route.exposure, route.cost, suffix.expanded)
@@ -341,6 +379,7 @@ class MissionController:
                 mu = obs.mu_obs if method is Method.EXPOSURE else None
                 self.belief.observe(fp, mu)
                 self._dirty.append((fp.rows, fp.cols))
+                self._belief_moved = True
             for threat in obs.threats:
                 if self.belief.add_threat(threat):
                     new_threats.append(threat.threat_id)
@@ -366,6 +405,18 @@ class MissionController:
                 if ugv_cmd is not None:
                     self.replans += 1
                     replanned = True
+            elif (
+                self._belief_moved
+                and method is Method.EXPOSURE
+                and self.config.replan_belief_change > 0
+                and self._belief_changed()
+            ):
+                ugv_cmd = self._replan(ugv, keep_if_same=True)
+                if ugv_cmd is not None:
+                    self.replans += 1
+                    self.belief_replans += 1
+                    replanned = True
+            self._belief_moved = False
         uav_cmds = self._plan_uavs(now_s, by_id)
         return StepResult(ugv_cmd, tuple(uav_cmds), replanned, tuple(new_threats))
 

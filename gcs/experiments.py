@@ -15,7 +15,9 @@ An experiment is a TOML file (``missions/experiments/*.toml``)::
     # osm = "path/to/file.osm.pbf" and bbox = [south, west, north, east] instead
 
     [experiment.trial]           # how each trial is drawn
-    start_goal_m = [2500.0, 3500.0]   # straight-line UGV start-goal distance range [m]
+    start_goal_m = [2000.0, 3000.0]   # straight-line UGV start-goal distance range [m]; the
+                                      # default gives the static baseline T ~350 s, the
+                                      # paper's (PARAMETERS.md: missions of ~300-400 s)
     uav_spread_m = 600.0              # UAVs start uniformly within this of the UGV start
 
     [experiment.belief]          # optional: BeliefParams fields (planners/belief.py)
@@ -138,6 +140,7 @@ class Condition:
     uavs: int = 3
     reward: RewardKind = RewardKind.GATED
     regime: Regime = Regime.SOFT
+    replan_belief_change: float | None = None  # None: the controller's default
 
     @property
     def slug(self) -> str:
@@ -156,7 +159,7 @@ class ExperimentSpec:
     world_size_m: float = 5000.0
     osm: str | None = None
     bbox: tuple[float, float, float, float] | None = None
-    start_goal_m: tuple[float, float] = (2500.0, 3500.0)
+    start_goal_m: tuple[float, float] = (2000.0, 3000.0)
     uav_spread_m: float = 600.0
     source: str = ""
     belief: BeliefParams = field(default_factory=BeliefParams)
@@ -232,7 +235,7 @@ def _parse(data: dict[str, Any], source: str) -> ExperimentSpec:
     extra = sorted(set(trial) - {"start_goal_m", "uav_spread_m"})
     if extra:
         raise ValidationError(f"experiment.trial: unknown key(s) {', '.join(extra)}")
-    sg = _get(trial, "start_goal_m", list, "experiment.trial", [2500.0, 3500.0])
+    sg = _get(trial, "start_goal_m", list, "experiment.trial", [2000.0, 3000.0])
     if len(sg) != 2 or not (0 < float(sg[0]) <= float(sg[1])):
         raise ValidationError(
             "experiment.trial.start_goal_m: expected [low, high] with 0 < low <= high"
@@ -258,7 +261,9 @@ def _parse(data: dict[str, Any], source: str) -> ExperimentSpec:
         where = f"condition[{i}]"
         if not isinstance(c, dict):
             raise ValidationError(f"{where}: expected a table")
-        extra = sorted(set(c) - {"name", "method", "uavs", "reward", "regime"})
+        extra = sorted(
+            set(c) - {"name", "method", "uavs", "reward", "regime", "replan_belief_change"}
+        )
         if extra:
             raise ValidationError(f"{where}: unknown key(s) {', '.join(extra)}")
         cname = _get(c, "name", str, where, None)
@@ -271,6 +276,7 @@ def _parse(data: dict[str, Any], source: str) -> ExperimentSpec:
                 uavs=_get(c, "uavs", int, where, 3),
                 reward=RewardKind.from_key(_get(c, "reward", str, where, "gated")),
                 regime=Regime.from_key(_get(c, "regime", str, where, "soft")),
+                replan_belief_change=_fraction(c, "replan_belief_change", where),
             )
         except ValidationError as exc:
             raise ValidationError(f"{where}: {exc}") from None
@@ -297,6 +303,15 @@ def _parse(data: dict[str, Any], source: str) -> ExperimentSpec:
         belief=belief,
         observed_rate=observed,
     )
+
+
+def _fraction(c: dict[str, Any], key: str, where: str) -> float | None:
+    v = _get(c, key, (int, float), where, None)
+    if v is None:
+        return None
+    if not (math.isfinite(v) and v >= 0):
+        raise ValidationError(f"{where}.{key}: must be >= 0 (0 disables), got {v!r}")
+    return float(v)
 
 
 def _belief(t: dict[str, Any]) -> BeliefParams:
@@ -420,6 +435,8 @@ def run_trial_full(
         belief=spec.belief,
         seed=int(np.random.default_rng([spec.seed, k, 1]).integers(2**62)),
     )
+    if condition.replan_belief_change is not None:
+        config = replace(config, replan_belief_change=condition.replan_belief_change)
     truth = setup.truth
     known = truth.rate() if condition.method is Method.ORACLE else None
     controller = MissionController(terrain, config, known_rate=known)
@@ -465,6 +482,7 @@ def run_trial_full(
         "regime": condition.regime.value,
         **m.as_dict(),
         "replans": log.replans,
+        "belief_replans": log.belief_replans,
         "detected": len(log.detections_s),
         "plan_cycles": log.plan_cycles,
         "wall_s": time.perf_counter() - t_wall,
@@ -616,6 +634,131 @@ def summarise(rows: list[dict[str, Any]], spec: ExperimentSpec) -> dict[str, dic
     return out
 
 
+# the metrics compared pair by pair in table.md (lower is better for all four)
+PAIRED_KEYS = ("O", "E", "E_threat", "C_red")
+_PAIRED_FORMAT = {
+    "O": (1.0, " s", 0),
+    "E": (1.0, "", 3),
+    "E_threat": (1.0, "", 3),
+    "C_red": (100.0, " pt", 1),
+}
+
+# the paper's claims (issue 4), checked on the paired trials of the matching table:
+# (table, metric, condition, [conditions it must be below], wording)
+PAPER_CLAIMS: tuple[tuple[str, str, str, tuple[str, ...], str], ...] = (
+    (
+        "exposure",
+        "E",
+        "Exposure-aware",
+        ("Terrain-semantic",),
+        "exposure-aware E below terrain-semantic E (paper: -38%)",
+    ),
+    (
+        "reward",
+        "O",
+        "Gated",
+        ("Weighted entropy", "Additive", "Multiplicative"),
+        "the gated reward has the lowest O of the four rewards",
+    ),
+    (
+        "coordination",
+        "C_red",
+        "Soft-regional",
+        ("No coordination",),
+        "soft-regional C_red far below no coordination (paper: 38.8% -> 5.0%)",
+    ),
+    (
+        "coordination",
+        "C_red",
+        "Hard-regional",
+        ("No coordination",),
+        "hard-regional C_red far below no coordination (paper: 38.8% -> 3.7%)",
+    ),
+)
+
+
+def paired_difference(
+    rows: list[dict[str, Any]], key: str, a: str, b: str
+) -> tuple[float, float, int, int] | None:
+    """Mean and 95% CI of ``key(a) - key(b)`` over the trials both conditions ran, and in how
+    many of those ``a`` was lower; None if no trial has both (or the metric is undefined)."""
+    by_trial: dict[int, dict[str, dict[str, Any]]] = {}
+    for r in rows:
+        by_trial.setdefault(int(r["trial"]), {})[r["condition"]] = r
+    d = []
+    for t in by_trial.values():
+        if a in t and b in t:
+            va, vb = t[a].get(key), t[b].get(key)
+            if va is None or vb is None:
+                continue
+            va, vb = float(va), float(vb)
+            if np.isfinite(va) and np.isfinite(vb):
+                d.append(va - vb)
+    if not d:
+        return None
+    mean, ci = _ci95(d)
+    return mean, ci, int(sum(x < 0 for x in d)), len(d)
+
+
+def _paired_lines(spec: ExperimentSpec, rows: list[dict[str, Any]]) -> list[str]:
+    names = [c.name for c in spec.conditions]
+    if len(names) < 2 or not rows:
+        return []
+    means = {
+        (c, k): _ci95(float(r[k]) for r in rows if r["condition"] == c and r.get(k) is not None)[0]
+        for c in names
+        for k in PAIRED_KEYS
+    }
+    lines = [
+        "Paired differences A - B over the trials both ran (mean ± 95% CI, the change relative "
+        "to B's mean, and in how many trials A was lower):",
+        "",
+        "| A - B | " + " | ".join(PAIRED_KEYS) + " |",
+        "|---" * (len(PAIRED_KEYS) + 1) + "|",
+    ]
+    for i, a in enumerate(names):
+        for b in names[:i]:
+            cells = []
+            for k in PAIRED_KEYS:
+                pd = paired_difference(rows, k, a, b)
+                ref = means[(b, k)]
+                if pd is None or (pd[0] == 0 and pd[1] == 0):
+                    cells.append("n/a" if pd is None else "0")
+                    continue
+                mean, ci, lower, n = pd
+                scale, unit, digits = _PAIRED_FORMAT[k]
+                rel = f" ({100 * mean / ref:+.1f}%)" if ref and np.isfinite(ref) else ""
+                ci_text = f" ± {scale * ci:.{digits}f}" if np.isfinite(ci) else ""
+                cells.append(f"{scale * mean:+.{digits}f}{ci_text}{unit}{rel}, {lower}/{n}")
+            lines.append(f"| {a} - {b} | " + " | ".join(cells) + " |")
+    lines.append("")
+    claims = [c for c in PAPER_CLAIMS if c[0] == spec.table]
+    if claims:
+        lines += ["The paper's claims on these trials:", ""]
+        for _, key, who, others, wording in claims:
+            if who not in names or not all(o in names for o in others):
+                continue
+            diffs = [(o, paired_difference(rows, key, who, o)) for o in others]
+            if any(d is None for _, d in diffs):
+                continue
+            holds = all(d[0] < 0 for _, d in diffs if d is not None)
+            sig = all(d[0] + d[1] < 0 for _, d in diffs if d is not None)
+            verdict = (
+                ("holds, significantly" if sig else "holds in direction (not significant)")
+                if holds
+                else "does NOT hold"
+            )
+            scale, unit, digits = _PAIRED_FORMAT[key]
+            detail = "; ".join(
+                f"{who} - {o}: {scale * d[0]:+.{digits}f} ± {scale * d[1]:.{digits}f}{unit}"
+                for o, d in diffs
+                if d is not None
+            )
+            lines.append(f"- {wording}: **{verdict}** ({key}: {detail})")
+        lines.append("")
+    return lines
+
+
 def _fmt(v: Any, key: str) -> str:
     if isinstance(v, tuple):
         mean, ci = v
@@ -637,7 +780,11 @@ def _fmt(v: Any, key: str) -> str:
     return str(v)
 
 
-def table_markdown(spec: ExperimentSpec, summary: dict[str, dict[str, Any]]) -> str:
+def table_markdown(
+    spec: ExperimentSpec,
+    summary: dict[str, dict[str, Any]],
+    rows: list[dict[str, Any]] | None = None,
+) -> str:
     lines = [f"# {spec.name}: {spec.trials} paired trials", ""]
     paper = PAPER_TABLES.get(spec.table or "")
     if paper:
@@ -671,6 +818,8 @@ def table_markdown(spec: ExperimentSpec, summary: dict[str, dict[str, Any]]) -> 
             + " | ".join(_fmt(s[k], k) for k in keys)
             + f" | {s['n_75']:.0f} | {s['CVaR_90']:.5f} | {100 * s['reached']:.0f} |"
         )
+    if rows:
+        lines += ["", *_paired_lines(spec, rows)]
     return "\n".join(lines) + "\n"
 
 
@@ -685,7 +834,7 @@ def write_results(result: ExperimentResult, *, plots: bool = True) -> None:
             w.writerow(r)
     os.replace(tmp, out / "results.csv")
     summary = summarise(rows, spec)
-    _write_atomic(out / "table.md", table_markdown(spec, summary))
+    _write_atomic(out / "table.md", table_markdown(spec, summary, rows))
     if plots and rows:
         from gcs.experiment_plots import plot_experiment
 

@@ -675,15 +675,20 @@ class UgvPlanner:
     def cost(self, lambda_risk: NDArray[np.float64]) -> NDArray[np.float64]:
         return cost_per_metre(self.speed_fraction, lambda_risk, self.params)
 
-    def evaluate(self, cells: NDArray[np.intp], lambda_risk: NDArray[np.float64]) -> Route:
-        """T, E and T + beta E of a given cell path under ``lambda_risk`` (step model)."""
+    def evaluate_steps(self, cells: NDArray[np.intp]) -> NDArray[np.float64]:
+        """The dwell time ``Delta t_j = L_j / (v_max v(x_j))`` of each step of a cell path."""
         cells = np.asarray(cells, dtype=np.intp)
         v = self.params.v_max_m_s * np.asarray(self.speed_fraction)[cells[:-1, 0], cells[:-1, 1]]
-        lam = np.asarray(lambda_risk)[cells[:-1, 0], cells[:-1, 1]]
         d = np.abs(np.diff(cells, axis=0)).sum(axis=1)
         length = np.where(d == 2, SQRT2, 1.0) * self.cell_size_m
         with np.errstate(divide="ignore"):
-            dt = length / v
+            return np.asarray(length / v, dtype=np.float64)
+
+    def evaluate(self, cells: NDArray[np.intp], lambda_risk: NDArray[np.float64]) -> Route:
+        """T, E and T + beta E of a given cell path under ``lambda_risk`` (step model)."""
+        cells = np.asarray(cells, dtype=np.intp)
+        lam = np.asarray(lambda_risk)[cells[:-1, 0], cells[:-1, 1]]
+        dt = self.evaluate_steps(cells)
         t = float(dt.sum())
         e = float((lam * dt).sum())
         return Route(cells, t, e, t + self.params.beta_s * e)

@@ -74,6 +74,7 @@ class TrialLog:
     seen_by: NDArray[np.int16] | None = None  # (N, rows, cols) footprint counts per UAV
     detections_s: dict[int, float] = field(default_factory=dict)
     replans: int = 0
+    belief_replans: int = 0  # of ``replans``: started by the belief-change trigger
     reached_goal: bool = False
     end_s: float = 0.0
     initial_route: NDArray[np.intp] | None = None
@@ -202,6 +203,7 @@ def run_trial(
     log.seen_by = fleet.seen_by
     log.detections_s = dict(controller.detected)
     log.replans = controller.replans
+    log.belief_replans = controller.belief_replans
     log.final_route = None if controller.route is None else controller.route.cells.copy()
     log.plan_cycles = len(controller.plan_stats)
     return log
