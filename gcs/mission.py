@@ -38,6 +38,8 @@ which v2 does only for ``version = 1`` files::
     planning_period_s = 5.0  # each UAV replans this often [s mission time]
     uav_alt_m = 120.0        # commanded UAV altitude above home [m]
     semantic_threat_cost = 20.0   # method "semantic" only: risk inside detected threats
+    replan_belief_change = 0.1    # method "exposure": also replan when the belief exposure of
+                                  # the route ahead moved by more than this fraction; 0: off
 
     [planner.belief]         # any field of planners.belief.BeliefParams (kappa_sigma, ...)
     [planner.ugv]            # any field of planners.ugv.UgvParams (beta_s, v_max_m_s, ...)
@@ -167,6 +169,7 @@ _PLANNER_SCALARS = {
     "planning_period_s",
     "uav_alt_m",
     "semantic_threat_cost",
+    "replan_belief_change",
 }
 _PLANNER_TABLES: dict[str, type] = {
     "belief": BeliefParams,
@@ -238,6 +241,7 @@ class PlannerSpec:
     planning_period_s: float = 5.0
     uav_alt_m: float = 120.0
     semantic_threat_cost: float = 20.0
+    replan_belief_change: float = 0.10
     belief: BeliefParams = field(default_factory=BeliefParams)
     ugv: UgvParams = field(default_factory=UgvParams)
     reward: RewardParams = field(default_factory=RewardParams)
@@ -333,6 +337,7 @@ def controller_config(m: MissionFile, world: MissionWorld) -> ControllerConfig:
             planning_period_s=p.planning_period_s,
             uav_alt_m=p.uav_alt_m,
             semantic_threat_cost=p.semantic_threat_cost,
+            replan_belief_change=p.replan_belief_change,
             seed=p.seed,
         )
     except ValidationError as exc:
@@ -575,6 +580,7 @@ def _planner(r: _Reader, p: Any) -> PlannerSpec:
         planning_period_s=r.number(p, "planning_period_s", "planner.", 5.0, 0.1, 3600.0),
         uav_alt_m=r.number(p, "uav_alt_m", "planner.", 120.0, 1.0, 10000.0),
         semantic_threat_cost=r.number(p, "semantic_threat_cost", "planner.", 20.0, 1e-6, 1e9),
+        replan_belief_change=r.number(p, "replan_belief_change", "planner.", 0.10, 0.0, 100.0),
         **tables,
     )
 

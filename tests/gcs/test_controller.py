@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from gcs.controller import ControllerConfig, Method, MissionController, Telemetry
+from gcs.controller import ControllerConfig, Method, MissionController, Observation, Telemetry
 from gcs.experiments import Condition, ExperimentSpec, load_terrain, run_trial_full, setup_trial
 from planners.coordination import Regime
 from planners.errors import ValidationError
@@ -91,3 +91,59 @@ def test_oracle_needs_the_known_field_and_bad_time_is_refused() -> None:
     ctl, _ = _controller()
     with pytest.raises(ValidationError, match="finite"):
         ctl.step(float("nan"), [])
+
+
+def _scout_route_ahead(ctl: MissionController, now: float, every: int = 10) -> list[Observation]:
+    """Footprints (coverage only) over every ``every``-th cell of the route still ahead."""
+    assert ctl.route is not None
+    g = ctl.grid
+    cells = ctl.route.cells[every::every]
+    x, y = g.cell_to_world(cells[:, 0], cells[:, 1])
+    return [Observation(1, float(a), float(b), 200.0) for a, b in zip(x, y, strict=True)]
+
+
+@pytest.mark.parametrize("threshold", [0.10, 0.0])
+def test_a_belief_change_along_the_route_ahead_replans_the_ugv(threshold: float) -> None:
+    """PARAMETERS.md's optional trigger: observing the route ahead lowers its lambda_risk
+    (sigma shrinks) by far more than 10%, which replans the UGV from the end of its committed
+    prefix; with the trigger off (0) nothing is replanned."""
+    terrain = load_terrain(SMALL)
+    setup = setup_trial(SMALL, terrain, 1, 0)
+    cfg = ControllerConfig(
+        start_cell=setup.start, goal_cell=setup.goal, n_uavs=0, replan_belief_change=threshold
+    )
+    ctl = MissionController(terrain, cfg)
+    ux, uy = ctl.grid.cell_to_world(*setup.start)
+    ugv = Telemetry(0, float(ux), float(uy), 0.0, waypoint_index=1)
+    first = ctl.step(0.0, [ugv])
+    assert first.ugv is not None
+    before = ctl.ugv_planner.evaluate(ctl.route.cells, ctl.belief.lambda_risk).exposure
+    result = ctl.step(1.0, [ugv], _scout_route_ahead(ctl, 1.0))
+    after = ctl.ugv_planner.evaluate(first.ugv.cells, ctl.belief.lambda_risk).exposure
+    assert after < 0.9 * before  # the change the trigger is about really happened
+    if threshold > 0:
+        assert result.replanned and result.ugv is not None
+        assert ctl.belief_replans == 1 and ctl.replans == 1
+        assert result.ugv.continues_from == 1
+        assert result.ugv.version == first.ugv.version + 1
+        # the reference is taken again: the same belief does not replan twice
+        assert ctl.step(2.0, [ugv], []).ugv is None
+        assert not ctl.step(3.0, [ugv], _scout_route_ahead(ctl, 3.0)).replanned
+    else:
+        assert not result.replanned and result.ugv is None and ctl.replans == 0
+
+
+def test_small_belief_changes_do_not_replan_and_a_bad_threshold_is_refused() -> None:
+    terrain = load_terrain(SMALL)
+    setup = setup_trial(SMALL, terrain, 1, 0)
+    cfg = ControllerConfig(start_cell=setup.start, goal_cell=setup.goal, n_uavs=0)
+    ctl = MissionController(terrain, cfg)
+    ux, uy = ctl.grid.cell_to_world(*setup.start)
+    ugv = Telemetry(0, float(ux), float(uy), 0.0, waypoint_index=1)
+    ctl.step(0.0, [ugv])
+    # one footprint near the goal end changes the route ahead's exposure by a few percent
+    assert ctl.route is not None
+    gx, gy = ctl.grid.cell_to_world(*ctl.route.cells[-1])
+    assert not ctl.step(1.0, [ugv], [Observation(1, float(gx), float(gy), 100.0)]).replanned
+    with pytest.raises(ValidationError, match="replan_belief_change"):
+        ControllerConfig(start_cell=(0, 0), goal_cell=(1, 1), replan_belief_change=-0.1)

@@ -12,12 +12,16 @@ import pytest
 
 from gcs.controller import Method
 from gcs.experiments import (
+    METRIC_KEYS,
     Condition,
     ExperimentSpec,
     load_experiment,
     load_terrain,
+    paired_difference,
     run_experiment,
     setup_trial,
+    summarise,
+    table_markdown,
 )
 from missions import experiment_names, experiment_path
 from planners.coordination import Regime
@@ -158,3 +162,46 @@ def test_a_sensor_that_measures_the_hazard_lets_the_belief_see_undetected_threat
     i, j = int(r) - win.rows.start, int(c) - win.cols.start
     diff = obs["true"].mu_obs[i, j] - obs["base"].mu_obs[i, j]  # type: ignore[index]
     assert diff == pytest.approx(np.log(t.multiplier), rel=1e-9)
+
+
+def _rows(values: dict[str, list[float]], key: str = "E") -> list[dict[str, object]]:
+    rows = []
+    for name, vs in values.items():
+        for k, v in enumerate(vs):
+            row: dict[str, object] = {m: 1.0 for m in METRIC_KEYS}
+            row.update({"condition": name, "trial": k, key: v, "rate": 0.01, "reached_goal": True})
+            rows.append(row)
+    return rows
+
+
+def test_paired_differences_and_the_papers_claims_in_the_table() -> None:
+    spec = ExperimentSpec(
+        name="exposure",
+        conditions=(
+            Condition("Terrain-semantic", method=Method.SEMANTIC),
+            Condition("Exposure-aware"),
+        ),
+        trials=4,
+        table="exposure",
+    )
+    semantic = [2.0, 3.0, 1.0, 4.0]
+    # paired: exposure-aware lower in every trial, although its spread overlaps semantic's
+    rows = _rows({"Terrain-semantic": semantic, "Exposure-aware": [v - 0.5 for v in semantic]})
+    d = paired_difference(rows, "E", "Exposure-aware", "Terrain-semantic")
+    assert d is not None
+    mean, ci, lower, n = d
+    assert (mean, ci, lower, n) == (-0.5, 0.0, 4, 4)
+    text = table_markdown(spec, summarise(rows, spec), rows)
+    assert "| Exposure-aware - Terrain-semantic |" in text
+    assert "-0.500 ± 0.000 (-20.0%), 4/4" in text
+    assert "exposure-aware E below terrain-semantic E" in text
+    assert "**holds, significantly**" in text
+    # one trial reversed strongly: the mean difference is positive, the claim does not hold
+    rows = _rows({"Terrain-semantic": semantic, "Exposure-aware": [1.5, 2.5, 0.5, 8.0]})
+    text = table_markdown(spec, summarise(rows, spec), rows)
+    assert "**does NOT hold**" in text and "3/4" in text
+    # a trial only one condition ran is not paired
+    lone = {"condition": "Exposure-aware", "trial": 9, "O": 1.0, "E": 0.0}
+    rows = [*rows, lone]
+    d = paired_difference(rows, "E", "Exposure-aware", "Terrain-semantic")
+    assert d is not None and d[3] == 4
