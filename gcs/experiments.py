@@ -636,6 +636,7 @@ def summarise(rows: list[dict[str, Any]], spec: ExperimentSpec) -> dict[str, dic
 
 # the metrics compared pair by pair in table.md (lower is better for all four)
 PAIRED_KEYS = ("O", "E", "E_threat", "C_red")
+_UAV_KEYS = {"C_red"}
 _PAIRED_FORMAT = {
     "O": (1.0, " s", 0),
     "E": (1.0, "", 3),
@@ -716,10 +717,18 @@ def _paired_lines(spec: ExperimentSpec, rows: list[dict[str, Any]]) -> list[str]
         "| A - B | " + " | ".join(PAIRED_KEYS) + " |",
         "|---" * (len(PAIRED_KEYS) + 1) + "|",
     ]
+    scouted = {
+        c.name
+        for c in spec.conditions
+        if c.uavs > 0 and c.method not in (Method.STATIC, Method.ORACLE)
+    }
     for i, a in enumerate(names):
         for b in names[:i]:
             cells = []
             for k in PAIRED_KEYS:
+                if k in _UAV_KEYS and not {a, b} <= scouted:
+                    cells.append("n/a")  # a condition without UAVs has no sensing metrics
+                    continue
                 pd = paired_difference(rows, k, a, b)
                 ref = means[(b, k)]
                 if pd is None or (pd[0] == 0 and pd[1] == 0):
