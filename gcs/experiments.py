@@ -33,6 +33,8 @@ An experiment is a TOML file (``missions/experiments/*.toml``)::
     uavs = 3
     reward = "gated"             # gated | weighted_entropy | additive | multiplicative
     regime = "soft"              # none | sampling_bias | soft | hard
+    replan_belief_change = 0.1   # the controller's belief-change trigger (0: off)
+    reward_params = { delta_f = 0.1 }   # RewardParams fields for this condition
 
 Each trial draws, from ``numpy.random.default_rng([seed, k])``: the UGV start and goal (road
 cells of the largest passable component, their distance in ``start_goal_m``), the UAV initial
@@ -141,6 +143,7 @@ class Condition:
     reward: RewardKind = RewardKind.GATED
     regime: Regime = Regime.SOFT
     replan_belief_change: float | None = None  # None: the controller's default
+    reward_params: tuple[tuple[str, float], ...] = ()  # RewardParams overrides (not ``kind``)
 
     @property
     def slug(self) -> str:
@@ -262,7 +265,16 @@ def _parse(data: dict[str, Any], source: str) -> ExperimentSpec:
         if not isinstance(c, dict):
             raise ValidationError(f"{where}: expected a table")
         extra = sorted(
-            set(c) - {"name", "method", "uavs", "reward", "regime", "replan_belief_change"}
+            set(c)
+            - {
+                "name",
+                "method",
+                "uavs",
+                "reward",
+                "regime",
+                "replan_belief_change",
+                "reward_params",
+            }
         )
         if extra:
             raise ValidationError(f"{where}: unknown key(s) {', '.join(extra)}")
@@ -277,6 +289,7 @@ def _parse(data: dict[str, Any], source: str) -> ExperimentSpec:
                 reward=RewardKind.from_key(_get(c, "reward", str, where, "gated")),
                 regime=Regime.from_key(_get(c, "regime", str, where, "soft")),
                 replan_belief_change=_fraction(c, "replan_belief_change", where),
+                reward_params=_reward_params(_get(c, "reward_params", dict, where, {}), where),
             )
         except ValidationError as exc:
             raise ValidationError(f"{where}: {exc}") from None
@@ -312,6 +325,42 @@ def _fraction(c: dict[str, Any], key: str, where: str) -> float | None:
     if not (math.isfinite(v) and v >= 0):
         raise ValidationError(f"{where}.{key}: must be >= 0 (0 disables), got {v!r}")
     return float(v)
+
+
+def _reward_params(t: dict[str, Any], where: str) -> tuple[tuple[str, float], ...]:
+    """``reward_params = { delta_f = 0.3, ... }``: fields of :class:`RewardParams` (numbers;
+    ``additive_weights`` a list of three), validated by building the parameters."""
+    import dataclasses
+
+    names = {f.name for f in dataclasses.fields(RewardParams)} - {"kind"}
+    extra = sorted(set(t) - names)
+    if extra:
+        known = ", ".join(sorted(names))
+        raise ValidationError(
+            f"{where}.reward_params: unknown key(s) {', '.join(extra)} (known: {known})"
+        )
+    out: list[tuple[str, Any]] = []
+    for k, v in sorted(t.items()):
+        if k == "additive_weights":
+            if not (
+                isinstance(v, list)
+                and len(v) == 3
+                and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
+            ):
+                raise ValidationError(
+                    f"{where}.reward_params.additive_weights: expected 3 numbers, got {v!r}"
+                )
+            v = tuple(float(x) for x in v)
+        elif isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ValidationError(f"{where}.reward_params.{k}: must be a number, got {v!r}")
+        else:
+            v = float(v)
+        out.append((k, v))
+    try:
+        RewardParams(**dict(out))
+    except ValidationError as exc:
+        raise ValidationError(f"{where}.reward_params: {exc}") from None
+    return tuple(out)
 
 
 def _belief(t: dict[str, Any]) -> BeliefParams:
@@ -430,7 +479,7 @@ def run_trial_full(
         goal_cell=setup.goal,
         n_uavs=uavs,
         method=condition.method,
-        reward=RewardParams(kind=condition.reward),
+        reward=RewardParams(kind=condition.reward, **dict(condition.reward_params)),
         coordination=CoordinationParams(regime=condition.regime),
         belief=spec.belief,
         seed=int(np.random.default_rng([spec.seed, k, 1]).integers(2**62)),
@@ -532,9 +581,11 @@ def run_experiment(
     """Run every (condition, trial) not already in ``out/trials``, then write the results."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    _write_atomic(out / "experiment.json", json.dumps(_spec_dict(spec), indent=2))
     jobs = [(c, k) for k in range(spec.trials) for c in spec.conditions]
     todo = [(c, k) for c, k in jobs if not _trial_file(out, c, k).exists()]
+    if len(todo) < len(jobs):
+        _check_same_experiment(spec, out)
+    _write_atomic(out / "experiment.json", json.dumps(_spec_dict(spec), indent=2))
     result = ExperimentResult(spec, out, reused=len(jobs) - len(todo))
     done = 0
     if progress:
@@ -575,6 +626,48 @@ def run_experiment(
     return result
 
 
+def _check_same_experiment(spec: ExperimentSpec, out: Path) -> None:
+    """Finished trials in ``out`` are reused only if they were run with this same experiment
+    (everything but the trial count and the file's path); else a clear error."""
+    where = out / "experiment.json"
+    try:
+        stored = json.loads(where.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ValidationError(
+            f"{out}: holds finished trials but no experiment.json, so it cannot tell what they "
+            "ran; use --fresh or another --out"
+        ) from None
+    except (OSError, ValueError) as exc:
+        raise ValidationError(
+            f"{where}: unreadable ({exc}); use --fresh or another --out"
+        ) from None
+    now = json.loads(json.dumps(_spec_dict(spec)))  # the same JSON types as the stored one
+    if not isinstance(stored, dict):
+        raise ValidationError(f"{where}: not an experiment description; use --fresh")
+
+    def same(a: Any, b: Any) -> bool:  # keys an older file lacks hold their default (None/{})
+        if isinstance(a, dict) and isinstance(b, dict):
+            keys = set(a) | set(b)
+            return all(
+                same(a[k], b[k]) if k in a and k in b else (a.get(k, b.get(k)) in (None, {}))
+                for k in keys
+            )
+        if isinstance(a, list) and isinstance(b, list):
+            return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b, strict=True))
+        return bool(a == b)
+
+    differ = sorted(
+        k
+        for k in set(now) | set(stored)
+        if k not in ("trials", "source") and not same(now.get(k), stored.get(k))
+    )
+    if differ:
+        raise ValidationError(
+            f"{out}: its finished trials were run with a different experiment (differs in: "
+            f"{', '.join(differ)}); use --fresh to discard them, or another --out"
+        )
+
+
 def _spec_dict(spec: ExperimentSpec) -> dict[str, Any]:
     import dataclasses
 
@@ -587,6 +680,8 @@ def _spec_dict(spec: ExperimentSpec) -> dict[str, Any]:
             "uavs": c.uavs,
             "reward": c.reward.value,
             "regime": c.regime.value,
+            "replan_belief_change": c.replan_belief_change,
+            "reward_params": dict(c.reward_params),
         }
         for c in spec.conditions
     ]
@@ -717,17 +812,18 @@ def _paired_lines(spec: ExperimentSpec, rows: list[dict[str, Any]]) -> list[str]
         "| A - B | " + " | ".join(PAIRED_KEYS) + " |",
         "|---" * (len(PAIRED_KEYS) + 1) + "|",
     ]
+    # C_red needs two UAVs or more; a condition without UAVs has no sensing metrics at all
     scouted = {
         c.name
         for c in spec.conditions
-        if c.uavs > 0 and c.method not in (Method.STATIC, Method.ORACLE)
+        if c.uavs >= 2 and c.method not in (Method.STATIC, Method.ORACLE)
     }
     for i, a in enumerate(names):
         for b in names[:i]:
             cells = []
             for k in PAIRED_KEYS:
                 if k in _UAV_KEYS and not {a, b} <= scouted:
-                    cells.append("n/a")  # a condition without UAVs has no sensing metrics
+                    cells.append("n/a")
                     continue
                 pd = paired_difference(rows, k, a, b)
                 ref = means[(b, k)]

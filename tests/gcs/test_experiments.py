@@ -19,6 +19,7 @@ from gcs.experiments import (
     load_terrain,
     paired_difference,
     run_experiment,
+    run_trial_full,
     setup_trial,
     summarise,
     table_markdown,
@@ -40,6 +41,25 @@ TINY = ExperimentSpec(
     start_goal_m=(600.0, 900.0),
     uav_spread_m=200.0,
 )
+
+
+def test_per_condition_reward_parameters_reach_the_controller(tmp_path: Path) -> None:
+    f = tmp_path / "e.toml"
+    f.write_text(
+        "[experiment]\nname = 'x'\n[[condition]]\nname = 'a'\nreward = 'additive'\n"
+        "reward_params = { corridor_width_m = 400, additive_weights = [2, 1, 0] }\n"
+        "replan_belief_change = 0\n"
+    )
+    cond = load_experiment(f).conditions[0]
+    assert dict(cond.reward_params) == {
+        "additive_weights": (2.0, 1.0, 0.0),
+        "corridor_width_m": 400.0,
+    }
+    spec = replace(TINY, conditions=(replace(cond, uavs=1),), trials=1)
+    _, ctl, *_ = run_trial_full(spec, spec.conditions[0], 0)
+    assert ctl.config.reward.corridor_width_m == 400.0
+    assert ctl.config.reward.additive_weights == (2.0, 1.0, 0.0)
+    assert ctl.config.replan_belief_change == 0.0 and ctl.belief_replans == 0
 
 
 def test_shipped_experiment_files_load() -> None:
@@ -74,6 +94,18 @@ def test_shipped_experiment_files_load() -> None:
             r"experiment\.belief: .*kappa_mu",
         ),
         (
+            "[experiment]\nname = 'x'\n[[condition]]\nname='a'\nreward_params = {w_q = 1}\n",
+            r"condition\[0\]\.reward_params: unknown key\(s\) w_q \(known: .*delta_f",
+        ),
+        (
+            "[experiment]\nname = 'x'\n[[condition]]\nname='a'\nreward_params = {delta_f = 2}\n",
+            r"condition\[0\]\.reward_params: .*delta_f",
+        ),
+        (
+            "[experiment]\nname = 'x'\n[[condition]]\nname='a'\nreplan_belief_change = -1\n",
+            r"condition\[0\]\.replan_belief_change: must be >= 0",
+        ),
+        (
             "[experiment]\nname = 'x'\n[experiment.sensing]\nobserved_rate = 'x'\n"
             "[[condition]]\nname='a'\n",
             r"experiment\.sensing\.observed_rate: must be one of base, true",
@@ -104,6 +136,13 @@ def test_run_writes_results_resumes_and_parallel_runs_agree(tmp_path: Path) -> N
     (out / "trials" / "hard__0001.json").unlink()
     again = run_experiment(TINY, out, plots=False)
     assert again.ran == 1 and again.reused == 3
+    # finished trials of a different experiment are not mixed in: a clear error, nothing run
+    changed = replace(TINY, conditions=(TINY.conditions[0], replace(TINY.conditions[1], uavs=1)))
+    with pytest.raises(ValidationError, match=r"different experiment \(differs in: conditions\)"):
+        run_experiment(changed, out, plots=False)
+    assert len(list((out / "trials").glob("*.json"))) == 4
+    # ... but more trials of the same one are (the trial count is not part of the identity)
+    assert run_experiment(replace(TINY, trials=1), out, plots=False).reused == 2
     # two worker processes compute the same trials
     par = run_experiment(TINY, tmp_path / "par", workers=2, plots=False)
     key = lambda r: (r["condition"], r["trial"])  # noqa: E731
