@@ -761,14 +761,14 @@ PAPER_CLAIMS: tuple[tuple[str, str, str, tuple[str, ...], str], ...] = (
         "C_red",
         "Soft-regional",
         ("No coordination",),
-        "soft-regional C_red far below no coordination (paper: 38.8% -> 5.0%)",
+        "soft-regional C_red below no coordination (paper: far below, 38.8% -> 5.0%)",
     ),
     (
         "coordination",
         "C_red",
         "Hard-regional",
         ("No coordination",),
-        "hard-regional C_red far below no coordination (paper: 38.8% -> 3.7%)",
+        "hard-regional C_red below no coordination (paper: far below, 38.8% -> 3.7%)",
     ),
 )
 

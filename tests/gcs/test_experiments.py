@@ -66,7 +66,7 @@ def test_shipped_experiment_files_load() -> None:
     assert {"exposure", "reward", "coordination", "scalability"} <= set(experiment_names())
     for name in experiment_names():
         spec = load_experiment(experiment_path(name))
-        assert spec.trials == 100 and spec.conditions
+        assert spec.trials == (30 if name == "reward_tuning" else 100) and spec.conditions
 
 
 @pytest.mark.parametrize(
