@@ -219,9 +219,16 @@ def test_a_mission_recorded_and_read_back(mission: Mission, tmp_path: Path) -> N
     south, west, north, east = g.bbox_latlon()
     assert np.all((geo[:, 0] >= south) & (geo[:, 0] <= north))
     assert np.all((geo[:, 1] >= west) & (geo[:, 1] <= east))
-    # layers: images of the grid's shape, one per layers() call
+    # layers: images of the grid's shape, one per layers() call whose colour image changed
+    # (an image identical to the last one is not logged again)
     blobs = column(chunks["/world/layers/exposure"], "EncodedImage:blob")
-    assert len(blobs) == len(mission.layers)
+    changed, last = 0, None
+    for k in sorted(mission.layers):
+        idx, lo, hi = colour_index("exposure", mission.layers[k]["exposure"], view.factor)
+        key = (idx.tobytes(), lo, hi)
+        changed += key != last
+        last = key
+    assert len(blobs) == changed and changed >= len(mission.layers) // 2
     assert decode_png(blobs[-1]).size == (g.cols, g.rows)  # (width, height)
     scalars = column(chunks["/metrics/coverage"], "Scalars:scalars")
     assert len(scalars) == len(mission.layers)
