@@ -807,7 +807,8 @@ def _paired_lines(spec: ExperimentSpec, rows: list[dict[str, Any]]) -> list[str]
     }
     lines = [
         "Paired differences A - B over the trials both ran (mean ± 95% CI, the change relative "
-        "to B's mean, and in how many trials A was lower):",
+        "to B's mean, and in how many trials A was lower"
+        + ("):" if len(names) <= 6 else "; conditions of the same team size, reward and method):"),
         "",
         "| A - B | " + " | ".join(PAIRED_KEYS) + " |",
         "|---" * (len(PAIRED_KEYS) + 1) + "|",
@@ -818,8 +819,13 @@ def _paired_lines(spec: ExperimentSpec, rows: list[dict[str, Any]]) -> list[str]
         for c in spec.conditions
         if c.uavs >= 2 and c.method not in (Method.STATIC, Method.ORACLE)
     }
+    # many conditions (scalability, tuning): pair only those of the same team, reward and method
+    kind = {c.name: (c.uavs, c.reward, c.method) for c in spec.conditions}
+    few = len(names) <= 6
     for i, a in enumerate(names):
         for b in names[:i]:
+            if not few and kind[a] != kind[b]:
+                continue
             cells = []
             for k in PAIRED_KEYS:
                 if k in _UAV_KEYS and not {a, b} <= scouted:
