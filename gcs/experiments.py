@@ -854,11 +854,13 @@ def _paired_lines(spec: ExperimentSpec, rows: list[dict[str, Any]]) -> list[str]
                 continue
             holds = all(d[0] < 0 for _, d in diffs if d is not None)
             sig = all(d[0] + d[1] < 0 for _, d in diffs if d is not None)
-            verdict = (
-                ("holds, significantly" if sig else "holds in direction (not significant)")
-                if holds
-                else "does NOT hold"
-            )
+            against = any(d[0] - d[1] > 0 for _, d in diffs if d is not None)
+            if holds:
+                verdict = "holds, significantly" if sig else "holds in direction (not significant)"
+            else:
+                verdict = (
+                    "does NOT hold, significantly" if against else "does not hold (not significant)"
+                )
             scale, unit, digits = _PAIRED_FORMAT[key]
             detail = "; ".join(
                 f"{who} - {o}: {scale * d[0]:+.{digits}f} ± {scale * d[1]:.{digits}f}{unit}"

@@ -238,7 +238,11 @@ def test_paired_differences_and_the_papers_claims_in_the_table() -> None:
     # one trial reversed strongly: the mean difference is positive, the claim does not hold
     rows = _rows({"Terrain-semantic": semantic, "Exposure-aware": [1.5, 2.5, 0.5, 8.0]})
     text = table_markdown(spec, summarise(rows, spec), rows)
-    assert "**does NOT hold**" in text and "3/4" in text
+    assert "**does not hold (not significant)**" in text and "3/4" in text
+    # ... and reversed in every trial: significantly against
+    rows = _rows({"Terrain-semantic": semantic, "Exposure-aware": [v + 0.5 for v in semantic]})
+    text = table_markdown(spec, summarise(rows, spec), rows)
+    assert "**does NOT hold, significantly**" in text
     # a trial only one condition ran is not paired
     lone = {"condition": "Exposure-aware", "trial": 9, "O": 1.0, "E": 0.0}
     rows = [*rows, lone]
