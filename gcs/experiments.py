@@ -143,7 +143,7 @@ class Condition:
     reward: RewardKind = RewardKind.GATED
     regime: Regime = Regime.SOFT
     replan_belief_change: float | None = None  # None: the controller's default
-    reward_params: tuple[tuple[str, float], ...] = ()  # RewardParams overrides (not ``kind``)
+    reward_params: tuple[tuple[str, Any], ...] = ()  # RewardParams overrides (not ``kind``)
 
     @property
     def slug(self) -> str:
@@ -327,60 +327,51 @@ def _fraction(c: dict[str, Any], key: str, where: str) -> float | None:
     return float(v)
 
 
-def _reward_params(t: dict[str, Any], where: str) -> tuple[tuple[str, float], ...]:
-    """``reward_params = { delta_f = 0.3, ... }``: fields of :class:`RewardParams` (numbers;
-    ``additive_weights`` a list of three), validated by building the parameters."""
+def _overrides(
+    cls: type, t: dict[str, Any], where: str, *, exclude: frozenset[str] = frozenset()
+) -> dict[str, Any]:
+    """Fields of the parameter dataclass ``cls`` given in table ``t`` (at ``where``): numbers,
+    or for a tuple-valued field a list of as many numbers as its default has; validated by
+    building ``cls`` from them. Errors name ``where`` and the key."""
     import dataclasses
 
-    names = {f.name for f in dataclasses.fields(RewardParams)} - {"kind"}
+    defaults = cls()
+    names = {f.name for f in dataclasses.fields(cls)} - exclude
     extra = sorted(set(t) - names)
     if extra:
         known = ", ".join(sorted(names))
-        raise ValidationError(
-            f"{where}.reward_params: unknown key(s) {', '.join(extra)} (known: {known})"
-        )
-    out: list[tuple[str, Any]] = []
+        raise ValidationError(f"{where}: unknown key(s) {', '.join(extra)} (known: {known})")
+
+    def number(x: Any) -> bool:
+        return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+    out: dict[str, Any] = {}
     for k, v in sorted(t.items()):
-        if k == "additive_weights":
-            if not (
-                isinstance(v, list)
-                and len(v) == 3
-                and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
-            ):
-                raise ValidationError(
-                    f"{where}.reward_params.additive_weights: expected 3 numbers, got {v!r}"
-                )
-            v = tuple(float(x) for x in v)
-        elif isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise ValidationError(f"{where}.reward_params.{k}: must be a number, got {v!r}")
+        default = getattr(defaults, k)
+        if isinstance(default, tuple):
+            if not (isinstance(v, list) and len(v) == len(default) and all(map(number, v))):
+                raise ValidationError(f"{where}.{k}: expected {len(default)} numbers, got {v!r}")
+            out[k] = tuple(float(x) for x in v)
+        elif not number(v):
+            raise ValidationError(f"{where}.{k}: must be a number, got {v!r}")
         else:
-            v = float(v)
-        out.append((k, v))
+            out[k] = float(v)
     try:
-        RewardParams(**dict(out))
+        cls(**out)
     except ValidationError as exc:
-        raise ValidationError(f"{where}.reward_params: {exc}") from None
-    return tuple(out)
+        raise ValidationError(f"{where}: {exc}") from None
+    return out
+
+
+def _reward_params(t: dict[str, Any], where: str) -> tuple[tuple[str, Any], ...]:
+    """``reward_params = { delta_f = 0.3, ... }``: RewardParams fields but ``kind``."""
+    values = _overrides(RewardParams, t, f"{where}.reward_params", exclude=frozenset({"kind"}))
+    return tuple(values.items())
 
 
 def _belief(t: dict[str, Any]) -> BeliefParams:
     """``[experiment.belief]``: fields of :class:`BeliefParams` (numbers), validated."""
-    import dataclasses
-
-    names = {f.name for f in dataclasses.fields(BeliefParams)}
-    extra = sorted(set(t) - names)
-    if extra:
-        known = ", ".join(sorted(names))
-        raise ValidationError(
-            f"experiment.belief: unknown key(s) {', '.join(extra)} (known: {known})"
-        )
-    for k, v in t.items():
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise ValidationError(f"experiment.belief.{k}: must be a number, got {v!r}")
-    try:
-        return BeliefParams(**{k: float(v) for k, v in t.items()})
-    except ValidationError as exc:
-        raise ValidationError(f"experiment.belief: {exc}") from None
+    return BeliefParams(**_overrides(BeliefParams, t, "experiment.belief"))
 
 
 # ---- one trial ------------------------------------------------------------------------------
@@ -703,9 +694,7 @@ def _ci95(values: Iterable[float]) -> tuple[float, float]:
 def summarise(rows: list[dict[str, Any]], spec: ExperimentSpec) -> dict[str, dict[str, Any]]:
     """Per condition: mean and 95% CI of every metric, and the derived table columns."""
     out: dict[str, dict[str, Any]] = {}
-    by_trial: dict[int, dict[str, dict[str, Any]]] = {}
-    for r in rows:
-        by_trial.setdefault(int(r["trial"]), {})[r["condition"]] = r
+    by_trial = _by_trial(rows)
     oracle = next((c.name for c in spec.conditions if c.method is Method.ORACLE), None)
     for c in spec.conditions:
         rs = [r for r in rows if r["condition"] == c.name]
@@ -773,16 +762,21 @@ PAPER_CLAIMS: tuple[tuple[str, str, str, tuple[str, ...], str], ...] = (
 )
 
 
+def _by_trial(rows: list[dict[str, Any]]) -> dict[int, dict[str, dict[str, Any]]]:
+    """Rows grouped by trial, then by condition name."""
+    by_trial: dict[int, dict[str, dict[str, Any]]] = {}
+    for r in rows:
+        by_trial.setdefault(int(r["trial"]), {})[r["condition"]] = r
+    return by_trial
+
+
 def paired_difference(
     rows: list[dict[str, Any]], key: str, a: str, b: str
 ) -> tuple[float, float, int, int] | None:
     """Mean and 95% CI of ``key(a) - key(b)`` over the trials both conditions ran, and in how
     many of those ``a`` was lower; None if no trial has both (or the metric is undefined)."""
-    by_trial: dict[int, dict[str, dict[str, Any]]] = {}
-    for r in rows:
-        by_trial.setdefault(int(r["trial"]), {})[r["condition"]] = r
     d = []
-    for t in by_trial.values():
+    for t in _by_trial(rows).values():
         if a in t and b in t:
             va, vb = t[a].get(key), t[b].get(key)
             if va is None or vb is None:
