@@ -202,56 +202,6 @@ class IppPlan:
 
 
 @numba.njit(cache=True, nogil=True)
-def _insert_interval(ivs: IntArray, cnt: IntArray, row: int, a: int, b: int) -> None:
-    """Add [a, b] to the sorted, disjoint interval list of ``row`` (merging touching ones)."""
-    n = cnt[row]
-    # fast path: overlaps or touches the last inserted interval (consecutive sweep samples)
-    for k in range(n):
-        lo = ivs[row, k, 0]
-        hi = ivs[row, k, 1]
-        if a <= hi + 1 and b >= lo - 1:
-            if a < lo:
-                ivs[row, k, 0] = a
-            if b > hi:
-                ivs[row, k, 1] = b
-            # merge with neighbours it now touches
-            j = 0
-            while j < cnt[row]:
-                if (
-                    j != k
-                    and ivs[row, j, 0] <= ivs[row, k, 1] + 1
-                    and ivs[row, j, 1] >= ivs[row, k, 0] - 1
-                ):
-                    ivs[row, k, 0] = min(ivs[row, k, 0], ivs[row, j, 0])
-                    ivs[row, k, 1] = max(ivs[row, k, 1], ivs[row, j, 1])
-                    last = cnt[row] - 1
-                    ivs[row, j, 0] = ivs[row, last, 0]
-                    ivs[row, j, 1] = ivs[row, last, 1]
-                    cnt[row] -= 1
-                    if k == last:
-                        k = j
-                    j = 0
-                    continue
-                j += 1
-            return
-    if n < ivs.shape[1]:
-        ivs[row, n, 0] = a
-        ivs[row, n, 1] = b
-        cnt[row] = n + 1
-        return
-    # full: merge into the nearest interval (a slight over-approximation, very rare)
-    best = 0
-    best_gap = 1 << 40
-    for k in range(n):
-        gap = max(ivs[row, k, 0] - b, a - ivs[row, k, 1])
-        if gap < best_gap:
-            best_gap = gap
-            best = k
-    ivs[row, best, 0] = min(ivs[row, best, 0], a)
-    ivs[row, best, 1] = max(ivs[row, best, 1], b)
-
-
-@numba.njit(cache=True, nogil=True)
 def _edge_x(
     r: float, r0: float, c0: float, r1: float, c1: float, lo: float, hi: float
 ) -> tuple[float, float]:
@@ -321,7 +271,50 @@ def _stadium(
         b = min(cols - 1, int(math.floor(hi + 1e-9)))
         if a > b:
             continue
-        _insert_interval(ivs, cnt, r, a, b)
+        # add [a, b] to the row's sorted, disjoint intervals, merging touching ones (written
+        # out here, not called: a call per row costs more in array reference counting than
+        # the insertion itself)
+        placed = False
+        for k in range(cnt[r]):
+            if a <= ivs[r, k, 1] + 1 and b >= ivs[r, k, 0] - 1:  # overlaps or touches k
+                ivs[r, k, 0] = min(ivs[r, k, 0], a)
+                ivs[r, k, 1] = max(ivs[r, k, 1], b)
+                j = 0
+                while j < cnt[r]:  # merge the others k now touches
+                    if (
+                        j != k
+                        and ivs[r, j, 0] <= ivs[r, k, 1] + 1
+                        and ivs[r, j, 1] >= ivs[r, k, 0] - 1
+                    ):
+                        ivs[r, k, 0] = min(ivs[r, k, 0], ivs[r, j, 0])
+                        ivs[r, k, 1] = max(ivs[r, k, 1], ivs[r, j, 1])
+                        last = cnt[r] - 1
+                        ivs[r, j, 0] = ivs[r, last, 0]
+                        ivs[r, j, 1] = ivs[r, last, 1]
+                        cnt[r] -= 1
+                        if k == last:
+                            k = j
+                        j = 0
+                        continue
+                    j += 1
+                placed = True
+                break
+        if not placed:
+            n = cnt[r]
+            if n < ivs.shape[1]:
+                ivs[r, n, 0] = a
+                ivs[r, n, 1] = b
+                cnt[r] = n + 1
+            else:  # full: merge into the nearest interval (a slight over-approximation, rare)
+                best = 0
+                best_gap = 1 << 40
+                for k in range(n):
+                    gap = max(ivs[r, k, 0] - b, a - ivs[r, k, 1])
+                    if gap < best_gap:
+                        best_gap = gap
+                        best = k
+                ivs[r, best, 0] = min(ivs[r, best, 0], a)
+                ivs[r, best, 1] = max(ivs[r, best, 1], b)
         if r < bounds[0]:
             bounds[0] = r
         if r > bounds[1]:
@@ -518,7 +511,7 @@ F_X, F_Y, F_TH, F_COST, F_REW, F_EREW, F_S1, F_S2, F_S3, F_LEN, F_COS, F_SIN = r
 I_PARENT, I_WORD, I_RS, I_NROWS, I_OPEN, I_ALIVE = range(6)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def _ancestors(ni: IntArray, node: int, anc: IntArray) -> int:
     """Fill ``anc`` with ``node`` and its ancestors up to the root; returns how many."""
     n = 0
