@@ -1087,14 +1087,13 @@ def _reroot_kernel(
 
 @numba.njit(cache=True, nogil=True)
 def _prefix_sums(
-    reward: FloatArray, weights: FloatArray, power: float
-) -> tuple[FloatArray, FloatArray, int, int]:
-    """Row prefix sums of ``reward`` (rows, cols + 1) and the flat cumulative sum of
-    ``weights ** power`` (the sampling CDF), in one pass; also counts the cells of each that
-    are negative or not finite."""
+    reward: FloatArray, weights: FloatArray, power: float, csum: FloatArray, cdf: FloatArray
+) -> tuple[int, int]:
+    """Fill ``csum`` (rows, cols + 1) with the row prefix sums of ``reward`` and ``cdf``
+    (rows * cols) with the flat cumulative sum of ``weights ** power`` (the sampling CDF), in
+    one pass; returns how many cells of each are negative or not finite. (The planner keeps
+    the two buffers: allocating ~4 MB per cycle cost more in page faults than the pass.)"""
     rows, cols = reward.shape
-    csum = np.empty((rows, cols + 1))
-    cdf = np.empty(rows * cols)
     acc = 0.0
     square = power == 2.0
     bad_r = 0
@@ -1114,7 +1113,7 @@ def _prefix_sums(
                 w = 0.0
             acc += w * w if square else (w**power if w > 0.0 else 0.0)
             cdf[r * cols + c] = acc
-    return csum, cdf, bad_r, bad_w
+    return bad_r, bad_w
 
 
 @numba.njit(cache=True, nogil=True)
@@ -1281,6 +1280,8 @@ class IppPlanner:
             np.empty((4096, 2), dtype=np.int64),
             np.empty((4096, 2), dtype=np.int64),
         )
+        self._csum = np.empty((rows, self.grid.cols + 1))
+        self._cdf = np.empty(rows * self.grid.cols)
         p = self.params
         self._geo = np.array(
             [
@@ -1378,10 +1379,13 @@ class IppPlanner:
             raise ValidationError("sampling weights must match the grid")
         if not all(math.isfinite(v) for v in pose):
             raise ValidationError(f"pose must be finite, got {pose}")
-        csum, cdf, bad_r, bad_w = _prefix_sums(
+        csum, cdf = self._csum, self._cdf
+        bad_r, bad_w = _prefix_sums(
             np.ascontiguousarray(reward),
             np.ascontiguousarray(weights, dtype=np.float64),
             float(p.sampling_power),
+            csum,
+            cdf,
         )
         if bad_r:
             raise ValidationError(f"reward must be finite and >= 0 ({bad_r} cells are not)")
