@@ -414,8 +414,7 @@ def _new_reward(
     nr: int,
     anc: IntArray,
     n_anc: int,
-    rs: IntArray,
-    nrows: IntArray,
+    ni: IntArray,
     rows_pool: IntArray,
     iv_lo: IntArray,
     iv_hi: IntArray,
@@ -425,22 +424,29 @@ def _new_reward(
 ) -> float:
     """Sum of R over the cells an edge sweeps that none of the ancestor edges ``anc`` swept.
 
-    Node ``a`` owns row slots ``rs[a] : rs[a] + nrows[a]``: slot ``k`` is row
-    ``rows_pool[k]`` (ascending) with intervals ``iv_pool[iv_lo[k]:iv_hi[k]]``.
+    Node ``a`` owns row slots ``ni[I_RS, a] : ni[I_RS, a] + ni[I_NROWS, a]``: slot ``k`` is
+    row ``rows_pool[k]`` (ascending) with intervals ``iv_pool[iv_lo[k]:iv_hi[k]]``; its
+    intervals lie within columns ``ni[I_C0, a] .. ni[I_C1, a]``.
     """
     total = 0.0
     if nr == 0:
         return 0.0
     er0 = e_rows[0]
     er1 = e_rows[nr - 1]
-    # the ancestors whose rows overlap the edge's, each with a cursor into its rows
+    ec0 = e_iv[e_ptr[0], 0]
+    ec1 = e_iv[e_ptr[0], 1]
+    for k in range(e_ptr[0], e_ptr[nr]):
+        ec0 = min(ec0, e_iv[k, 0])
+        ec1 = max(ec1, e_iv[k, 1])
+    # the ancestors whose bounding box overlaps the edge's (no other can cover its cells),
+    # each with a cursor into its rows
     n_act = 0
     for q in range(n_anc):
         a = anc[q]
-        na = nrows[a]
-        if na == 0:
+        na = ni[I_NROWS, a]
+        if na == 0 or ni[I_C0, a] > ec1 or ni[I_C1, a] < ec0:
             continue
-        base = rs[a]
+        base = ni[I_RS, a]
         if rows_pool[base] > er1 or rows_pool[base + na - 1] < er0:
             continue
         lo = 0
@@ -506,9 +512,10 @@ def _new_reward(
 # Node arrays, in this order, as one tuple passed to the kernels:
 #  0 x, 1 y, 2 th, 3 cost, 4 reward, 5 edge_reward, 6 s1, 7 s2, 8 s3, 9 elen,
 #  10 cos th, 11 sin th                                                        (float64)
-#  0 parent, 1 word, 2 rs, 3 nrows, 4 open, 5 alive                              (int64)
+#  0 parent, 1 word, 2 rs, 3 nrows, 4 open, 5 alive, 6-7 first and last column the edge's
+#  footprint covers                                                              (int64)
 F_X, F_Y, F_TH, F_COST, F_REW, F_EREW, F_S1, F_S2, F_S3, F_LEN, F_COS, F_SIN = range(12)
-I_PARENT, I_WORD, I_RS, I_NROWS, I_OPEN, I_ALIVE = range(6)
+I_PARENT, I_WORD, I_RS, I_NROWS, I_OPEN, I_ALIVE, I_C0, I_C1 = range(8)
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -574,8 +581,7 @@ def _sweep_and_score(
         nr,
         anc,
         n_anc,
-        ni[I_RS],
-        ni[I_NROWS],
+        ni,
         rows_pool,
         iv_lo,
         iv_hi,
@@ -689,6 +695,8 @@ def _try_add(
     ivb = pool_used[1]
     ni[I_RS, i] = base
     ni[I_NROWS, i] = nr
+    c0 = shape[1]
+    c1 = -1
     for k in range(nr):
         rows_pool[base + k] = e_rows[k]
         iv_lo[base + k] = ivb + e_ptr[k]
@@ -696,6 +704,10 @@ def _try_add(
     for k in range(niv):
         iv_pool[ivb + k, 0] = e_iv[k, 0]
         iv_pool[ivb + k, 1] = e_iv[k, 1]
+        c0 = min(c0, e_iv[k, 0])
+        c1 = max(c1, e_iv[k, 1])
+    ni[I_C0, i] = c0
+    ni[I_C1, i] = c1
     pool_used[0] += nr
     pool_used[1] += niv
     return n_nodes + 1
@@ -988,8 +1000,7 @@ def _reevaluate_kernel(
             nr,
             anc,
             n_anc,
-            ni[I_RS],
-            ni[I_NROWS],
+            ni,
             rows_pool,
             iv_lo,
             iv_hi,
@@ -1217,7 +1228,7 @@ class _Tree:
     def empty(cls, max_nodes: int, rows_cap: int, iv_cap: int) -> _Tree:
         return cls(
             np.zeros((12, max_nodes)),
-            np.zeros((6, max_nodes), dtype=np.int64),
+            np.zeros((8, max_nodes), dtype=np.int64),
             0,
             np.zeros(rows_cap, dtype=np.int64),
             np.zeros(rows_cap, dtype=np.int64),
