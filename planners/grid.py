@@ -172,6 +172,12 @@ class Grid:
         grid's outer south/east edge, which belongs to the last row/column. With ``clip=False``
         a point outside the grid raises :class:`GridError`; with ``clip=True`` it is clamped.
         """
+        if isinstance(x, (float, int)) and isinstance(y, (float, int)):
+            # one point (the simulator and the controller ask per vehicle per step): the same
+            # arithmetic in scalars, ~20x faster than through numpy
+            cs = self._scalar_cell(float(x), float(y), clip)
+            if cs is not None:
+                return cs
         xa = np.asarray(x, dtype=np.float64)
         ya = np.asarray(y, dtype=np.float64)
         if not (np.all(np.isfinite(xa)) and np.all(np.isfinite(ya))):
@@ -197,6 +203,24 @@ class Grid:
                 f"{self.bounds_xy} ({int(np.count_nonzero(outside))} point(s) outside)"
             )
         return r, c
+
+    def _scalar_cell(self, x: float, y: float, clip: bool) -> tuple[np.intp, np.intp] | None:
+        """:meth:`world_to_cell` of one finite point inside the grid (or any, with ``clip``);
+        None for the cases the array path handles (and reports)."""
+        if not (math.isfinite(x) and math.isfinite(y)):
+            return None
+        c = math.floor((x - self.origin_x_m) / self.cell_size_m)
+        r = math.floor((self.origin_y_m - y) / self.cell_size_m)
+        if c == self.cols and abs(x - (self.origin_x_m + self.width_m)) <= 1e-6:
+            c -= 1
+        if r == self.rows and abs(y - (self.origin_y_m - self.height_m)) <= 1e-6:
+            r -= 1
+        if clip:
+            r = min(max(r, 0), self.rows - 1)
+            c = min(max(c, 0), self.cols - 1)
+        elif not (0 <= r < self.rows and 0 <= c < self.cols):
+            return None
+        return np.intp(r), np.intp(c)
 
     def contains_world(self, x: ArrayLike, y: ArrayLike) -> NDArray[np.bool_]:
         """Whether world points lie inside the grid's outer edges (edges included)."""
