@@ -206,16 +206,12 @@ class Grid:
 
     def _scalar_cell(self, x: float, y: float, clip: bool) -> tuple[np.intp, np.intp] | None:
         """:meth:`world_to_cell` of one finite point inside the grid (or any, with ``clip``);
-        None for the cases the array path handles (and reports)."""
+        None for the cases the array path handles (the outer edges, and errors)."""
         if not (math.isfinite(x) and math.isfinite(y)):
             return None
         c = math.floor((x - self.origin_x_m) / self.cell_size_m)
         r = math.floor((self.origin_y_m - y) / self.cell_size_m)
-        if c == self.cols and abs(x - (self.origin_x_m + self.width_m)) <= 1e-6:
-            c -= 1
-        if r == self.rows and abs(y - (self.origin_y_m - self.height_m)) <= 1e-6:
-            r -= 1
-        if clip:
+        if clip:  # (a point on the outer east/south edge clamps to the last column/row)
             r = min(max(r, 0), self.rows - 1)
             c = min(max(c, 0), self.cols - 1)
         elif not (0 <= r < self.rows and 0 <= c < self.cols):

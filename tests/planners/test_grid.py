@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -68,6 +70,33 @@ def test_outside_point_raises_or_clips(grid: Grid) -> None:
     assert (int(r), int(c)) == (499, 499)
     with pytest.raises(GridError, match="finite"):
         grid.world_to_cell(np.nan, 0.0)
+
+
+def test_one_point_and_arrays_give_the_same_cells(grid: Grid) -> None:
+    # world_to_cell has a scalar path (per vehicle per step); it must agree with the array
+    # path everywhere: inside, on cell boundaries, on the outer edges, outside (raise / clip)
+    x0, y0, x1, y1 = grid.bounds_xy
+    rng = np.random.default_rng(5)
+    edge_x = [x0, x1, x0 + 10.0 * 17, x1 + 1e-7, x1 - 1e-7]
+    edge_y = [y1, y0, y1 - 10.0 * 9, y0 - 1e-7, y0 + 1e-7]
+    xs = [*rng.uniform(x0 - 30, x1 + 30, 3000), *edge_x]
+    ys = [*rng.uniform(y0 - 30, y1 + 30, 3000), *edge_y]
+    for x, y in itertools.product(edge_x, edge_y):
+        xs.append(x)
+        ys.append(y)
+    for clip in (False, True):
+        for x, y in zip(xs, ys, strict=True):
+            assert cells_or_error(grid, float(x), float(y), clip) == cells_or_error(
+                grid, np.array([x]), np.array([y]), clip
+            ), (x, y, clip)
+
+
+def cells_or_error(grid: Grid, x: object, y: object, clip: bool) -> tuple[int, int] | str:
+    try:
+        r, c = grid.world_to_cell(x, y, clip=clip)  # type: ignore[arg-type]
+    except GridError as exc:
+        return str(exc)
+    return int(np.ravel(r)[0]), int(np.ravel(c)[0])
 
 
 def test_from_bbox_covers_bbox() -> None:

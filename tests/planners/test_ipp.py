@@ -12,7 +12,20 @@ from scipy.spatial import cKDTree
 
 from planners.errors import ValidationError
 from planners.grid import Grid
-from planners.ipp import F_LEN, F_TH, F_X, F_Y, I_PARENT, IppParams, IppPlanner, sweep_edge_cells
+from planners.ipp import (
+    F_LEN,
+    F_REW,
+    F_TH,
+    F_X,
+    F_Y,
+    I_ALIVE,
+    I_NROWS,
+    I_PARENT,
+    I_RS,
+    IppParams,
+    IppPlanner,
+    sweep_edge_cells,
+)
 
 GRID = Grid(300, 300, 10.0, "EPSG:32632", 600000.0, 5403000.0)
 CENTRE = (601500.0, 5401500.0)
@@ -185,6 +198,53 @@ def sweep_root_edge(planner: IppPlanner) -> np.ndarray:
         for i in range(tree.iv_lo[k], tree.iv_hi[k]):
             mask[r, tree.iv_pool[i, 0] : tree.iv_pool[i, 1] + 1] = True
     return mask
+
+
+def edge_cells(planner: IppPlanner, node: int) -> np.ndarray:
+    """Flat indices of the cells the stored sweep of ``node``'s incoming edge covers."""
+    tree = planner._tree
+    assert tree is not None
+    base, nr = int(tree.ni[I_RS, node]), int(tree.ni[I_NROWS, node])
+    out = [
+        tree.rows_pool[k] * GRID.cols + np.arange(tree.iv_pool[i, 0], tree.iv_pool[i, 1] + 1)
+        for k in range(base, base + nr)
+        for i in range(tree.iv_lo[k], tree.iv_hi[k])
+    ]
+    return np.concatenate(out) if out else np.empty(0, dtype=np.int64)
+
+
+def assert_every_reward_counts_its_branch_once(planner: IppPlanner, reward: np.ndarray) -> int:
+    """Each live node's reward is the sum of R over the union of its branch's edge sweeps,
+    less what the root's incoming edge swept (flown before the plan applies)."""
+    tree = planner._tree
+    assert tree is not None
+    cells = [edge_cells(planner, i) for i in range(tree.n)]
+    flat = reward.ravel()
+    checked = 0
+    for i in range(1, tree.n):
+        if tree.ni[I_ALIVE, i] == 0:
+            continue
+        branch = tree.branch(i)
+        covered = np.setdiff1d(np.concatenate([cells[b] for b in branch[1:]]), cells[branch[0]])
+        assert tree.nf[F_REW, i] == pytest.approx(flat[covered].sum(), rel=1e-9, abs=1e-9), i
+        checked += 1
+    return checked
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_every_node_reward_counts_its_branch_once_grown_and_recycled(seed: int) -> None:
+    # a rough reward (every cell differs), so a cell counted twice or missed shows
+    rng = np.random.default_rng(100 + seed)
+    reward = rng.random(GRID.shape) * blob_reward(CENTRE[0] + 500, CENTRE[1] - 400, 600.0)
+    planner = IppPlanner(GRID, np.random.default_rng(seed))
+    first = planner.plan(pose=(*CENTRE, 0.0), reward=reward, n_samples=150)
+    assert assert_every_reward_counts_its_branch_once(planner, reward) > 100
+    flown = float(np.hypot(*np.diff(first.trajectory[:31, :2], axis=0).T).sum())
+    pose = tuple(float(v) for v in first.trajectory[30])
+    reward2 = reward * rng.uniform(0.2, 1.0, GRID.shape)
+    second = planner.plan(pose=pose, reward=reward2, flown_m=flown, n_samples=60)  # type: ignore[arg-type]
+    assert second.stats.nodes_recycled > 10
+    assert assert_every_reward_counts_its_branch_once(planner, reward2) > 50
 
 
 def test_recycled_tree_does_not_lose_to_a_rebuilt_one(reward: np.ndarray) -> None:
