@@ -34,6 +34,7 @@ import math
 from dataclasses import dataclass
 from enum import Enum
 
+import numba
 import numpy as np
 import scipy.ndimage
 from numpy.typing import NDArray
@@ -48,6 +49,7 @@ __all__ = [
     "additive_reward",
     "corridor_relevance",
     "gated_reward",
+    "grid_quantile",
     "multiplicative_reward",
     "normalised_exposure",
     "reward",
@@ -154,13 +156,51 @@ def corridor_relevance(grid: Grid, route_cells: NDArray[np.intp], width_m: float
     return np.asarray(np.exp(-(d * d) / (2.0 * width_m * width_m)), dtype=np.float64)
 
 
+@numba.njit(cache=True, nogil=True)
+def _at_or_above(flat: FloatArray, t: float, out: FloatArray) -> int:
+    """Copy the values >= ``t`` into ``out`` (in order); their count, or -1 if one is NaN."""
+    c = 0
+    nan = False
+    for v in flat:  # branch-free: the test is near 50/50 only at the threshold
+        out[c] = v
+        c += v >= t
+        nan |= v != v
+    return -1 if nan else c
+
+
+def grid_quantile(values: FloatArray, q: float) -> float:
+    """``np.quantile(values, q)`` (linear interpolation), the same float, ~10x faster on a
+    grid: the two order statistics it interpolates lie above a threshold read off a strided
+    subsample, so only the values above it are partitioned, and the interpolation is numpy's
+    own (``np.quantile`` of those two values at the same fraction). Falls back to
+    ``np.quantile`` when the threshold turns out too high, for NaN and for small arrays."""
+    flat = np.ravel(np.asarray(values, dtype=np.float64))
+    n = flat.size
+    if n < 4096 or not (0.0 < q < 1.0):
+        return float(np.quantile(flat, q))
+    virtual = (n - 1) * q  # numpy's virtual index for the linear method
+    k = math.floor(virtual)
+    if k + 1 >= n:
+        return float(np.quantile(flat, q))
+    sub = flat[:: n // 2048]
+    j = int((sub.size - 1) * max(0.0, q - 0.01))
+    t = float(np.partition(sub, j)[j])  # ~4.5 standard errors below the q-quantile
+    out = np.empty(n)
+    c = _at_or_above(np.ascontiguousarray(flat), t, out)
+    if c < 0 or n - c > k:  # NaN, or fewer values above t than the order statistics need
+        return float(np.quantile(flat, q))
+    i = k - (n - c)  # every value below t precedes the candidates in sorted order
+    part = np.partition(out[:c], [i, i + 1])
+    return float(np.quantile(np.array([part[i], part[i + 1]]), virtual - k))
+
+
 def normalised_exposure(
     lambda_risk: FloatArray, quantile: float = 0.99, *, scale: float | None = None
 ) -> tuple[FloatArray, float]:
     """lambda_bar = clip(lambda_risk / q, 0, 1) with q the ``quantile`` of lambda_risk over the
     grid (or the given ``scale``). Returns (lambda_bar, q)."""
     lam = np.asarray(lambda_risk, dtype=np.float64)
-    q = float(np.quantile(lam, quantile)) if scale is None else float(scale)
+    q = grid_quantile(lam, quantile) if scale is None else float(scale)
     if not q > 0:
         return np.zeros_like(lam), q
     return np.clip(lam / q, 0.0, 1.0), q
@@ -282,7 +322,7 @@ class RewardMap:
         for rs, cs in wins:
             self._H[rs, cs] = entropy[rs, cs]
             self._lam[rs, cs] = lambda_risk[rs, cs]
-        q = float(np.quantile(self._lam, p.lambda_quantile))
+        q = grid_quantile(self._lam, p.lambda_quantile)
         if self._scale <= 0 or abs(q - self._scale) > p.renormalise_rel_tol * self._scale:
             self._recompute_all(q)
             return

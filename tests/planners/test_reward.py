@@ -15,6 +15,7 @@ from planners.reward import (
     RewardParams,
     corridor_relevance,
     gated_reward,
+    grid_quantile,
     normalised_exposure,
     reward,
 )
@@ -45,6 +46,43 @@ def test_normalised_exposure_uses_the_99th_percentile() -> None:
     assert q == pytest.approx(np.quantile(lam, 0.99))
     assert lam_bar.max() == 1.0 and lam_bar.min() >= 0
     assert np.mean(lam_bar == 1.0) == pytest.approx(0.01, abs=0.002)
+
+
+def quantile_cases() -> list[tuple[str, np.ndarray, float]]:
+    rng = np.random.default_rng(11)
+    prior = np.repeat(0.003 * np.exp(rng.normal(0, 0.5, 8)), 40_000 // 8)  # terrain classes
+    observed = prior.copy()
+    observed[rng.integers(0, prior.size, 3000)] *= rng.uniform(0.5, 12.0, 3000)
+    few_high = np.zeros(250_000)
+    few_high[rng.integers(0, few_high.size, 7)] = rng.random(7)
+    return [
+        ("lognormal grid", 0.003 * np.exp(rng.normal(0, 0.8, (500, 500))), 0.99),
+        ("piecewise-constant prior (ties)", rng.permutation(prior), 0.99),
+        ("prior with observed cells", observed.reshape(200, 200), 0.99),
+        ("sorted ascending", np.sort(rng.random(50_000)), 0.99),
+        ("sorted descending", np.sort(rng.random(50_000))[::-1].copy(), 0.99),
+        ("constant", np.full((300, 300), 0.004), 0.99),
+        ("mostly zero", few_high, 0.99),
+        ("heavy tail, median", rng.pareto(1.5, 123_457), 0.5),
+        ("heavy tail, q = 0.999", rng.pareto(1.5, 123_457), 0.999),
+        ("low quantile", rng.random(70_001), 0.01),
+        ("small", rng.random(100), 0.99),
+        ("q = 1", rng.random(10_000), 1.0),
+        ("q = 0", rng.random(10_000), 0.0),
+        ("with inf", np.append(rng.random(9999), np.inf), 0.9999),
+    ]
+
+
+@pytest.mark.parametrize("case", quantile_cases(), ids=lambda c: c[0])
+def test_grid_quantile_is_numpys_to_the_bit(case: tuple[str, np.ndarray, float]) -> None:
+    _, x, q = case
+    assert grid_quantile(x, q) == float(np.quantile(x, q))
+
+
+def test_grid_quantile_propagates_nan_like_numpy() -> None:
+    x = np.random.default_rng(2).random((400, 400))
+    x[123, 45] = np.nan
+    assert math.isnan(grid_quantile(x, 0.99)) and math.isnan(np.quantile(x, 0.99))
 
 
 def test_gated_reward_term_by_term() -> None:
