@@ -518,7 +518,7 @@ F_X, F_Y, F_TH, F_COST, F_REW, F_EREW, F_S1, F_S2, F_S3, F_LEN, F_COS, F_SIN = r
 I_PARENT, I_WORD, I_RS, I_NROWS, I_OPEN, I_ALIVE, I_C0, I_C1 = range(8)
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=True, nogil=True)
 def _ancestors(ni: IntArray, node: int, anc: IntArray) -> int:
     """Fill ``anc`` with ``node`` and its ancestors up to the root; returns how many."""
     n = 0

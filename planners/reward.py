@@ -161,7 +161,7 @@ def _at_or_above(flat: FloatArray, t: float, out: FloatArray) -> int:
     """Copy the values >= ``t`` into ``out`` (in order); their count, or -1 if one is NaN."""
     c = 0
     nan = False
-    for v in flat:  # branch-free: the test is near 50/50 only at the threshold
+    for v in flat:  # branch-free: a branch on v >= t would mispredict on every candidate
         out[c] = v
         c += v >= t
         nan |= v != v
@@ -184,9 +184,9 @@ def grid_quantile(values: FloatArray, q: float) -> float:
         return float(np.quantile(flat, q))
     sub = flat[:: n // 2048]
     j = int((sub.size - 1) * max(0.0, q - 0.01))
-    t = float(np.partition(sub, j)[j])  # ~4.5 standard errors below the q-quantile
+    t = float(np.partition(sub, j)[j])  # at q = 0.99, ~4.5 standard errors below it
     out = np.empty(n)
-    c = _at_or_above(np.ascontiguousarray(flat), t, out)
+    c = _at_or_above(flat, t, out)
     if c < 0 or n - c > k:  # NaN, or fewer values above t than the order statistics need
         return float(np.quantile(flat, q))
     i = k - (n - c)  # every value below t precedes the candidates in sorted order
