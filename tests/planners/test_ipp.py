@@ -189,14 +189,8 @@ def test_a_uav_far_off_its_old_plan_gets_a_fresh_tree_from_where_it_is(
 
 
 def sweep_root_edge(planner: IppPlanner) -> np.ndarray:
-    tree = planner._tree
-    assert tree is not None
     mask = np.zeros(GRID.shape, dtype=bool)
-    base, nr = int(tree.ni[2, 0]), int(tree.ni[3, 0])
-    for k in range(base, base + nr):
-        r = tree.rows_pool[k]
-        for i in range(tree.iv_lo[k], tree.iv_hi[k]):
-            mask[r, tree.iv_pool[i, 0] : tree.iv_pool[i, 1] + 1] = True
+    mask.ravel()[edge_cells(planner, 0)] = True
     return mask
 
 
