@@ -284,46 +284,66 @@ def test_the_gcs_flies_a_mission_to_the_goal_without_stopping_or_turning_back(
 
 @pytest.mark.slow
 def test_lost_links_a_uav_drops_out_and_comes_back_a_lost_ugv_pauses_planning() -> None:
-    cut = {"uav": False, "ugv": False}
+    """uav2's link is cut for 60 s, later the UGV's for 50 s (simulated time, counted from
+    the UGV's arming, so a slow start cannot move the cuts out of the mission).
+
+    Everything is asserted in the UGV's own clock (mission time is the UGV's time_boot less
+    result.t0_boot_s), never in how long the GCS took: a step that applies the footprints
+    buffered over an outage takes ~1.5 s of wall time here, which at 25x is ~35 s of
+    mission time without a step, and on a loaded machine more."""
+    cuts: dict[str, tuple[float, float]] = {}  # vehicle: (start, end) in the UGV's boot clock
+    armed_at: list[float] = []
 
     def during(sim: Simulator, now: float) -> None:
-        if not cut["uav"] and now >= 80.0:
-            cut["uav"] = True
+        ugv = sim.vehicles[0]
+        if not armed_at:
+            if ugv.autopilot.armed:
+                armed_at.append(now)
+            return
+        boot = ugv.time_boot_ms(now) / 1000.0
+        if "uav" not in cuts and now >= armed_at[0] + 80.0:
+            cuts["uav"] = (boot, boot + 60.0)
             sim.vehicles[2].faults.set(cut_for_s=60.0)
-        if not cut["ugv"] and now >= 170.0:
-            cut["ugv"] = True
-            sim.vehicles[0].faults.set(cut_for_s=50.0)
+        if "ugv" not in cuts and now >= armed_at[0] + 170.0:
+            cuts["ugv"] = (boot, boot + 50.0)
+            ugv.faults.set(cut_for_s=50.0)
 
-    result, rec, _track, _sim = _fly(25.0, during=during, max_time_s=260.0)
-    assert cut["uav"] and cut["ugv"]
-    # the UGV's silence: no step at all while its link was down (mission time is its clock)
+    result, rec, _track, _sim = _fly(25.0, during=during, max_time_s=320.0)
+    assert set(cuts) == {"uav", "ugv"}, (armed_at, cuts)
+    t0 = result.t0_boot_s
     times = [inp["now_s"] for inp, _ in rec.steps]
-    gaps = [(a, b) for a, b in itertools.pairwise(times) if b - a > 20.0]
-    assert len(gaps) == 1 and 160.0 <= gaps[0][0] <= 200.0, gaps
-    assert gaps[0][1] - gaps[0][0] >= 50.0 - 25.0 - 5.0
+    # the UGV's silence: no step at all while its link was down (its clock is the mission's)
+    u0, u1 = (t - t0 for t in cuts["ugv"])
+    assert [t for t in times if u0 + 1.0 < t < u1 - 1.0] == []
+    after = [k for k, t in enumerate(times) if t >= u1 - 1.0]
+    assert after, f"no step after the UGV's link came back at {u1:.1f} s"
+    # what the UAVs observed meanwhile was kept and reached the controller at the next step
+    # (three payloads at 1 footprint/s over 50 s: well over 25)
+    assert len(rec.steps[after[0]][0]["observations"]) >= 25
+    # and planning went on after it
+    assert any(out["uavs"] for _, out in rec.steps[after[0] + 1 :])
+    # uav2: reported inactive (no sooner than its cut) in one run of steps, planned for in
+    # none of them, planned for again once its link was back
+    a0, _a1 = (t - t0 for t in cuts["uav"])
     inactive = [
-        inp["now_s"]
-        for inp, _ in rec.steps
+        k
+        for k, (inp, _) in enumerate(rec.steps)
         if any(t["vehicle"] == 2 and not t["active"] for t in inp["telemetry"])
     ]
     assert inactive, "the controller never saw uav2 lost"
-    lost_at, back_at = inactive[0], inactive[-1]
-    # declared after max(3, speedup) simulated seconds of silence (gcs_cmd's timing)
-    assert 80.0 <= lost_at <= 80.0 + 25.0 + 5.0
-    plans_while_lost = [
-        out["now_s"]
-        for _, out in rec.steps
-        if lost_at + 1 < out["now_s"] < back_at - 1 and any(c["uav"] == 2 for c in out["uavs"])
-    ]
-    assert plans_while_lost == []
+    assert times[inactive[0]] >= a0, (times[inactive[0]], a0)
+    assert inactive == list(range(inactive[0], inactive[-1] + 1)), "uav2 lost more than once"
+    assert not [k for k in inactive if any(c["uav"] == 2 for c in rec.steps[k][1]["uavs"])]
     plans_after = [
         out["now_s"]
-        for _, out in rec.steps
-        if out["now_s"] > back_at and any(c["uav"] == 2 for c in out["uavs"])
+        for _, out in rec.steps[inactive[-1] + 1 :]
+        if any(c["uav"] == 2 for c in out["uavs"])
     ]
     assert plans_after, "uav2 was not planned for again after its link came back"
-    kinds = {k for _, k, _ in rec.events}
-    assert {"LinkLostEvent", "LinkRecoveredEvent"} <= kinds
+    # both outages were logged, by vehicle
+    seen = {(k, d.get("vehicle")) for _, k, d in rec.events}
+    for name in ("uav2", "ugv"):
+        assert {("LinkLostEvent", name), ("LinkRecoveredEvent", name)} <= seen, seen
     assert not result.reached_goal and result.aborted is not None
 
 
