@@ -344,7 +344,8 @@ def test_lost_links_a_uav_drops_out_and_comes_back_a_lost_ugv_pauses_planning() 
     seen = {(k, d.get("vehicle")) for _, k, d in rec.events}
     for name in ("uav2", "ugv"):
         assert {("LinkLostEvent", name), ("LinkRecoveredEvent", name)} <= seen, seen
-    assert not result.reached_goal and result.aborted is not None
+    # the mission went on to its goal or to the time limit, not into an error
+    assert result.reached_goal or (result.aborted or "").startswith("mission time limit"), result
 
 
 @pytest.mark.slow
