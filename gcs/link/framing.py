@@ -5,6 +5,11 @@ the good packet after it; :class:`Codec` frames by hand instead: it scans for a 
 checks the header, lets pymavlink decode (CRC, signature, fields) and on any failure resyncs
 one byte after the false start. Everything dropped is counted in :class:`RxCounters`.
 
+Messages of other dialects (ArduPilot's ardupilotmega messages, ids 150-229 and 11000+, say)
+are framed and checked too: their CRC extra and length come from pymavlink's ``all`` dialect,
+so a well-framed one is counted as a message (and its sequence number taken, else every one
+of them would look like a lost message) and skipped whole, without being decoded.
+
 For datagram links each datagram is fed whole and whatever is left of it afterwards is a
 truncated frame (:meth:`Codec.feed` with ``datagram=True``).
 """
@@ -49,12 +54,13 @@ def load_dialect() -> ModuleType:
 class RxCounters:
     """What arrived and what was dropped, in frames (bytes for garbage)."""
 
-    messages: int = 0  # decoded and accepted
+    messages: int = 0  # well-framed and accepted (decoded, or of another dialect)
     garbage_bytes: int = 0  # bytes outside any frame
     bad_crc: int = 0
     bad_frame: int = 0  # bad header, length or payload
     truncated: int = 0  # a datagram ended inside a frame
-    unknown_msgid: int = 0  # a message id not in the dialect (CRC cannot be checked)
+    unknown_msgid: int = 0  # a message id in no dialect pymavlink knows (CRC cannot be checked)
+    not_decoded: int = 0  # of ``messages``: well-framed, CRC-checked, of another dialect
     signature_rejected: int = 0  # unsigned or badly signed, not on the whitelist
     invalid_fields: int = 0  # framed and decoded, but NaN/absurd values (counted by the user)
     lost: int = 0  # gaps in the senders' sequence numbers
@@ -100,6 +106,23 @@ def _signed_codec_class(dialect: ModuleType) -> type:
 
 
 _CODEC_CLASSES: dict[str, type] = {}
+_FOREIGN: dict[str, dict[int, tuple[int, int]]] = {}
+
+
+def _foreign_messages(dialect: ModuleType) -> dict[int, tuple[int, int]]:
+    """{msgid: (crc_extra, payload size)} of every message pymavlink knows (all.xml) that
+    ``dialect`` lacks."""
+    table = _FOREIGN.get(dialect.__name__)
+    if table is None:
+        from pymavlink.dialects.v20 import all as all_dialect
+
+        table = {
+            msgid: (cls.crc_extra, cls.unpacker.size)
+            for msgid, cls in all_dialect.mavlink_map.items()
+            if msgid not in dialect.mavlink_map
+        }
+        _FOREIGN[dialect.__name__] = table
+    return table
 
 
 class Codec:
@@ -128,6 +151,8 @@ class Codec:
         self._max_payload: dict[int, int] = {
             msgid: cls.unpacker.size for msgid, cls in self.dialect.mavlink_map.items()
         }
+        self._foreign = _foreign_messages(self.dialect)
+        self._crc = self.dialect.x25crc
 
     def close(self) -> None:
         if self.signing is not None:
@@ -178,16 +203,22 @@ class Codec:
                     break
                 length = buf[pos + 1]
                 msgid = buf[pos + 5]
+                signed = 0
                 total = HEADER_V1 + length + 2
             # a header naming no message of the dialect, or a payload longer than that
             # message, is a false start (or a message we could not check anyway): resync now
             # instead of waiting for a frame length that may never be right
             size = self._max_payload.get(msgid)
-            if size is None or length > size:
-                if size is None:
+            foreign = None
+            if size is None:
+                foreign = self._foreign.get(msgid)
+                if foreign is None:
                     c.unknown_msgid += 1
-                else:
-                    c.bad_frame += 1
+                    pos += 1
+                    continue
+                size = foreign[1]
+            if length > size:
+                c.bad_frame += 1
                 pos += 1
                 continue
             if n - pos < total:
@@ -197,6 +228,9 @@ class Codec:
                 pos += 1
                 continue
             frame = buf[pos : pos + total]
+            if foreign is not None:
+                pos += self._foreign_frame(frame, msgid, foreign[0], b == STX_V2, signed)
+                continue
             try:
                 msg = mav.decode(frame)
             except dialect_error as exc:
@@ -218,14 +252,7 @@ class Codec:
                 continue
             pos += total
             hdr = msg.get_header()
-            key = (hdr.srcSystem, hdr.srcComponent)
-            last = self._last_seq.get(key)
-            if last is not None:
-                gap = (hdr.seq - last - 1) % 256
-                if gap < 128:  # larger "gaps" are reordering or a restarted sender
-                    c.lost += gap
-            self._last_seq[key] = hdr.seq
-            c.messages += 1
+            self._count(hdr.srcSystem, hdr.srcComponent, hdr.seq)
             out.append(msg)
         if datagram:
             if truncated or pos < n:
@@ -237,6 +264,50 @@ class Codec:
                 c.garbage_bytes += len(buf)
                 buf.clear()
         return out
+
+
+    def _count(self, src_system: int, src_component: int, seq: int) -> None:
+        """One well-framed message: count it and any gap in its sender's sequence."""
+        c = self.counters
+        key = (src_system, src_component)
+        last = self._last_seq.get(key)
+        if last is not None:
+            gap = (seq - last - 1) % 256
+            if gap < 128:  # larger "gaps" are reordering or a restarted sender
+                c.lost += gap
+        self._last_seq[key] = seq
+        c.messages += 1
+
+    def _foreign_frame(
+        self, frame: bytearray, msgid: int, crc_extra: int, v2: bool, signed: int
+    ) -> int:
+        """A frame of a message of another dialect: checked and counted, not decoded.
+        Returns how far to move on (the whole frame when it is good, else one byte)."""
+        c = self.counters
+        end = len(frame) - signed
+        body = bytearray(frame[1 : end - 2])
+        body.append(crc_extra)
+        if self._crc(body).crc != (frame[end - 2] | (frame[end - 1] << 8)):
+            c.bad_crc += 1
+            return 1
+        if v2:
+            seq, src_system, src_component = frame[4], frame[5], frame[6]
+        else:
+            seq, src_system, src_component = frame[2], frame[3], frame[4]
+        if self.signing is not None:
+            sig = self.mav.signing
+            ok = (
+                self.mav.check_signature(frame, src_system, src_component)
+                if signed
+                else sig.allow_unsigned_callback is not None
+                and sig.allow_unsigned_callback(self.mav, msgid)
+            )
+            if not ok:
+                c.signature_rejected += 1
+                return len(frame)  # the CRC was good: the frame boundary is right
+        self._count(src_system, src_component, seq)
+        c.not_decoded += 1
+        return len(frame)
 
 
 def _next_stx(buf: bytearray, pos: int) -> int:

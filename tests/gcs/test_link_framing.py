@@ -81,6 +81,52 @@ def test_unknown_message_ids_are_counted_and_skipped() -> None:
     assert codec.counters.unknown_msgid == 1
 
 
+def test_ardupilot_only_messages_are_counted_not_lost() -> None:
+    # ArduPilot interleaves ardupilotmega messages (MEMINFO 152, AHRS 163, EKF_STATUS_REPORT
+    # 193, ...) with common ones on one sequence counter: they are messages, not losses
+    from pymavlink.dialects.v20 import ardupilotmega as apm
+
+    ap = apm.MAVLink(None, srcSystem=1, srcComponent=1)
+    frames: list[bytes] = []
+    for k in range(30):
+        if k % 3 == 0:
+            msg = apm.MAVLink_heartbeat_message(10, 3, 1, 4, 4, 3)
+        elif k % 3 == 1:
+            msg = apm.MAVLink_meminfo_message(1000, 2000)
+        else:
+            msg = apm.MAVLink_ekf_status_report_message(0x3FF, 0.1, 0.1, 0.1, 0.1, 0.0)
+        frames.append(_pack(ap, msg))
+    bad = bytearray(frames[4])  # a MEMINFO with a broken CRC: dropped and counted
+    bad[-1] ^= 0xFF
+    codec = _codec()
+    msgs = codec.feed(b"".join(frames[:4]) + bytes(bad) + b"".join(frames[5:]))
+    c = codec.counters
+    assert [m.get_type() for m in msgs] == ["HEARTBEAT"] * 10  # only ours are decoded
+    assert c.messages == 29 and c.not_decoded == 19 and c.bad_crc == 1
+    assert c.lost == 1 and c.unknown_msgid == 0  # the broken one, nothing else
+
+
+def test_messages_of_another_dialect_on_a_signed_link_need_a_signature() -> None:
+    from pymavlink.dialects.v20 import ardupilotmega as apm
+
+    from gcs.link.signing import SigningConfig, SigningSession
+
+    key = bytes(range(32))
+    session = SigningSession(SigningConfig(key=key))
+    codec = Codec(src_system=255, src_component=190, signing=session)
+    unsigned = apm.MAVLink(None, srcSystem=1, srcComponent=1)
+    signed = apm.MAVLink(None, srcSystem=1, srcComponent=1)
+    signed.signing.secret_key = key
+    signed.signing.sign_outgoing = True
+    signed.signing.timestamp = session.now()
+    frames = _pack(unsigned, apm.MAVLink_meminfo_message(1, 2)) + _pack(
+        signed, apm.MAVLink_meminfo_message(1, 2)
+    )
+    codec.feed(frames)
+    assert codec.counters.signature_rejected == 1
+    assert codec.counters.messages == 1 and codec.counters.not_decoded == 1
+
+
 def test_sequence_gaps_count_as_lost() -> None:
     mav = _vehicle()
     frames = [_heartbeat(mav) for _ in range(10)]
