@@ -26,13 +26,20 @@ and clear work for each, with MISSION_ITEM_INT or the legacy MISSION_ITEM (answe
 
 ArduPilot flavour (``home_at_zero``): mission item 0 is the home position -- whatever is
 uploaded there is stored, but a download of item 0 returns the current home, and a mission
-with nothing uploaded still counts 1 item (home), as ArduPilot does.
+with nothing uploaded still counts 1 item (home), as ArduPilot does. Items are kept the way
+ArduPilot keeps them (:func:`ardupilot_storage`: its 15-byte ``Mission_Command``), so a
+download returns what ArduPilot would: the non-INT frame, whole centimetres, integer params
+truncated, params it has no room for as 0. The item after a completed upload (a GCS re-sending
+the last item because it missed the ACK) is answered with MAV_MISSION_ERROR, as ArduPilot
+answers any item outside an upload (PX4 acknowledges that one item again, and answers other
+items outside an upload with MAV_MISSION_ERROR).
 """
 
 from __future__ import annotations
 
 import collections
 import math
+import struct
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -45,6 +52,7 @@ __all__ = [
     "MissionItem",
     "MissionServer",
     "MissionStore",
+    "ardupilot_storage",
 ]
 
 MISSION, FENCE, RALLY, ALL = 0, 1, 2, 255
@@ -212,6 +220,96 @@ class MissionItem:
         return mavlink.MAVLink_mission_item_message(*args, fx, fy, self.z, self.mission_type)
 
 
+# ---- ArduPilot's storage (AP_Mission::Mission_Command) -----------------------------------
+
+_AP_LOCATION = {  # commands stored with a Location (lat, lng, alt in cm, frame flags)
+    mavlink.MAV_CMD_NAV_WAYPOINT,
+    mavlink.MAV_CMD_NAV_LOITER_UNLIM,
+    mavlink.MAV_CMD_NAV_LOITER_TURNS,
+    mavlink.MAV_CMD_NAV_LOITER_TIME,
+    mavlink.MAV_CMD_NAV_LAND,
+    mavlink.MAV_CMD_NAV_TAKEOFF,
+    mavlink.MAV_CMD_DO_SET_HOME,
+    mavlink.MAV_CMD_DO_SET_ROI_LOCATION,
+}
+_AP_RELATIVE = {
+    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+}
+_AP_TERRAIN = {mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT, mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT}
+
+
+def _c_int(v: float, bits: int, *, signed: bool = False) -> int:
+    """C's float -> integer field conversion as x86 builds do it: truncate to int32 (NaN and
+    out-of-range to INT32_MIN), keep the low ``bits``."""
+    i = int(v) if math.isfinite(v) and abs(v) < 2.0**31 else -(2**31)
+    u = i & ((1 << bits) - 1)
+    return u - (1 << bits) if signed and u >= 1 << (bits - 1) else u
+
+
+def _f32(v: float) -> float:
+    return struct.unpack("<f", struct.pack("<f", v))[0] if math.isfinite(v) else v
+
+
+def ardupilot_storage(item: MissionItem, vehicle: str) -> MissionItem:
+    """``item`` packed into ArduPilot's Mission_Command and unpacked again (what a download
+    returns), for a ``vehicle`` of :data:`sim.mavlink_vehicle.KINDS` (Plane's NAV_WAYPOINT
+    keeps other params than Rover's and Copter's). Commands not modelled keep their params."""
+    cmd = item.command
+    p1, p2, p3, p4 = item.param1, item.param2, item.param3, item.param4
+    out: tuple[float, float, float, float] | None
+    if cmd == mavlink.MAV_CMD_NAV_WAYPOINT:
+        if vehicle == "fixed_wing":  # p1 = pass-by radius << 8 | acceptance radius
+            acp, passby = min(_c_int(p2, 16), 255), min(_c_int(p3, 16), 255)
+            out = (0.0, float(acp), float(passby), 0.0)
+        else:  # p1 = hold time [s]
+            out = (float(_c_int(p1, 16)), 0.0, 0.0, 0.0)
+    elif cmd == mavlink.MAV_CMD_NAV_LOITER_UNLIM:
+        r = _c_int(abs(p3), 16)
+        out = (0.0, 0.0, float(-r if p3 < 0 else r), 0.0)
+    elif cmd == mavlink.MAV_CMD_NAV_LOITER_TURNS:
+        packed = ((_c_int(abs(p3), 16) << 8) | (_c_int(p1, 16) & 0xFF)) & 0xFFFF
+        r = packed >> 8
+        out = (float(packed & 0xFF), 0.0, float(-r if p3 < 0 else r), float(p4 > 0))
+    elif cmd == mavlink.MAV_CMD_NAV_LOITER_TIME:
+        out = (float(_c_int(p1, 16)), 0.0, -1.0 if p3 < 0 else 1.0, float(p4 > 0))
+    elif cmd in (mavlink.MAV_CMD_NAV_LAND, mavlink.MAV_CMD_NAV_TAKEOFF):
+        p4_out = (-1.0 if p4 < 0 else 1.0) if cmd == mavlink.MAV_CMD_NAV_LAND else 0.0
+        out = (float(_c_int(p1, 16)), 0.0, 0.0, p4_out)
+    elif cmd == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+        out = (0.0, 0.0, 0.0, 0.0)
+    elif cmd == mavlink.MAV_CMD_CONDITION_DELAY:
+        out = (_f32(p1), 0.0, 0.0, 0.0)
+    elif cmd == mavlink.MAV_CMD_DO_JUMP:
+        out = (float(_c_int(p1, 16)), float(_c_int(p2, 16, signed=True)), 0.0, 0.0)
+    elif cmd == mavlink.MAV_CMD_DO_CHANGE_SPEED:
+        out = (float(_c_int(p1, 8)), _f32(p2), _f32(p3), 0.0)
+    elif cmd == mavlink.MAV_CMD_DO_SET_HOME:
+        out = (float(_c_int(p1, 16)), 0.0, 0.0, 0.0)
+    elif cmd == mavlink.MAV_CMD_DO_SET_SERVO:
+        out = (float(_c_int(p1, 16)), float(_c_int(p2, 16)), 0.0, 0.0)
+    else:
+        out = None
+    params = out if out is not None else (p1, p2, p3, p4)
+    if cmd in _AP_LOCATION:
+        cm = int(_f32(_f32(item.z) * 100.0)) if math.isfinite(item.z) else 0
+        z = _f32(_f32(float(cm)) / 100.0)
+        if item.frame in _AP_TERRAIN:
+            frame = mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT
+        elif item.frame in _AP_RELATIVE:
+            frame = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT
+        else:
+            frame = mavlink.MAV_FRAME_GLOBAL
+        x, y = item.x, item.y
+    else:
+        frame, x, y, z = mavlink.MAV_FRAME_GLOBAL, 0, 0, 0.0
+    return MissionItem(
+        item.seq, frame, cmd, 0, 1, *params, x, y, z, item.mission_type
+    )
+
+
 def validate_item(item: MissionItem, count: int, *, home_slot: bool) -> int:
     """MAV_MISSION_ACCEPTED, or the error code an uploaded item deserves."""
     if home_slot:  # ArduPilot's item 0: the home position, anything goes
@@ -273,6 +371,7 @@ class MissionServer:
     current : the current mission seq (for the ``current`` flag of downloaded items).
     on_change : called with the mission type after a list was replaced.
     counters : shared counters (``mission_*`` keys).
+    storage : what the autopilot keeps of an accepted item (None: the item as sent).
     """
 
     def __init__(
@@ -287,8 +386,10 @@ class MissionServer:
         item_timeout_s: float = 0.25,
         upload_timeout_s: float = 5.0,
         capacity: dict[int, int] | None = None,
+        storage: Callable[[MissionItem], MissionItem] | None = None,
     ) -> None:
         self.sysid = sysid
+        self._storage = storage or (lambda item: item)
         self.store = MissionStore()
         self._send = send
         self.counters = counters
@@ -321,7 +422,7 @@ class MissionServer:
         """The list as a download serves it (ArduPilot: home at 0)."""
         stored = self.store.lists[mission_type]
         if mission_type == MISSION and self._home_item is not None:
-            return [self._home_item(), *stored[1:]]
+            return [self._storage(self._home_item()), *stored[1:]]
         return list(stored)
 
     def uploading(self, mission_type: int = MISSION) -> bool:
@@ -391,17 +492,17 @@ class MissionServer:
         seq = int(msg.seq)
         if up is None or up.partner != src:
             done = self._completed.get(mtype)
-            if (
-                up is None
-                and done is not None
-                and done[0] == src
-                and seq == done[1] - 1
-                and now - done[2] < 5.0
-            ):
-                self.counters["mission_reack"] += 1
-                self._ack(src, mavlink.MAV_MISSION_ACCEPTED, mtype)
+            last = up is None and done is not None and done[0] == src and seq == done[1] - 1
+            if last:
+                # the GCS missed our ACK and re-sent the last item: PX4 acknowledges it again;
+                # ArduPilot has no upload to put it in and says so (MAV_MISSION_ERROR)
+                self.counters["mission_item_after_upload"] += 1
             else:
                 self.counters["mission_stray_item"] += 1
+            if last and not self.home_at_zero:
+                self._ack(src, mavlink.MAV_MISSION_ACCEPTED, mtype)
+            elif up is None:  # both answer an item outside any upload with an error
+                self._ack(src, mavlink.MAV_MISSION_ERROR, mtype)
             return
         expected = len(up.items)
         up.last_progress_s = now  # anything heard from the GCS keeps the upload alive
@@ -421,7 +522,7 @@ class MissionServer:
         if err != mavlink.MAV_MISSION_ACCEPTED:
             self._fail(up, err)
             return
-        up.items.append(item)
+        up.items.append(self._storage(item))
         up.last_progress_s = now
         if len(up.items) == up.count:
             del self._uploads[mtype]

@@ -58,7 +58,7 @@ from planners.grid import Grid
 from sim.dialect import outrider as mavlink
 from sim.mavlink_autopilot import Autopilot, Home, Settings
 from sim.mavlink_link import MavlinkChannel, SigningConfig, signing_timestamp
-from sim.mavlink_mission import MISSION, MissionItem, MissionServer
+from sim.mavlink_mission import MISSION, MissionItem, MissionServer, ardupilot_storage
 from sim.mavlink_modes import Behaviour, ModeEntry, mode_table, px4_custom_mode
 from sim.mavlink_params import ParamStore, default_params
 from sim.mavlink_payload import COMPID as PAYLOAD_COMPID
@@ -259,6 +259,11 @@ class MavlinkVehicle:
             home_item=self._home_item if self.flavour == "ardupilot" else None,
             current=lambda: self.autopilot.seq,
             on_change=self._mission_changed,
+            storage=(
+                (lambda item: ardupilot_storage(item, self.kind))
+                if self.flavour == "ardupilot"
+                else None
+            ),
         )
         self.payload: SensorPayload | None = None
         if spec.has_payload and truth is not None:

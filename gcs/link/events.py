@@ -115,3 +115,4 @@ class UploadReport:
     retransmissions: int
     verified: bool
     result: str  # the MISSION_ACK result, or ACK_LOST when the read-back settled it
+    attempts: int = 1  # whole transfers (upload and read-back) it took

@@ -35,6 +35,7 @@ from gcs.link.errors import (
 from gcs.link.events import UploadReport, VehicleState
 from gcs.link.messages import MissionItem
 from gcs.link.modes import Autopilot, VehicleKind
+from gcs.link.stored import first_mismatch
 from gcs.link.timing import LinkTiming
 
 if TYPE_CHECKING:
@@ -271,16 +272,9 @@ class MavsdkVehicle:
         t_up = wall.now()
         if verify:
             back = self.download_mission()
-            for i, (a, b) in enumerate(zip(items, back, strict=False)):
-                if not a.matches(b):
-                    raise MissionTransferFailed(
-                        self.name, "upload", "VERIFY_MISMATCH", f"item {i}: sent {a}, read {b}"
-                    )
-            if len(back) != len(items):
-                raise MissionTransferFailed(
-                    self.name, "upload", "VERIFY_MISMATCH",
-                    f"sent {len(items)} items, read back {len(back)}",
-                )  # fmt: skip
+            mismatch = first_mismatch(items, back, self.autopilot, self.kind)
+            if mismatch is not None:
+                raise MissionTransferFailed(self.name, "upload", "VERIFY_MISMATCH", mismatch)
         self._mission_items = items
         return UploadReport(self.name, items, wall.now(), t_up, 0, verify, "SUCCESS")
 

@@ -19,7 +19,13 @@ Per https://mavlink.io/en/services/mission.html:
 * Clear: MISSION_CLEAR_ALL until MISSION_ACK.
 * Any MISSION_ACK with an error ends the transfer with that result, except
   MAV_MISSION_INVALID_SEQUENCE during an upload, which ArduPilot sends for a duplicate item
-  without abandoning the upload.
+  without abandoning the upload, and, in a download, an error ACK that answers the previous
+  upload: an upload that sent its last item k times (re-sent while the vehicle's final ACK
+  was on its way) is answered k - 1 more times after it ended, by ArduPilot with
+  MAV_MISSION_ERROR ("no upload in progress"). The download queued behind it is told how
+  many to expect (``stray_acks``) and ignores them; an error ACK before the vehicle's
+  MISSION_COUNT is also taken as stray while the retries last (REQUEST_LIST is sent again)
+  and ends the download only when the vehicle keeps answering so.
 
 Duplicates are damped so a spurious re-send cannot circulate for ever: a request for an item
 sent less than one RTT timeout ago is not answered again (the timer re-sends it anyway).
@@ -173,6 +179,14 @@ class Upload(Transfer):
     _count_sends: int = 0
     _awaiting_ack: bool = False
 
+    @property
+    def extra_last_sends(self) -> int:
+        """How many times the last item went out after the first (each may be answered after
+        the upload ended)."""
+        if not self.items:
+            return 0
+        return max(self._sent_count.get(len(self.items) - 1, 0) - 1, 0)
+
     def _count_msg(self) -> Message:
         return mavlink.MAVLink_mission_count_message(
             *self.target, len(self.items), self.mission_type
@@ -245,6 +259,8 @@ class Upload(Transfer):
 
 @dataclass
 class Download(Transfer):
+    stray_acks: int = 0  # error ACKs still due to the upload before this download
+    ignored_acks: int = 0
     _count: int | None = None
     _items: list[MissionItem] = field(default_factory=list)
     _requested_at: float = 0.0
@@ -296,6 +312,21 @@ class Download(Transfer):
                 return [self._ack(mavlink.MAV_MISSION_ACCEPTED)]
             return [self._request(now, fresh=True)]
         if isinstance(value, MissionAck) and value.result != mavlink.MAV_MISSION_ACCEPTED:
+            if self.stray_acks > 0:
+                self.stray_acks -= 1
+                self.ignored_acks += 1
+                return []
+            if self._count is None and self._request_sends <= self.timing.mission_retries:
+                # most likely the answer to an item of the transfer before ours: ask again
+                self.ignored_acks += 1
+                self._heard(now)
+                self._arm(now, item=False, heard=True)
+                self._requested_at = now
+                self._request_sends += 1
+                self.retransmissions += 1
+                return [
+                    mavlink.MAVLink_mission_request_list_message(*self.target, self.mission_type)
+                ]
             self._finish(TransferState.FAILED, value.result_name)
         return []
 

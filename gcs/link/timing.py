@@ -24,6 +24,7 @@ class LinkTiming:
     mission_timeout_s: float = 1.5  # mission protocol default timeout (spec)
     mission_item_timeout_s: float = 0.25  # mission protocol item timeout (spec)
     mission_retries: int = 5  # spec: retries (max)
+    mission_attempts: int = 3  # whole uploads (with read-back) tried before giving up
     adaptive_item_timeout: bool = True  # item timeouts follow the measured RTT, capped as above
     min_timeout_s: float = 0.02
     command_timeout_s: float = 1.0
@@ -51,6 +52,8 @@ class LinkTiming:
         for name in ("mission_retries", "command_retries"):
             if getattr(self, name) < 0:
                 raise ValidationError(f"LinkTiming.{name} must be >= 0")
+        if self.mission_attempts < 1:
+            raise ValidationError("LinkTiming.mission_attempts must be >= 1")
         if self.max_mission_items < 1:
             raise ValidationError("LinkTiming.max_mission_items must be >= 1")
 

@@ -73,6 +73,7 @@ from gcs.link.modes import (
     kind_from_mav_type,
     mode_table,
 )
+from gcs.link.stored import first_mismatch
 from gcs.link.timing import RttEstimator
 
 if TYPE_CHECKING:
@@ -566,7 +567,12 @@ class Vehicle:
         mission_type: int = MISSION,
         current_index: int | None = None,
     ) -> Future[UploadReport]:
-        """Start an upload (and read-back); the Future gives the report or raises."""
+        """Start an upload (and read-back); the Future gives the report or raises.
+
+        A transfer that failed for a reason that may pass (a timeout, a lost ACK, the
+        vehicle busy or answering out of turn) is tried again from the start, up to
+        ``LinkTiming.mission_attempts`` in all; a refusal (no space, an unsupported or
+        invalid item) or a read-back that differs after an accepted upload is not."""
         items = tuple(items)
         wire = self._wire_items(items, mission_type)
         shim = self.home_shim if mission_type == MISSION else 0
@@ -575,71 +581,91 @@ class Vehicle:
         t0 = clock.now()
         fleet = self._fleet
         current_seq = None if current_index is None else current_index + shim
+        attempts = fleet.timing.mission_attempts
+        tries = {"n": 1, "retransmissions": 0}
 
-        def verified(outcome_up: Outcome, t_up: float) -> Callable[[Outcome], None]:
-            def done(outcome: Outcome) -> None:
-                if outcome.state is not TransferState.DONE:
-                    result.set_exception(
-                        MissionTransferFailed(
-                            self.name,
-                            "read-back",
-                            outcome.result,
-                            f"upload ended {outcome_up.result}",
-                        )
-                    )
-                    return
-                back = outcome.items[shim:]
-                mismatch = _first_mismatch(wire[shim:], back)
-                if mismatch is not None:
-                    detail = mismatch
-                    if outcome_up.state is TransferState.UNCERTAIN:
-                        detail += f"; the upload's last ACK was {outcome_up.result}"
-                    result.set_exception(
-                        MissionTransferFailed(self.name, "upload", "VERIFY_MISMATCH", detail)
-                    )
-                    return
-                if mission_type == MISSION:
-                    self._mission_items = items
-                result.set_result(
-                    UploadReport(
-                        self.name,
-                        items,
-                        clock.now() - t0,
-                        t_up - t0,
-                        outcome_up.retransmissions + outcome.retransmissions,
-                        True,
-                        outcome_up.result,
-                    )
-                )
-
-            return done
-
-        def uploaded(outcome: Outcome) -> None:
-            t_up = clock.now()
-            if outcome.state is TransferState.FAILED:
-                result.set_exception(MissionTransferFailed(self.name, "upload", outcome.result))
+        def fail(operation: str, why: str, detail: str = "") -> None:
+            """Retry (queued first, in the I/O thread) or give up."""
+            if why in _RETRYABLE and tries["n"] < attempts:
+                tries["n"] += 1
+                log.info(
+                    "%s: mission %s failed: %s; trying again (%d of %d)",
+                    self.name, operation, why, tries["n"], attempts,
+                )  # fmt: skip
+                self._ops.appendleft(_Op(new_upload(), uploaded_cb()))
                 return
-            if verify or outcome.state is TransferState.UNCERTAIN:
-                dl = Download(self.target, mission_type, fleet.timing, self.rtt)
-                # queued right behind (this runs in the I/O thread, inside _after_transfer_step)
-                self._ops.appendleft(_Op(dl, verified(outcome, t_up)))
-                return
+            if tries["n"] > 1:
+                detail = f"{detail}; " if detail else ""
+                detail += f"after {tries['n']} attempts"
+            result.set_exception(MissionTransferFailed(self.name, operation, why, detail))
+
+        def report(outcome_up: Outcome, t_up: float, verified: bool, extra: int) -> None:
             if mission_type == MISSION:
                 self._mission_items = items
             result.set_result(
                 UploadReport(
                     self.name,
                     items,
+                    clock.now() - t0,
                     t_up - t0,
-                    t_up - t0,
-                    outcome.retransmissions,
-                    False,
-                    outcome.result,
+                    tries["retransmissions"] + outcome_up.retransmissions + extra,
+                    verified,
+                    outcome_up.result,
+                    tries["n"],
                 )
             )
 
-        def start(now_p: float) -> list[Message]:
-            up = Upload(
+        def verified_cb(outcome_up: Outcome, t_up: float) -> Callable[[Outcome], None]:
+            def done(outcome: Outcome) -> None:
+                if outcome.state is not TransferState.DONE:
+                    tries["retransmissions"] += outcome_up.retransmissions
+                    fail("read-back", outcome.result, f"upload ended {outcome_up.result}")
+                    return
+                back = outcome.items[shim:]
+                mismatch = first_mismatch(wire[shim:], back, self.autopilot, self.kind)
+                if mismatch is not None:
+                    tries["retransmissions"] += outcome_up.retransmissions
+                    if outcome_up.state is TransferState.UNCERTAIN:
+                        # the final ACK never came: the vehicle may have kept its old mission
+                        detail = f"{mismatch}; the upload's last ACK was {outcome_up.result}"
+                        fail("upload", "ACK_LOST", detail)
+                    else:
+                        result.set_exception(
+                            MissionTransferFailed(self.name, "upload", "VERIFY_MISMATCH", mismatch)
+                        )
+                    return
+                report(outcome_up, t_up, True, outcome.retransmissions)
+
+            return done
+
+        def uploaded_cb() -> Callable[[Outcome], None]:
+            up = current["upload"]
+
+            def uploaded(outcome: Outcome) -> None:
+                t_up = clock.now()
+                if outcome.state is TransferState.FAILED:
+                    tries["retransmissions"] += outcome.retransmissions
+                    fail("upload", outcome.result)
+                    return
+                if verify or outcome.state is TransferState.UNCERTAIN:
+                    dl = Download(
+                        self.target,
+                        mission_type,
+                        fleet.timing,
+                        self.rtt,
+                        stray_acks=up.extra_last_sends,
+                    )
+                    # queued right behind (this runs in the I/O thread, in _after_transfer_step)
+                    self._ops.appendleft(_Op(dl, verified_cb(outcome, t_up)))
+                    return
+                report(outcome, t_up, False, 0)
+
+            return uploaded
+
+        current: dict[str, Upload] = {}
+
+        def new_upload() -> Upload:
+            current["upload"] = Upload(
                 self.target,
                 mission_type,
                 fleet.timing,
@@ -647,7 +673,11 @@ class Vehicle:
                 items=wire,
                 current_seq=current_seq,
             )
-            return self._enqueue(_Op(up, uploaded), now_p)
+            return current["upload"]
+
+        def start(now_p: float) -> list[Message]:
+            up = new_upload()
+            return self._enqueue(_Op(up, uploaded_cb()), now_p)
 
         self._check_link()
         fleet._submit_io(self, start)
@@ -668,7 +698,9 @@ class Vehicle:
         )
         return _wait_future(
             fut,
-            self._transfer_budget_s(len(items)) * (2 if verify else 1),
+            self._transfer_budget_s(len(items))
+            * (2 if verify else 1)
+            * self._fleet.timing.mission_attempts,
             f"{self.name}: mission upload",
         )
 
@@ -1050,13 +1082,17 @@ class Vehicle:
         return report
 
 
-def _first_mismatch(sent: Sequence[MissionItem], back: Sequence[MissionItem]) -> str | None:
-    if len(sent) != len(back):
-        return f"sent {len(sent)} items, read back {len(back)}"
-    for i, (a, b) in enumerate(zip(sent, back, strict=True)):
-        if not a.matches(b):
-            return f"item {i} differs: sent {a}, read back {b}"
-    return None
+# transfer results worth a second try: the link or the vehicle's timing, not the items
+_RETRYABLE = frozenset(
+    {
+        "TIMEOUT",
+        "ACK_LOST",
+        "MAV_MISSION_ERROR",
+        "MAV_MISSION_OPERATION_CANCELLED",
+        "MAV_MISSION_DENIED",
+        "MAV_MISSION_INVALID_SEQUENCE",
+    }
+)
 
 
 def _wait_future(fut: Future[T], timeout_s: float, what: str) -> T:

@@ -4,8 +4,10 @@ simulated vehicles through the same small interface."""
 from __future__ import annotations
 
 import pytest
+from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.link import Autopilot, VehicleKind
+from gcs.link.stored import first_mismatch
 from tests.gcs.link_sim import SimVehicle, fleet_for, line_mission, road_mission, running_sim
 
 BACKENDS = ["pymavlink", "mavsdk"]
@@ -38,7 +40,11 @@ def test_state_missions_and_flight_through_either_backend(backend: str) -> None:
         road = road_mission(3, every=6)
         ugv.upload_mission(road)
         assert len(sim.vehicles[1].missions.store.lists[0]) == 4
-        assert all(a.matches(b) for a, b in zip(ugv.download_mission(), road, strict=True))
+        # what ArduPilot reads back is what it stores: the non-INT frame, yaw 0 (not NaN)
+        back = ugv.download_mission()
+        assert first_mismatch(road, back, Autopilot.ARDUPILOT, VehicleKind.ROVER) is None
+        assert {b.frame for b in back} == {mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT}
+        assert not any(a.matches(b) for a, b in zip(back, road, strict=True))
         # fly both to the end
         copter.fly_mission(items[:3])
         ugv.fly_mission(road)

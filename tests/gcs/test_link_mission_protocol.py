@@ -283,3 +283,55 @@ def test_adaptive_timeouts_speed_up_lossy_uploads() -> None:
     assert failed[True] == 0
     assert max(times[True]) < 10.0
     assert sum(times[True]) / len(times[True]) < 0.5 * sum(times[False]) / len(times[False])
+
+
+# ---- a late ACK is not the next transfer's (ArduPilot answers an item after an upload with
+# ---- MAV_MISSION_ERROR: the download queued behind the upload must not take it as its own)
+
+
+def _error_ack() -> MissionAck:
+    return MissionAck(mavlink.MAV_MISSION_ERROR, MISSION, 255, 190)
+
+
+def test_an_upload_counts_the_copies_of_its_last_item() -> None:
+    v = ScriptedVehicle()
+    up = _upload(_items(2))
+    run(up, v, drop={6})  # the final ACK lost: the last item goes out again
+    assert up.extra_last_sends >= 1
+    clean = _upload(_items(2))
+    run(clean, ScriptedVehicle())
+    assert clean.extra_last_sends == 0
+
+
+def test_a_download_ignores_the_error_acks_due_to_the_upload_before_it() -> None:
+    v = ScriptedVehicle(stored=list(_items(3)))
+    dl = Download(TARGET, MISSION, LinkTiming(), RttEstimator(), stray_acks=1)
+    dl.start(0.0)
+    assert dl.on_message(_error_ack(), 0.001) == [] and not dl.done
+    run_from_started(dl, v)
+    assert dl.outcome is not None and dl.outcome.state is TransferState.DONE
+    assert len(dl.outcome.items) == 3 and dl.ignored_acks == 1
+
+
+def test_an_error_ack_before_the_count_asks_again_until_the_retries_run_out() -> None:
+    timing = LinkTiming()
+    dl = Download(TARGET, MISSION, timing, RttEstimator())
+    dl.start(0.0)
+    again = dl.on_message(_error_ack(), 0.001)
+    assert [m.get_type() for m in again] == ["MISSION_REQUEST_LIST"] and not dl.done
+    for k in range(timing.mission_retries):
+        dl.on_message(_error_ack(), 0.002 + k * 1e-3)
+    assert dl.outcome is not None
+    assert (dl.outcome.state, dl.outcome.result) == (TransferState.FAILED, "MAV_MISSION_ERROR")
+
+
+def run_from_started(transfer: Any, vehicle: ScriptedVehicle) -> None:
+    """Drive a transfer whose start() already ran (and whose first message was lost): its
+    timer re-sends it; every answer is delivered at once."""
+    now = 0.0
+    while not transfer.done and now < 30.0:
+        now += 0.01
+        to_vehicle = list(transfer.on_tick(now))
+        while to_vehicle and not transfer.done:
+            to_gcs = [a for m in to_vehicle for a in vehicle.receive(m, now)]
+            to_vehicle = [r for a in to_gcs for r in transfer.on_message(a, now)]

@@ -33,29 +33,88 @@ def wps(sim, n: int, **kw):
     return [item_int(sim, i, x, y, 0.0, **kw) for i, (x, y) in enumerate(route_points(sim, n))]
 
 
-@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
-def test_upload_then_download_reads_back_identical(autopilot: str) -> None:
-    sim, gcs = rover(autopilot)
-    items = wps(sim, 6)
+def test_px4_reads_back_what_was_uploaded() -> None:
+    sim, gcs = rover("px4")
+    items = wps(sim, 6, params=(0.0, 0.0, 0.0, math.nan))
     ack = upload(sim, gcs, items)
     assert ack is not None and ack.type == M.MAV_MISSION_ACCEPTED
     back = download(sim, gcs)
     assert back is not None and len(back) == len(items)
-    first = 1 if autopilot == "ardupilot" else 0  # ArduPilot serves home at seq 0
-    for a, b in zip(items[first:], back[first:], strict=True):
-        assert (a.seq, a.frame, a.command, a.x, a.y, a.z) == (
-            b.seq,
-            b.frame,
-            b.command,
-            b.x,
-            b.y,
-            b.z,
-        )
-        assert (a.param1, a.param2, a.param3, a.param4) == (b.param1, b.param2, b.param3, b.param4)
-    if autopilot == "ardupilot":
-        home = of_type(gcs.inbox, "HOME_POSITION")[-1]
-        assert (back[0].x, back[0].y) == (home.latitude, home.longitude)
-        assert back[0].z == pytest.approx(home.altitude / 1000.0)
+    for a, b in zip(items, back, strict=True):
+        assert (a.seq, a.frame, a.command) == (b.seq, b.frame, b.command)
+        assert (a.x, a.y, a.z) == (b.x, b.y, b.z)
+        assert (a.param1, a.param2, a.param3) == (b.param1, b.param2, b.param3)
+        assert math.isnan(b.param4)
+
+
+def _one_item(kind: str, item: object) -> object:
+    """Upload [home, item] to an ArduPilot ``kind`` and download item 1 again."""
+    sim, (tr,) = make_sim(VehicleSpec(kind, "ardupilot", 1, "memory:"))
+    gcs = LockstepGcs(tr)
+    home = item_int(sim, 0, 0.0, 0.0, 300.0, frame=M.MAV_FRAME_GLOBAL_INT)
+    ack = upload(sim, gcs, [home, item])
+    assert ack is not None and ack.type == M.MAV_MISSION_ACCEPTED
+    back = download(sim, gcs)
+    assert back is not None and len(back) == 2
+    return back[1]
+
+
+def _fields(m: object) -> tuple:
+    return tuple(getattr(m, f) for f in ("frame", "command", "autocontinue", "param1", "param2",
+                                         "param3", "param4", "x", "y"))  # fmt: skip
+
+
+@pytest.mark.parametrize("kind", ["ugv", "multicopter", "fixed_wing"])
+def test_ardupilot_reads_back_what_it_stores(kind: str) -> None:
+    """AP_Mission's Mission_Command: the non-INT frame, whole cm, the params it keeps
+    (Plane: acceptance and pass-by radii; Rover/Copter: hold time), 0 for the rest (a NaN yaw
+    comes back 0), integer fields truncated (tests/gcs/test_sitl_missions.py checks the same
+    rules on real ArduPilot SITL)."""
+    sim, _ = make_sim(VehicleSpec(kind, "ardupilot", 1, "memory:"))
+    wp = item_int(sim, 1, 100.0, 50.0, 120.337, params=(5.7, 3.9, 7.2, math.nan))
+    b = _one_item(kind, wp)
+    plane = kind == "fixed_wing"
+    expect_params = (0.0, 3.0, 7.0, 0.0) if plane else (5.0, 0.0, 0.0, 0.0)
+    assert _fields(b) == (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_CMD_NAV_WAYPOINT, 1,
+                          *expect_params, wp.x, wp.y)  # fmt: skip
+    assert b.z == np.float32(np.float32(12033) / np.float32(100.0))
+    # frames by family: absolute stays absolute (GLOBAL), terrain stays terrain
+    for sent, stored in [
+        (M.MAV_FRAME_GLOBAL_INT, M.MAV_FRAME_GLOBAL),
+        (M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT, M.MAV_FRAME_GLOBAL_TERRAIN_ALT),
+    ]:
+        assert _one_item(kind, item_int(sim, 1, 0.0, 0.0, 320.0, frame=sent)).frame == stored
+    # a command without a location: frame 0, no x/y/z
+    speed = item_int(sim, 1, 0.0, 0.0, 0.0, command=M.MAV_CMD_DO_CHANGE_SPEED,
+                     frame=M.MAV_FRAME_MISSION, params=(1.0, 5.5, -1.0, 0.0))  # fmt: skip
+    b = _one_item(kind, speed)
+    assert _fields(b) == (M.MAV_FRAME_GLOBAL, M.MAV_CMD_DO_CHANGE_SPEED, 1, 1.0, 5.5, -1.0,
+                          0.0, 0, 0)  # fmt: skip
+    assert b.z == 0.0
+
+
+def test_ardupilot_home_reads_back_absolute_in_whole_cm() -> None:
+    sim, gcs = rover("ardupilot")
+    assert upload(sim, gcs, wps(sim, 3)).type == M.MAV_MISSION_ACCEPTED
+    back = download(sim, gcs)
+    home = of_type(gcs.inbox, "HOME_POSITION")[-1]
+    assert back is not None and back[0].frame == M.MAV_FRAME_GLOBAL
+    assert (back[0].x, back[0].y) == (home.latitude, home.longitude)
+    assert back[0].z == pytest.approx(home.altitude / 1000.0, abs=0.01)
+    assert round(back[0].z * 100) == pytest.approx(back[0].z * 100, abs=1e-3)
+
+
+def test_ardupilot_answers_an_item_after_the_upload_with_an_error() -> None:
+    """A GCS that missed the final ACK re-sends the last item; ArduPilot, no longer receiving,
+    answers MAV_MISSION_ERROR (a GCS must not take that ack for the next transfer's)."""
+    sim, gcs = rover("ardupilot")
+    items = wps(sim, 3)
+    assert upload(sim, gcs, items).type == M.MAV_MISSION_ACCEPTED
+    gcs.inbox.clear()
+    gcs.send(items[-1])
+    ack = run_until(sim, gcs, lambda m: m.get_type() == "MISSION_ACK")
+    assert ack is not None and ack.type == M.MAV_MISSION_ERROR
+    assert sim.vehicles[0].counters["mission_item_after_upload"] == 1
 
 
 def test_float_mission_items_are_answered_in_kind_and_round_trip() -> None:
@@ -208,10 +267,14 @@ def test_out_of_sequence_items_are_dropped_and_the_expected_one_re_requested() -
     ack = run_until(sim, gcs, lambda m: m.get_type() == "MISSION_ACK")
     assert ack.type == M.MAV_MISSION_ACCEPTED
     assert sim.vehicles[0].counters["mission_out_of_sequence"] == 2
-    # the GCS lost the ACK and sends the last item again: it is acknowledged again
+    # the GCS lost the ACK and sends the last item again: PX4 acknowledges it again
     gcs.send(items[2])
     ack = run_until(sim, gcs, lambda m: m.get_type() == "MISSION_ACK")
-    assert ack.type == M.MAV_MISSION_ACCEPTED and sim.vehicles[0].counters["mission_reack"] == 1
+    assert ack.type == M.MAV_MISSION_ACCEPTED
+    assert sim.vehicles[0].counters["mission_item_after_upload"] == 1
+    gcs.send(items[1])  # any other item outside an upload: an error
+    ack = run_until(sim, gcs, lambda m: m.get_type() == "MISSION_ACK")
+    assert ack.type == M.MAV_MISSION_ERROR
 
 
 def test_a_second_gcs_is_denied_while_an_upload_runs_and_a_count_of_zero_clears() -> None:

@@ -165,13 +165,22 @@ def test_mavwp_loader_uploads_and_reads_back(sims, links, tmp_path: Path) -> Non
         assert m is not None
         back.add(m)
     c.mav.mission_ack_send(1, 1, 0)
+    # what ArduPilot Copter keeps (AP_Mission): a waypoint's hold time but not its acceptance
+    # radius, no frame and no position for DO_CHANGE_SPEED and RTL
+    G, REL = M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_RELATIVE_ALT
+    kept = {
+        1: (22, REL, 0.0, 0.0, 0.0, 0.0),
+        2: (16, REL, 0.0, 0.0, 0.0, 0.0),  # param2 = 5 dropped
+        3: (178, G, 1.0, 8.0, -1.0, 0.0),
+        4: (16, REL, 2.0, 0.0, 0.0, 0.0),
+        5: (20, G, 0.0, 0.0, 0.0, 0.0),
+    }
     for seq in range(1, count):  # item 0 is the vehicle's home (ArduPilot)
         a, b = loader.wp(seq), back.wp(seq)
-        assert (a.command, a.frame, a.param1, a.param2, a.param3, a.param4) == (
-            b.command, b.frame, b.param1, b.param2, b.param3, b.param4,
-        )  # fmt: skip
-        f32 = np.float32  # MISSION_ITEM carries float32: what was sent comes back exactly
-        assert (f32(a.x), f32(a.y), f32(a.z)) == (f32(b.x), f32(b.y), f32(b.z))
+        assert (b.command, b.frame, b.param1, b.param2, b.param3, b.param4) == kept[seq]
+        f32 = np.float32  # MISSION_ITEM carries float32: a position comes back exactly
+        where = (f32(a.x), f32(a.y), f32(a.z)) if b.command in (16, 22) else (0, 0, 0)
+        assert (f32(b.x), f32(b.y), f32(b.z)) == where
     home = back.wp(0)
     lat, lon = g.world_to_latlon(v.home.x_m, v.home.y_m)
     assert (home.x, home.y) == pytest.approx((float(lat), float(lon)), abs=4e-6)  # float32
