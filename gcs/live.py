@@ -229,19 +229,44 @@ class _Job:
 
 class _Sender:
     """Runs one vehicle's uploads and commands in order, the newest plan superseding any
-    not yet started."""
+    not yet started.
 
-    def __init__(self, name: str, vehicle: VehicleLink, *, compact_after: int, takeoff_alt: float):
+    A start that fails (the vehicle refused to arm or to change mode for longer than the
+    start sequence retries, or the link dropped) is tried again every ``retry_s`` (seconds of
+    ``clock``: the fleet's mission clock) for as long as the mission runs, with the mission
+    the vehicle should fly by then (plans and routes that arrive meanwhile are folded into
+    it); meanwhile :attr:`failed` is set and the GCS reports the vehicle inactive to the
+    controller."""
+
+    def __init__(
+        self,
+        name: str,
+        vehicle: VehicleLink,
+        *,
+        compact_after: int,
+        takeoff_alt: float,
+        clock: Clock | None = None,
+        retry_s: float = 10.0,
+        start_timeout_s: float = 120.0,
+    ):
         self.name = name
         self.vehicle = vehicle
         self.compact_after = compact_after
         self.takeoff_alt = takeoff_alt
+        self.clock = clock or WallClock()
+        self.retry_s = retry_s
+        self.start_timeout_s = start_timeout_s
         self._cond = threading.Condition()
         self._job: _Job | None = None
         self._queue: list[_Job] = []  # start / finish jobs, never superseded
         self._busy = False
         self._stop = False
         self.started = threading.Event()
+        self.failed = False  # a start failed and is being retried
+        self.start_tries = 0
+        self.start_failures: list[str] = []
+        self._pending: list[MissionItem] | None = None  # the mission to start with
+        self._retry_at: float | None = None
         self.errors: list[str] = []
         self.sent = 0
         self.superseded = 0
@@ -268,16 +293,30 @@ class _Sender:
             self._cond.notify()
         self._thread.join(timeout_s)
 
+    def _next(self) -> _Job | None:
+        """The next job (under the lock): queued ones first, then a due start retry, then
+        the newest plan; None to stop."""
+        while True:
+            if self._queue:
+                return self._queue.pop(0)
+            if self._stop:
+                return None
+            now = self.clock.now()
+            retry = self._retry_at is not None and self._pending is not None
+            if retry and self._job is None and now >= (self._retry_at or 0.0):
+                self._retry_at = None
+                return _Job("start", tuple(self._pending or ()))
+            if self._job is not None:
+                job, self._job = self._job, None
+                return job
+            # (the retry time is in clock seconds, which a speedup shortens: poll for it)
+            self._cond.wait(None if not retry else 0.05)
+
     def _run(self) -> None:
         while True:
             with self._cond:
-                while not self._stop and self._job is None and not self._queue:
-                    self._cond.wait()
-                if self._queue:
-                    job = self._queue.pop(0)
-                elif self._job is not None and not self._stop:
-                    job, self._job = self._job, None
-                else:
+                job = self._next()
+                if job is None:
                     return
                 self._busy = True
             try:
@@ -285,7 +324,10 @@ class _Sender:
             except (LinkError, ValidationError) as exc:
                 msg = f"{self.name}: {job.kind} failed: {exc}"
                 log.warning("%s", msg)
-                self.errors.append(msg)
+                if job.kind == "start":
+                    self._start_failed(job, msg)
+                else:
+                    self.errors.append(msg)
             except Exception as exc:  # a sender must not die silently
                 log.exception("%s: %s failed", self.name, job.kind)
                 self.errors.append(f"{self.name}: {job.kind} failed: {exc!r}")
@@ -293,16 +335,43 @@ class _Sender:
                 with self._cond:
                     self._busy = False
 
+    def _start_failed(self, job: _Job, msg: str) -> None:
+        with self._cond:
+            self.failed = True
+            self.start_failures.append(msg)
+            if self._pending is None:
+                self._pending = list(job.items)
+            self._retry_at = self.clock.now() + self.retry_s
+        log.warning("%s: not started; trying again in %g s", self.name, self.retry_s)
+
+    def _fold(self, job: _Job) -> None:
+        """A route or plan for a vehicle whose start failed: the mission it starts with."""
+        with self._cond:
+            if self._pending is None:
+                return
+            if job.kind == "route":
+                self._pending = self._pending[: job.base] + list(job.items)
+            elif job.kind == "plan":
+                self._pending = list(job.items)
+
     def _do(self, job: _Job) -> None:
         v = self.vehicle
         if job.kind == "start":
-            v.fly_mission(job.items, takeoff_altitude_m=self.takeoff_alt, timeout_s=120.0)
+            self.start_tries += 1
+            v.fly_mission(
+                job.items, takeoff_altitude_m=self.takeoff_alt, timeout_s=self.start_timeout_s
+            )
+            with self._cond:
+                self.failed, self._pending, self._retry_at = False, None, None
+            if self.start_tries > 1:
+                log.warning("%s: started at try %d", self.name, self.start_tries)
             self.started.set()
         elif job.kind == "finish":
             assert job.action is not None
             job.action()
         elif not self.started.is_set():
-            return  # not flying yet: the start job carries the first plan
+            self._fold(job)  # not flying yet: the start (or its retry) carries the plan
+            return
         elif job.kind == "route":
             self._send_route(job)
         elif job.kind == "plan":
@@ -579,7 +648,8 @@ class LiveGcs:
             yaw,
             float(st.relative_altitude_m or 0.0),
             self._odo[i],
-            active=bool(st.link_up),
+            # a UAV whose start failed is not scouting: its regions go to the others
+            active=bool(st.link_up) and not (i > 0 and self.senders and self.senders[i].failed),
             waypoint_index=wp,
         )
 
@@ -641,7 +711,14 @@ class LiveGcs:
         self.assembler = PayloadAssembler(self.grid, uav_of_sysid)
         alt = self.controller.config.uav_alt_m
         self.senders = [
-            _Sender(n, v, compact_after=self.opt.compact_after, takeoff_alt=alt if i else 0.0)
+            _Sender(
+                n,
+                v,
+                compact_after=self.opt.compact_after,
+                takeoff_alt=alt if i else 0.0,
+                clock=getattr(self.fleet, "clock", None),  # mission time
+                start_timeout_s=self.opt.start_timeout_s,
+            )
             for i, (n, v) in enumerate(zip(self.names, self.links, strict=True))
         ]
 
@@ -930,6 +1007,12 @@ class LiveGcs:
 
         for i, sender in enumerate(self.senders):
 
+            if not sender.started.is_set():
+                # never launched: nothing to bring home (ArduPilot would take RTL on the
+                # ground as "return to where you stand", or refuse it)
+                log.warning("%s: never started, left as it is", self.names[i])
+                continue
+
             def act(v: VehicleLink = self.links[i], ugv: bool = i == 0) -> None:
                 if not v.link_up:
                     return
@@ -951,6 +1034,11 @@ class LiveGcs:
     def _result(self, reached: bool) -> GcsResult:
         ctl = self.controller
         errors = [e for s in self.senders for e in s.errors]
+        errors += [
+            f"{s.name}: never started ({s.start_tries} tries; last: {s.start_failures[-1]})"
+            for s in self.senders
+            if not s.started.is_set() and s.start_failures
+        ]
         res = GcsResult(
             reached_goal=reached,
             aborted=None if reached else (self._abort_reason or "stopped"),

@@ -155,6 +155,9 @@ class VehicleSpec:
     payload : carry the sensor payload (component 191); None: UAVs do, the UGV does not.
     turn_radius_m : fixed-wing turn radius [m] (PARAMETERS.md: 150 m).
     name : a label.
+    ready_after_s : simulated seconds from each boot until the vehicle can start a mission
+        (ArduPilot SITL: ~40 s until its EKF uses GPS). Before that it behaves as a real
+        autopilot does (see :meth:`MavlinkVehicle.ready`). 0: ready at boot.
     """
 
     kind: str
@@ -166,8 +169,11 @@ class VehicleSpec:
     payload: bool | None = None
     turn_radius_m: float = 150.0
     name: str = ""
+    ready_after_s: float = 0.0
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.ready_after_s) and self.ready_after_s >= 0):
+            raise ValidationError(f"ready_after_s must be >= 0, got {self.ready_after_s}")
         if self.kind not in KINDS:
             raise ValidationError(f"vehicle kind must be one of {KINDS}, got {self.kind!r}")
         if self.autopilot not in AUTOPILOTS:
@@ -321,11 +327,15 @@ class MavlinkVehicle:
             M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._autopilot_version,
         }
         self.rebooting_until: float | None = None
+        self.spec_ready_after_s = spec.ready_after_s
+        self.refuse_arm: list[str] = []  # fault: reasons for the next arming attempts to fail
         self._boot(boot_s)
 
     # ---- boot / reboot
     def _boot(self, now: float) -> None:
         self.boot_s = now
+        self.ready_at_s = now + self.spec_ready_after_s
+        self._announced_ready = self.spec_ready_after_s <= 0
         self.mode: ModeEntry = self.modes.initial
         self.autopilot.armed = False
         self.autopilot.set_behaviour(self.mode.behaviour)
@@ -342,6 +352,28 @@ class MavlinkVehicle:
         self.missions.cancel_all()
         if self.payload is not None:
             self.payload.reset(now)
+
+    # ---- readiness (what ArduPilot SITL does after boot, see shared/sitl/README.md)
+    def ready(self, now: float) -> bool:
+        """Past its boot-up: position estimate, 3D GPS fix, home, pre-arm checks passing.
+        Before that GLOBAL_POSITION_INT has lat = lon = 0, GPS_RAW_INT no fix, no
+        HOME_POSITION, SYS_STATUS's pre-arm bit unhealthy, and arming or AUTO is refused
+        with MAV_RESULT_FAILED and a STATUSTEXT saying why."""
+        return now + 1e-9 >= self.ready_at_s
+
+    def not_ready_for(self, now: float, seconds: float) -> None:
+        """Fault: be not ready (as after a cold boot) for ``seconds`` from ``now``."""
+        if not (math.isfinite(seconds) and seconds >= 0):
+            raise ValidationError(f"not-ready time must be >= 0, got {seconds}")
+        self.ready_at_s = now + seconds
+        self._announced_ready = seconds <= 0
+
+    def _check_ready(self, now: float) -> None:
+        if not self._announced_ready and self.ready(now):
+            self._announced_ready = True
+            if self.flavour == "ardupilot":
+                self.text(M.MAV_SEVERITY_INFO, "EKF3 IMU0 is using GPS")
+            self._send(self._home_position(now))
 
     def reboot(self, now: float, *, downtime_s: float = 2.0) -> None:
         """Go silent for ``downtime_s`` (simulated), then boot again (see the module doc)."""
@@ -575,6 +607,15 @@ class MavlinkVehicle:
             return M.MAV_RESULT_DENIED
         force = p2 == FORCE_MAGIC
         if p1 == 1.0:
+            if not force and not self.autopilot.armed:
+                if not self.ready(now):
+                    return self._refuse(
+                        "PreArm: Need Position Estimate"
+                        if self.flavour == "ardupilot"
+                        else "Preflight Fail: ekf2 missing data"
+                    )
+                if self.refuse_arm:
+                    return self._refuse(self.refuse_arm.pop(0))
             armable = self.mode.armable or force
             if self.mode.name == "AUTO" and self.kind == "multicopter":
                 armable = armable or (int(self.params["AUTO_OPTIONS"]) & 1) == 1
@@ -612,6 +653,9 @@ class MavlinkVehicle:
             return wanted
         if wanted is None:
             return self._refuse("Unknown mode")
+        if wanted.behaviour in (Behaviour.AUTO, Behaviour.GUIDED) and not self.ready(now):
+            # ArduPilot: modes that need a position refuse until the EKF has one
+            return self._refuse("Flight mode change failed")
         err = self.set_mode(wanted, now)
         if err:
             return self._refuse(f"Mode change to {wanted.name} failed: {err}")
@@ -892,6 +936,8 @@ class MavlinkVehicle:
         if producer is None:
             return M.MAV_RESULT_UNSUPPORTED
         self._ack(M.MAV_CMD_REQUEST_MESSAGE, M.MAV_RESULT_ACCEPTED, c.src)
+        if mid == M.MAVLINK_MSG_ID_HOME_POSITION and not self.ready(now):
+            return -1  # ArduPilot accepts, and has no home to send yet
         self._send(producer(now))
         return -1  # acknowledged above, before the message
 
@@ -1060,6 +1106,7 @@ class MavlinkVehicle:
                 self.text(M.MAV_SEVERITY_INFO, "Disarming motors")
 
     def _emit_streams(self, now: float) -> None:
+        self._check_ready(now)
         if now + 1e-9 >= self._next_heartbeat:
             self._next_heartbeat = max(self._next_heartbeat + 1.0, now + 0.5)
             self._send(self._heartbeat(now))
@@ -1069,6 +1116,8 @@ class MavlinkVehicle:
                 continue
             nxt = due[mid] + iv
             due[mid] = nxt if nxt > now else now + iv
+            if mid == M.MAVLINK_MSG_ID_HOME_POSITION and not self.ready(now):
+                continue  # no home before a position fix
             self._send(self.producers[mid](now))
 
     # ---- messages out
@@ -1103,7 +1152,7 @@ class MavlinkVehicle:
 
     def _global_position_int(self, now: float) -> Any:
         s = self.autopilot.state
-        lat, lon = self._latlon(now)
+        lat, lon = self._latlon(now) if self.ready(now) else (0, 0)  # no origin yet
         vn, ve, vd = self._velocity_ned()
         return M.MAVLink_global_position_int_message(
             self.time_boot_ms(now),
@@ -1122,7 +1171,7 @@ class MavlinkVehicle:
         lat, lon = self._latlon(now)
         return M.MAVLink_gps_raw_int_message(
             int((self.unix_epoch_s + now) * 1e6),
-            M.GPS_FIX_TYPE_3D_FIX,
+            M.GPS_FIX_TYPE_3D_FIX if self.ready(now) else M.GPS_FIX_TYPE_NO_FIX,
             lat,
             lon,
             round((self.home.alt_amsl_m + s.alt_m) * 1000.0),
@@ -1179,8 +1228,11 @@ class MavlinkVehicle:
         )
         drops = c["rx_seq_gaps"]
         rate = int(10000 * drops / max(1, drops + c["rx_frames"]))
+        # the pre-arm bit is reported present and enabled, healthy once the checks pass
+        pre = M.MAV_SYS_STATUS_PREARM_CHECK
+        health = SENSORS | pre if self.ready(now) else SENSORS & ~M.MAV_SYS_STATUS_SENSOR_GPS
         return M.MAVLink_sys_status_message(
-            SENSORS, SENSORS, SENSORS, 200, mv, ca, int(round(left * 100)), rate,
+            SENSORS | pre, SENSORS | pre, health, 200, mv, ca, int(round(left * 100)), rate,
             min(errors, UINT16_MAX), 0, 0, 0, 0,
         )  # fmt: skip
 

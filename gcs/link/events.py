@@ -55,6 +55,8 @@ class VehicleState:
     mission_count: int | None  # items in the vehicle's mission (caller's count)
     last_reached_index: int | None
     capabilities: int | None  # AUTOPILOT_VERSION.capabilities, None until probed
+    gps_fix_type: int | None = None  # GPS_RAW_INT.fix_type (GPS_FIX_TYPE)
+    prearm_ok: bool | None = None  # SYS_STATUS pre-arm checks pass (None: not reported)
 
 
 @dataclass(frozen=True)

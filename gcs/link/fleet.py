@@ -560,6 +560,15 @@ class MavlinkFleet:
                     raise ConditionTimeout(f"{what}: not within {timeout_s:g} s")
                 self._cond.wait(0.05)
 
+    def _sleep(self, seconds: float) -> None:
+        """Wait ``seconds`` of mission time (the fleet's clock)."""
+        deadline = self.clock.now() + seconds
+        with self._cond:
+            while self.clock.now() < deadline:
+                if self._failure is not None:
+                    raise LinkError(f"the fleet's I/O thread failed: {self._failure!r}")
+                self._cond.wait(0.05)
+
     # ------------------------------------------------------------------------------------
     # hand-over to the I/O thread
 

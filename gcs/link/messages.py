@@ -146,6 +146,18 @@ class SysStatus:
     current_a: float | None
     battery_remaining_pct: int | None
     drop_rate_comm_pct: float
+    sensors_present: int = 0  # MAV_SYS_STATUS_SENSOR bits
+    sensors_enabled: int = 0
+    sensors_health: int = 0
+
+    @property
+    def prearm_ok(self) -> bool | None:
+        """The autopilot's pre-arm checks pass (MAV_SYS_STATUS_PREARM_CHECK healthy); None
+        when it does not report them."""
+        bit = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        if not self.sensors_present & bit:
+            return None
+        return bool(self.sensors_health & bit)
 
 
 @dataclass(frozen=True)
@@ -480,6 +492,9 @@ def _sys_status(m: Message) -> SysStatus:
         current_a=None if m.current_battery == -1 else m.current_battery * 1e-2,
         battery_remaining_pct=None if m.battery_remaining == -1 else m.battery_remaining,
         drop_rate_comm_pct=m.drop_rate_comm * 1e-2,
+        sensors_present=int(m.onboard_control_sensors_present),
+        sensors_enabled=int(m.onboard_control_sensors_enabled),
+        sensors_health=int(m.onboard_control_sensors_health),
     )
 
 

@@ -26,7 +26,13 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.link import sequences
 from gcs.link.command import CommandResult, CommandTracker, PendingCommand
-from gcs.link.errors import CommandFailed, LinkError, LinkLost, MissionTransferFailed
+from gcs.link.errors import (
+    CommandFailed,
+    ConditionTimeout,
+    LinkError,
+    LinkLost,
+    MissionTransferFailed,
+)
 from gcs.link.events import (
     LinkLostEvent,
     LinkRecoveredEvent,
@@ -192,6 +198,7 @@ class Vehicle:
         self._probe_pending = True
         self._probes = 0
         self._next_probe_s = 0.0
+        self._statustext_count = 0
 
     # ------------------------------------------------------------------------------------
     # identity
@@ -231,6 +238,10 @@ class Vehicle:
 
     def _on_position(self, pos: GlobalPosition, now_p: float, now_m: float) -> list[Message]:
         self._boot_time(pos.time_boot_s, now_m)
+        if pos.latitude_deg == 0.0 and pos.longitude_deg == 0.0:
+            # ArduPilot sends lat = lon = 0 (and an altitude from nowhere) until its EKF has
+            # an origin: no position yet, not one off the coast of Africa
+            return []
         self._t.position = pos
         return []
 
@@ -251,6 +262,7 @@ class Vehicle:
 
     def _on_statustext(self, st: StatusText, now_p: float, now_m: float) -> list[Message]:
         self._t.statustexts.append(st)
+        self._statustext_count += 1
         self._fleet._emit(StatusTextEvent(self.name, now_m, st.severity, st.text))
         return []
 
@@ -511,11 +523,55 @@ class Vehicle:
                 mission_count=count,
                 last_reached_index=reached if reached is None or reached >= 0 else None,
                 capabilities=t.capabilities.capabilities if t.capabilities else None,
+                gps_fix_type=t.gps.fix_type if t.gps else None,
+                prearm_ok=t.sys_status.prearm_ok if t.sys_status else None,
             )
 
-    def status_texts(self) -> list[StatusText]:
+    def status_texts(self, since: int | None = None) -> list[StatusText]:
+        """The STATUSTEXTs kept (the last 64), or those after :attr:`statustext_count` was
+        ``since``."""
         with self._fleet._lock:
-            return list(self._t.statustexts)
+            texts = list(self._t.statustexts)
+            if since is None:
+                return texts
+            return texts[len(texts) - min(self._statustext_count - since, len(texts)) :]
+
+    @property
+    def statustext_count(self) -> int:
+        with self._fleet._lock:
+            return self._statustext_count
+
+    def not_ready(self) -> list[str]:
+        """What keeps the vehicle from starting a mission, as the autopilot reports it: no
+        position or home yet, no 3D GPS fix, pre-arm checks failing (ArduPilot's SYS_STATUS
+        pre-arm bit stays unhealthy until its EKF uses GPS). Empty: ready."""
+        st = self.state()
+        missing = []
+        if st.latitude_deg is None:
+            missing.append("no position yet")
+        if st.home_latitude_deg is None:
+            missing.append("no home position yet")
+        if st.gps_fix_type is not None and st.gps_fix_type < mavlink.GPS_FIX_TYPE_3D_FIX:
+            missing.append(f"GPS fix type {st.gps_fix_type} (3D fix needed)")
+        if st.prearm_ok is False:
+            missing.append("pre-arm checks failing")
+        return missing
+
+    def wait_ready(self, *, timeout_s: float) -> VehicleState:
+        """Block until :meth:`not_ready` is empty (``timeout_s``: mission time); raise a
+        :class:`~gcs.link.errors.ConditionTimeout` that says what was still missing and what
+        the vehicle said meanwhile when it does not get there."""
+        mark = self.statustext_count
+        try:
+            return self.wait_until(
+                lambda s: not self.not_ready(), timeout_s=timeout_s, what="ready to start"
+            )
+        except ConditionTimeout:
+            said = _said(self.status_texts(mark))
+            raise ConditionTimeout(
+                f"{self.name}: not ready to start within {timeout_s:g} s: "
+                f"{'; '.join(self.not_ready())}{said}"
+            ) from None
 
     def wait_until(
         self, predicate: Callable[[VehicleState], bool], *, timeout_s: float, what: str = ""
@@ -1020,10 +1076,44 @@ class Vehicle:
             items[0].command != mavlink.MAV_CMD_NAV_TAKEOFF
         ):
             items.insert(0, MissionItem.takeoff(alt))
+        self.wait_ready(timeout_s=timeout_s)
         report = self.upload_mission(items)
         for step in sequences.start_sequence(self.autopilot, self.kind, takeoff_altitude_m=alt):
-            self._run_step(step, timeout_s)
+            self._run_step_retrying(step, timeout_s)
         return report
+
+    def _run_step_retrying(self, step: sequences.Step, timeout_s: float) -> None:
+        """One start step; a refused command (MAV_RESULT_FAILED / TEMPORARILY_REJECTED /
+        DENIED: the autopilot not ready yet, "Gyros inconsistent", ...) is tried again after
+        1, 2, 4, ... s (mission time, at most 8 s apart) for ``timeout_s`` in all. The error
+        names the tries and what the vehicle said meanwhile (its STATUSTEXTs)."""
+        clock = self._fleet.clock
+        deadline = clock.now() + timeout_s
+        mark = self.statustext_count
+        backoff, tries = 1.0, 0
+        while True:
+            tries += 1
+            try:
+                self._run_step(step, timeout_s)
+                if tries > 1:
+                    log.info("%s: %s done at try %d", self.name, _step_name(step), tries)
+                return
+            except CommandFailed as exc:
+                if exc.result not in _REFUSED or clock.now() + backoff > deadline:
+                    said = _said(self.status_texts(mark))
+                    raise CommandFailed(
+                        self.name,
+                        exc.command,
+                        exc.result,
+                        f"{tries} tr{'y' if tries == 1 else 'ies'} over "
+                        f"{timeout_s - max(deadline - clock.now(), 0.0):.0f} s{said}",
+                    ) from None
+                log.info(
+                    "%s: %s refused (%s); trying again in %g s",
+                    self.name, _step_name(step), exc.result, backoff,
+                )  # fmt: skip
+            self._fleet._sleep(backoff)
+            backoff = min(2 * backoff, 8.0)
 
     def _run_step(self, step: sequences.Step, timeout_s: float) -> None:
         if isinstance(step, sequences.SetMode):
@@ -1080,6 +1170,24 @@ class Vehicle:
         target = current + 1 if passed and current + 1 < len(new) else current
         self.set_mission_current(target)
         return report
+
+
+# command results that mean "not now": a start step is tried again
+_REFUSED = frozenset(
+    {"MAV_RESULT_FAILED", "MAV_RESULT_TEMPORARILY_REJECTED", "MAV_RESULT_DENIED", "TIMEOUT"}
+)
+
+
+def _step_name(step: sequences.Step) -> str:
+    return type(step).__name__
+
+
+def _said(texts: Sequence[StatusText]) -> str:
+    """'; vehicle said: "..."' with its warnings and errors, newest last (at most 3)."""
+    worth = [t.text for t in texts if t.severity <= mavlink.MAV_SEVERITY_WARNING]
+    if not worth:
+        return ""
+    return "; vehicle said: " + ", ".join(f'"{t}"' for t in worth[-3:])
 
 
 # transfer results worth a second try: the link or the vehicle's timing, not the items

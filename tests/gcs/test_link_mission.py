@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from dataclasses import replace
 from typing import Any
 
 import pytest
@@ -12,6 +13,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.clock import WallClock
 from gcs.link import CommandFailed, MissionItem, MissionTransferFailed
+from gcs.link.errors import ConditionTimeout
 from gcs.link.events import MissionItemReachedEvent
 from gcs.link.stored import first_mismatch
 from tests.gcs.link_sim import (
@@ -238,3 +240,51 @@ def test_guided_commands_move_the_vehicle() -> None:
         assert v.state().mode == "GUIDED"
         v.return_to_launch()
         assert v.wait_until(lambda s: s.mode == "RTL", timeout_s=3.0).mode == "RTL"
+
+
+# ---- start sequences that wait for the autopilot and retry what it refused ----------------
+
+
+def test_a_cold_vehicle_is_waited_for_and_a_refused_arm_is_retried() -> None:
+    """Started at boot, as a user starts SITL and the GCS together: no position (lat = lon =
+    0), no GPS fix, pre-arm checks failing for 30 s of simulated time; then arming is refused
+    twice ("Gyros inconsistent"). fly_mission waits, retries, and the rover drives."""
+    spec = replace(SimVehicle("ugv", "ardupilot", 1), ready_after_s=30.0)
+    with running_sim(spec, speedup=20.0) as sim, fleet_for(sim, names=["ugv"]) as fleet:
+        sv = sim.vehicles[0]
+        sv.refuse_arm = ["Arm: Gyros inconsistent"] * 2
+        v = fleet.vehicle("ugv")
+        assert poll(lambda: v.state().prearm_ok is False, timeout_s=10.0)
+        st = v.state()
+        assert st.latitude_deg is None and st.gps_fix_type == mavlink.GPS_FIX_TYPE_NO_FIX
+        assert "pre-arm checks failing" in v.not_ready()
+        road = road_mission(3, every=6)
+        v.fly_mission(road)
+        st = v.wait_until(lambda s: s.armed and s.mode == "AUTO", timeout_s=10.0)
+        assert st.armed and not v.not_ready()
+        assert sv.refuse_arm == []
+        texts = [t.text for t in v.status_texts()]
+        assert texts.count("Arm: Gyros inconsistent") == 2 and "EKF3 IMU0 is using GPS" in texts
+
+
+def test_an_arm_refused_for_good_fails_with_the_vehicles_reason() -> None:
+    with running_sim(SimVehicle("ugv", "ardupilot", 1), speedup=20.0) as sim:
+        with fleet_for(sim, names=["ugv"]) as fleet:
+            sim.vehicles[0].refuse_arm = ["Arm: Gyros inconsistent"] * 1000
+            v = fleet.vehicle("ugv")
+            v.wait_ready(timeout_s=30.0)
+            said = r"MAV_RESULT_FAILED \(\d+ tries over \d+ s; vehicle said: \"Arm: Gyros"
+            with pytest.raises(CommandFailed, match=said) as exc:
+                v.fly_mission(road_mission(3, every=6), timeout_s=20.0)
+            assert exc.value.result == "MAV_RESULT_FAILED"
+            assert not v.state().armed
+
+
+def test_waiting_for_a_vehicle_that_never_gets_ready_says_what_is_missing() -> None:
+    spec = replace(SimVehicle("ugv", "ardupilot", 1), ready_after_s=1e6)
+    with running_sim(spec, speedup=20.0) as sim, fleet_for(sim, names=["ugv"]) as fleet:
+        v = fleet.vehicle("ugv")
+        with pytest.raises(ConditionTimeout, match="ugv: not ready to start within 10 s: "
+                           "no position yet; no home position yet; GPS fix type 1 "
+                           r"\(3D fix needed\); pre-arm checks failing"):  # fmt: skip
+            v.wait_ready(timeout_s=10.0)

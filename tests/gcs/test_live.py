@@ -190,10 +190,13 @@ def _fly(
     backends: dict[str, str] | None = None,
     status: StatusBoard | None = None,
     autopilot: str = "ardupilot",
+    ready_after_s: float = 0.0,
+    before: Any = None,
+    start_timeout_s: float = 120.0,
 ) -> tuple[Any, Records, Track, Simulator]:
     w = link_sim.world()
     specs = tuple(
-        SimSpec(kind, autopilot, i + 1, "tcp:127.0.0.1:0", name=name)
+        SimSpec(kind, autopilot, i + 1, "tcp:127.0.0.1:0", name=name, ready_after_s=ready_after_s)
         for i, (name, kind) in enumerate(NAMES)
     )
     cfg = SimConfig(vehicles=specs, speedup=speedup, world_size_m=2000.0, world_seed=1)
@@ -203,6 +206,8 @@ def _fly(
         sim.tick_hooks.append(track)
         if during is not None:
             sim.tick_hooks.append(lambda now, dt: during(sim, now))
+        if before is not None:
+            before(sim)
         sim.start()
         fc = FleetConfig(
             vehicles=tuple(
@@ -222,7 +227,7 @@ def _fly(
                 NAMES,
                 mission_log=records,
                 status=status,
-                options=GcsOptions(max_time_s=max_time_s),
+                options=GcsOptions(max_time_s=max_time_s, start_timeout_s=start_timeout_s),
             )
             result = gcs.run()
         sim.stop()
@@ -345,6 +350,44 @@ def test_lost_links_a_uav_drops_out_and_comes_back_a_lost_ugv_pauses_planning() 
         assert {("LinkLostEvent", name), ("LinkRecoveredEvent", name)} <= seen, seen
     # the mission went on to its goal or to the time limit, not into an error
     assert result.reached_goal or (result.aborted or "").startswith("mission time limit"), result
+
+
+@pytest.mark.slow
+def test_a_cold_fleet_waits_to_start_and_a_uav_that_will_not_arm_is_left_out_until_it_does() -> (
+    None
+):
+    """SITL as a user starts it: every vehicle cold (not ready for 40 s simulated), the GCS
+    started at once. uav1 then refuses to arm for longer than its start sequence retries
+    (start timeout 30 s): the mission goes on without it (inactive, no plans), its start is
+    tried again, and it launches and is planned for. uav3 never arms: never started, it is
+    not sent RTL at the end, and the result says so."""
+
+    def before(sim: Simulator) -> None:
+        sim.vehicles[1].refuse_arm = ["Arm: Gyros inconsistent"] * 8
+        sim.vehicles[3].refuse_arm = ["Arm: Gyros inconsistent"] * 10_000
+
+    result, rec, track, sim = _fly(
+        25.0, ready_after_s=40.0, before=before, start_timeout_s=30.0, max_time_s=240.0
+    )
+    uav1, uav3 = sim.vehicles[1], sim.vehicles[3]
+    assert uav1.refuse_arm == [] and uav1.autopilot.armed and uav1.autopilot.state.alt_m > 50.0
+    assert not uav3.autopilot.armed and uav3.autopilot.behaviour.value != "rtl"
+    assert any(track.ugv_armed)  # the UGV drove
+    assert [e for e in result.errors if e.startswith("uav3: never started")], result.errors
+    assert not [e for e in result.errors if e.startswith("uav1")], result.errors
+    # uav1: inactive while its start failed, planned for once it flew
+    inactive = [
+        inp["now_s"]
+        for inp, _ in rec.steps
+        if any(t["vehicle"] == 1 and not t["active"] for t in inp["telemetry"])
+    ]
+    assert inactive, "uav1 was never reported inactive"
+    later = [out["now_s"] for _, out in rec.steps if out["now_s"] > inactive[-1]
+             and any(c["uav"] == 1 for c in out["uavs"])]  # fmt: skip
+    assert later, "uav1 was not planned for after it launched"
+    assert not any(
+        c["uav"] == 1 for inp, out in rec.steps if inp["now_s"] in inactive for c in out["uavs"]
+    )
 
 
 @pytest.mark.slow
