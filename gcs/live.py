@@ -1031,6 +1031,17 @@ class LiveGcs:
         for s in self.senders:
             s.close()
 
+    def _payload_counts(self) -> dict[str, int]:
+        """The payload reports assembled, and (when they crossed an autopilot or router
+        wrapped in TUNNEL) what the unwrapping saw: tunnel_messages, tunnel_lost, ..."""
+        out = dict(self.assembler.counts) if self.assembler else {}
+        tunnel = getattr(self.fleet, "tunnel_counters", None)
+        if tunnel is not None:
+            counts = tunnel()
+            if counts.get("tunnels"):
+                out.update({f"tunnel_{k}": v for k, v in counts.items()})
+        return out
+
     def _result(self, reached: bool) -> GcsResult:
         ctl = self.controller
         errors = [e for s in self.senders for e in s.errors]
@@ -1053,7 +1064,7 @@ class LiveGcs:
             estimated_exposure=self._est_exposure,
             ugv_distance_m=self._odo[0],
             errors=errors,
-            payload=dict(self.assembler.counts) if self.assembler else {},
+            payload=self._payload_counts(),
         )
         if self.log is not None:
             self.log.summary(res.as_dict())

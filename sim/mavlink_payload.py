@@ -37,6 +37,7 @@ import numpy as np
 from planners.belief import Footprint
 from planners.grid import Grid
 from sim.dialect import outrider as mavlink
+from sim.dialect.tunnel import WRAPPED_IDS, Wrapper
 from sim.world import GroundTruth
 
 __all__ = ["COMPID", "PayloadOnly", "SensorParams", "SensorPayload"]
@@ -226,8 +227,12 @@ class PayloadOnly:
     """The simulated sensor attached to an external vehicle over ``channel``.
 
     sysid : the vehicle to follow (None: the first autopilot heard).
+    encoding : ``"tunnel"`` (the reports wrapped in TUNNEL, :mod:`sim.dialect.tunnel`: what
+        crosses a flight controller's or router's port) or ``"direct"`` (the OUTRIDER_*
+        messages themselves, for a link with nothing in between).
     Call :meth:`service` whenever the channel may have data; it tracks the vehicle's
     GLOBAL_POSITION_INT and HEARTBEAT and makes the sensor observe on the vehicle's clock.
+    A position of lat = lon = 0 (ArduPilot's before its EKF has an origin) is no position.
     """
 
     def __init__(
@@ -237,8 +242,13 @@ class PayloadOnly:
         truth: GroundTruth,
         params: SensorParams | None = None,
         sysid: int | None = None,
+        encoding: str = "tunnel",
     ) -> None:
+        if encoding not in ("tunnel", "direct"):
+            raise ValueError(f"payload encoding must be tunnel or direct, got {encoding!r}")
         self.channel = channel
+        self.encoding = encoding
+        self._wrapper = Wrapper(sysid or 1, COMPID) if encoding == "tunnel" else None
         self.sysid = sysid
         self.truth = truth
         self.counters = channel.counters
@@ -251,6 +261,11 @@ class PayloadOnly:
         self._boot_ms_seen: int | None = None
 
     def _send(self, msg: Any) -> None:
+        if self._wrapper is not None and msg.get_msgId() in WRAPPED_IDS:
+            for t in self._wrapper.wrap(msg):
+                self.channel.send(t, compid=COMPID)
+            self.counters["payload_tunnel_wrapped"] += 1
+            return
         self.channel.send(msg, compid=COMPID)
 
     def service(self, wall_now: float) -> None:
@@ -281,6 +296,8 @@ class PayloadOnly:
             return
         if self.channel.sysid != src:
             self.channel.sysid = src
+        if m.lat == 0 and m.lon == 0:
+            return  # no position estimate yet
         x, y = self.truth.grid.latlon_to_world(m.lat * 1e-7, m.lon * 1e-7)
         alt = m.relative_alt / 1000.0
         boot_ms = int(m.time_boot_ms)

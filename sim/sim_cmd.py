@@ -52,6 +52,7 @@ class SimCmdConfig:
     payload_only: bool = False
     attach: str | None = None
     sysid: int | None = None
+    payload_encoding: str = "tunnel"
     truth_log: Path | None = None
     exit_on_stdin_eof: bool = False
 
@@ -101,6 +102,13 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--attach", metavar="ENDPOINT", help="the external vehicle (mavutil spelling)")
     p.add_argument("--sysid", type=int, help="payload-only: the vehicle to follow (default: first)")
     p.add_argument(
+        "--payload-encoding",
+        choices=("tunnel", "direct"),
+        default="tunnel",
+        help="payload-only: reports wrapped in TUNNEL, which a flight controller or router "
+        "forwards (default), or as Outrider's own messages (a direct link to the GCS)",
+    )
+    p.add_argument(
         "--exit-on-stdin-eof",
         action="store_true",
         help="stop when standard input closes (a parent process that starts the simulator "
@@ -130,6 +138,7 @@ def add_parser(sub: Any) -> None:
                 payload_only=a.payload_only,
                 attach=a.attach,
                 sysid=a.sysid,
+                payload_encoding=a.payload_encoding,
                 truth_log=a.truth_log,
                 exit_on_stdin_eof=a.exit_on_stdin_eof,
             )
@@ -307,11 +316,18 @@ def run_payload_only(cfg: SimCmdConfig) -> int:
         truth=world.truth,
         params=SensorParams(observed_rate=m.observed_rate),
         sysid=cfg.sysid,
+        encoding=cfg.payload_encoding,
     )
     clock = WallClock()
     stopping: list[bool] = []
     lat, lon = world.grid.world_to_latlon(*world.default_home_xy(0))
-    _ready({"attach": cfg.attach, "world_home": [float(lat), float(lon)]})
+    _ready(
+        {
+            "attach": cfg.attach,
+            "world_home": [float(lat), float(lon)],
+            "encoding": cfg.payload_encoding,
+        }
+    )
     try:
         with stop_on_signals(lambda _name: stopping.append(True)):
             while not stopping:

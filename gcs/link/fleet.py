@@ -59,6 +59,7 @@ from gcs.link.timing import LinkTiming
 from gcs.link.transport import Peer, Received, Transport, open_transport
 from gcs.link.vehicle import Vehicle
 from planners.errors import ValidationError
+from sim.dialect.tunnel import Unwrapper
 
 if TYPE_CHECKING:
     from gcs.link.mavsdk_backend import MavsdkVehicle
@@ -312,6 +313,7 @@ class MavlinkFleet:
         self._events: deque[LinkEvent] = deque(maxlen=10_000)
         self._collisions: list[SysidCollision] = []
         self._payload: deque[object] = deque(maxlen=100_000)
+        self._tunnel = Unwrapper()  # payload reports that crossed an autopilot or router
         self._queue: deque[_Work] = deque()
         self._wake_r: socket.socket | None = None
         self._wake_w: socket.socket | None = None
@@ -693,12 +695,32 @@ class MavlinkFleet:
             if vehicle is not None:
                 self._io_send(vehicle, msgs)
 
+    def _unwrapped(self, raws: list[Any]) -> list[Any]:
+        """``raws`` with every TUNNEL of Outrider's payload type replaced by the payload
+        message it completes (:mod:`sim.dialect.tunnel`)."""
+        if not any(r.get_msgId() == mavlink.MAVLINK_MSG_ID_TUNNEL for r in raws):
+            return raws
+        out = []
+        for r in raws:
+            if Unwrapper.is_tunnel(r):
+                out += self._tunnel.feed(r)
+            else:
+                out.append(r)
+        return out
+
+    def tunnel_counters(self) -> dict[str, int]:
+        """What arrived wrapped in TUNNEL: messages, losses, duplicates, ..."""
+        with self._lock:
+            return self._tunnel.counters.as_dict()
+
     def _ingest(self, link: _Link, rec: Received, now_p: float, now_m: float) -> None:
         codec = link.codec(rec.peer)
         counters = link.counters
-        for raw in codec.feed(rec.data, datagram=rec.datagram):
-            if self._frame_tap is not None:
+        raws = codec.feed(rec.data, datagram=rec.datagram)
+        if self._frame_tap is not None:
+            for raw in raws:
                 self._on_frame(link, "rx", raw.get_msgbuf())
+        for raw in self._unwrapped(raws):
             hdr = raw.get_header()
             key = (hdr.srcSystem, hdr.srcComponent)
             if key == (self.gcs_sysid, self.gcs_compid):

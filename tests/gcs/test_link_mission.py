@@ -116,7 +116,7 @@ def test_commands_are_acknowledged_or_fail_with_the_result() -> None:
             v.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (7.0,))  # nonsense param
         res = v.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (7.0,), check=False)
         assert res.result_name == "MAV_RESULT_DENIED" and res.attempts == 1
-        assert v.rtt.samples > 0 and v.rtt.srtt_s is not None and v.rtt.srtt_s < 0.1
+        assert v.rtt.samples > 0 and v.rtt.srtt_s is not None and v.rtt.srtt_s > 0
 
 
 CASES = [

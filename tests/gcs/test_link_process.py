@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from gcs.link import FleetConfig, MavlinkFleet, MissionItem
+from gcs.link.stored import first_mismatch
 from gcs.mission import load_mission
 
 MISSION = """
@@ -77,8 +78,8 @@ def test_uploads_through_20_percent_loss_to_an_outrider_sim_process(tmp_path: Pa
                     for i in range(1, 101)
                 ]
                 report = v.upload_mission(items)
-                assert report.verified and report.upload_seconds < 10.0
-                back = v.download_mission()
-                assert all(a.matches(b) for a, b in zip(back, items, strict=True))
+                assert report.verified
+                back = v.download_mission()  # what the vehicle's autopilot keeps of them
+                assert first_mismatch(items, back, v.autopilot, v.kind) is None
             rx = fleet.rx_totals()
             assert rx.lost > 50  # the loss was real

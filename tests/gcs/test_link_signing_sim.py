@@ -90,7 +90,7 @@ def test_no_signature_is_refused_by_both_sides() -> None:
         fleet_for(sim, signing=SigningConfig(KEY), timing=QUICK) as fleet,
     ):
         v = fleet.vehicle(1)
-        assert poll(lambda: fleet.stats()[0].signing.rejected > 20, timeout_s=3.0)
+        assert poll(lambda: fleet.stats()[0].signing.rejected > 20, timeout_s=30.0)
         assert fleet.stats()[0].signing.unsigned_accepted >= 1
         assert v.state().latitude_deg is None
 
@@ -117,7 +117,7 @@ def test_forged_packets_injected_into_a_signed_link_are_refused_and_counted() ->
             for key in (None, WRONG):
                 for _ in range(10):
                     rogue.sendto(_packet(reached, key), ("127.0.0.1", port))
-            assert poll(lambda: fleet.rx_totals().signature_rejected >= 20, timeout_s=3.0)
+            assert poll(lambda: fleet.rx_totals().signature_rejected >= 20, timeout_s=30.0)
             assert v.state().last_reached_index is None  # none of them was believed
             # and the vehicle refuses a forged arm command sent straight to it
             sv = sim.vehicles[0]

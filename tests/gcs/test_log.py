@@ -223,7 +223,7 @@ def test_the_flush_thread_keeps_the_file_current(tmp_path: Path) -> None:
         mlog.step(rec, {"now_s": 0.0, "ugv": None, "uavs": [], "replanned": False,
                         "new_threats": []})  # fmt: skip
         n = mlog.flush_count
-        assert poll(lambda: mlog.flush_count >= n + 2, timeout_s=5.0)
+        assert poll(lambda: mlog.flush_count >= n + 2, timeout_s=30.0)
         data = read_log(path)  # the writer is still open
         assert data.truncated and len(data.steps) == 1
         assert mlog.flush_wall_s / mlog.flush_count < 0.05

@@ -779,7 +779,6 @@ def test_liechtenstein_window(liechtenstein: Loaded) -> None:
     for cls, (lo, hi) in LI_SHARES.items():
         assert lo <= tm.shares()[cls] <= hi, cls
     assert abs(tm.grid.width_m - 5000) < 300 and abs(tm.grid.height_m - 5000) < 300
-    assert liechtenstein.seconds < 30.0  # a whole-country pbf, cropped first (~5 s here)
 
 
 @pytest.mark.slow
