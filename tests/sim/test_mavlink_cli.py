@@ -123,6 +123,7 @@ def test_signing_and_port_options_make_the_config(tmp_path: Path) -> None:
 def test_payload_only_command_reports_into_the_vehicles_link(tmp_path: Path, monkeypatch) -> None:
     import math
 
+    from sim.dialect.tunnel import Unwrapper
     from sim.mavlink_sim import SimConfig, Simulator
     from sim.mavlink_vehicle import VehicleSpec
     from sim.sim_cmd import SimCmdConfig, run
@@ -145,7 +146,14 @@ def test_payload_only_command_reports_into_the_vehicles_link(tmp_path: Path, mon
                 mission=mission, payload_only=True, attach=sim.endpoints[0], duration_s=2.0
             )
             assert run(cfg) == 0
-            fp = gcs.recv_match(type="OUTRIDER_FOOTPRINT", blocking=True, timeout=2)
+            # by default the reports travel wrapped in TUNNEL (what a flight controller or
+            # router forwards); unwrapped they are the payload's own messages
+            unwrap, fp = Unwrapper(), None
+            while fp is None:
+                t = gcs.recv_match(type="TUNNEL", blocking=True, timeout=2)
+                assert t is not None, "no TUNNEL from the payload"
+                fp = next((m for m in unwrap.feed(t) if m.get_type() == "OUTRIDER_FOOTPRINT"), None)
         finally:
             gcs.close()
-    assert fp is not None and (fp.get_srcSystem(), fp.get_srcComponent()) == (4, 191)
+    assert (fp.get_srcSystem(), fp.get_srcComponent()) == (4, 191)
+    assert unwrap.counters.malformed == 0

@@ -281,7 +281,7 @@ def test_payload_only_attaches_to_a_vehicle_and_reports_through_its_link(sims, l
         route=False,
     )
     links.append(channel)
-    payload = PayloadOnly(channel, truth=sim.world.truth)
+    payload = PayloadOnly(channel, truth=sim.world.truth, encoding="direct")
     clock = WallClock()
     detection = None
     while clock.now() < 10.0 and detection is None:
