@@ -295,7 +295,7 @@ def ardupilot_storage(item: MissionItem, vehicle: str) -> MissionItem:
     params = out if out is not None else (p1, p2, p3, p4)
     if cmd in _AP_LOCATION:
         cm = int(_f32(_f32(item.z) * 100.0)) if math.isfinite(item.z) else 0
-        z = _f32(_f32(float(cm)) / 100.0)
+        z = _f32(_f32(float(cm)) * _f32(0.01))  # cm * 0.01f, as AP_Mission reads it back
         if item.frame in _AP_TERRAIN:
             frame = mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT
         elif item.frame in _AP_RELATIVE:
@@ -587,7 +587,8 @@ class MissionServer:
         if not 0 <= seq < len(items):
             self._ack(src, mavlink.MAV_MISSION_INVALID_SEQUENCE, mtype)
             return
-        current = int(mtype == MISSION and seq == self._current())
+        # PX4 flags the item it flies; ArduPilot's read-back never does (current = 0)
+        current = int(mtype == MISSION and seq == self._current() and not self.home_at_zero)
         as_int = msg.get_type() == "MISSION_REQUEST_INT"
         self._send(items[seq].to_msg(src, as_int=as_int, current=current))
 

@@ -10,7 +10,7 @@ download (``mission_cmd_to_mavlink_int``):
   MAV_FRAME_GLOBAL_RELATIVE_ALT, ..._TERRAIN_ALT_INT -> MAV_FRAME_GLOBAL_TERRAIN_ALT); home
   (seq 0) is absolute. An item without one comes back in frame 0 with x = y = z = 0.
 * altitude: an int32 in centimetres (``alt = z * 100``, truncated toward zero), so z comes
-  back as ``cm / 100`` in float32.
+  back as ``cm * 0.01`` in float32 (0.33 m reads back 0.32999998, not float32(0.33)).
 * latitude/longitude: the int32 degE7 values, unchanged.
 * params: only those with room in the command, converted to the field's integer type where it
   is one (truncated; NaN and negatives into an unsigned field read as 0); every other param
@@ -20,8 +20,9 @@ download (``mission_cmd_to_mavlink_int``):
   drop the radii. No build keeps a waypoint's yaw (param4).
 * ``autocontinue`` comes back 1, ``current`` 0.
 
-Checked against ArduPilot SITL 4.7.0-dev (Rover, Plane, Copter) by
-tests/gcs/test_sitl_missions.py whenever the binaries are present.
+Measured on ArduPilot SITL 4.7.0-dev (Rover, Plane, Copter: docs/ardupilot_sitl.md) and
+checked there by tests/sim/test_sitl.py and tests/gcs/test_sitl_gcs.py whenever the binaries
+are present.
 
 PX4 keeps its items as floats in the frame they were sent in (``mission_item_s``); NaN
 params survive. It is not checked against PX4 SITL here (there is none): its read-back is
@@ -95,7 +96,7 @@ def _alt_cm(z: float) -> float:
     cm = np.float32(z) * np.float32(100.0)
     if not np.isfinite(cm):
         return _f32(z)
-    return float(np.float32(np.int32(np.trunc(cm))) / np.float32(100.0))
+    return float(np.float32(np.int32(np.trunc(cm))) * np.float32(0.01))
 
 
 def _ardupilot_params(item: MissionItem, kind: VehicleKind) -> tuple[float, ...] | None:

@@ -77,7 +77,7 @@ def test_ardupilot_reads_back_what_it_stores(kind: str) -> None:
     expect_params = (0.0, 3.0, 7.0, 0.0) if plane else (5.0, 0.0, 0.0, 0.0)
     assert _fields(b) == (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_CMD_NAV_WAYPOINT, 1,
                           *expect_params, wp.x, wp.y)  # fmt: skip
-    assert b.z == np.float32(np.float32(12033) / np.float32(100.0))
+    assert b.z == np.float32(np.float32(12033) * np.float32(0.01))  # cm * 0.01f
     # frames by family: absolute stays absolute (GLOBAL), terrain stays terrain
     for sent, stored in [
         (M.MAV_FRAME_GLOBAL_INT, M.MAV_FRAME_GLOBAL),
