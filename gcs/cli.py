@@ -55,9 +55,10 @@ def build_parser() -> argparse.ArgumentParser:
     route_cmd.add_parser(sub)
     scout_cmd.add_parser(sub)
     experiments.add_parser(sub)
-    from sim import sim_cmd
+    from sim import sim_cmd, sitl
 
     sim_cmd.add_parser(sub)
+    sitl.add_parser(sub)
 
     bench = sub.add_parser(
         "bench",
