@@ -150,9 +150,21 @@ class FleetConfig:
     gcs_compid: int = mavlink.MAV_COMP_ID_MISSIONPLANNER
     timing: LinkTiming = field(default_factory=LinkTiming)
     signing: SigningConfig | None = None
-    # MAV_CMD_SET_MESSAGE_INTERVAL requests made when a vehicle appears ({msg id: Hz})
+    # MAV_CMD_SET_MESSAGE_INTERVAL requests made when a vehicle appears ({msg id: Hz}):
+    # what the GCS reads, asked for explicitly (ArduPilot Copter streams nothing but HEARTBEAT
+    # until asked; docs/ardupilot_sitl.md)
     stream_rates_hz: Mapping[int, float] = field(
-        default_factory=lambda: MappingProxyType({mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 10.0})
+        default_factory=lambda: MappingProxyType(
+            {
+                mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 10.0,
+                mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+                mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
+                mavlink.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
+                mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
+                mavlink.MAVLINK_MSG_ID_ATTITUDE: 4.0,
+                mavlink.MAVLINK_MSG_ID_VFR_HUD: 1.0,
+            }
+        )
     )
     connect_timeout_s: float = 3.0
 

@@ -1,0 +1,136 @@
+"""The GCS's link layer against real ArduPilot SITL (Rover, Plane, Copter) from
+../shared/sitl or $OUTRIDER_SITL_DIR; skipped, with the reason, where the binaries are not.
+
+The same scenarios run against the bundled simulator in test_link_mission.py; here the peer is
+the autopilot itself, so what is checked is what the simulator only models: the read-back of
+every item the GCS sends compared with what ArduPilot stores (gcs/link/stored.py), the
+simulator's own storage of the same items equal to ArduPilot's, a start from a cold boot (SITL
+started, the GCS connected at once), and link statistics that count ArduPilot's own messages.
+No timing is asserted: waits are generous and end as soon as the condition holds.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from gcs.clock import WallClock
+from gcs.link import FleetConfig, MavlinkFleet, MissionItem, VehicleSpec
+from gcs.link.modes import Role
+from gcs.link.stored import stored_form
+from sim.sitl import SITL_DIR_ENV, SitlInstance, find_sitl_dir
+
+if find_sitl_dir() is None:
+    pytest.skip(
+        f"ArduPilot SITL binaries not found (set ${SITL_DIR_ENV} or put them in ../shared/sitl)",
+        allow_module_level=True,
+    )
+
+from sim.mavlink_mission import MissionItem as SimItem
+from sim.mavlink_mission import ardupilot_storage
+
+pytestmark = pytest.mark.slow
+
+SPEEDUP = 5.0
+HOME = (49.5034259, 11.2512573, 300.0, 0.0)
+READY_S = 600.0  # mission (simulated) seconds: ~25-42 s measured (docs/ardupilot_sitl.md)
+KINDS = ["ugv", "fixed_wing", "multicopter"]
+
+
+@contextmanager
+def gcs_on_sitl(kind: str) -> Iterator[tuple[SitlInstance, MavlinkFleet]]:
+    """A SITL instance and the GCS's fleet connected to its SERIAL0 right away (cold)."""
+    with SitlInstance(kind, sysid=1, home=HOME, speedup=SPEEDUP) as sitl:
+        cfg = FleetConfig(vehicles=(VehicleSpec("v", sitl.serial0, sysid=1),))
+        with MavlinkFleet(cfg, clock=WallClock(speedup=SPEEDUP)) as fleet:
+            fleet.wait_for_vehicles(timeout_s=60.0)
+            yield sitl, fleet
+
+
+def _offset(dn: float, de: float) -> tuple[float, float]:
+    return (
+        HOME[0] + dn / 111_320.0,
+        HOME[1] + de / (111_320.0 * math.cos(math.radians(HOME[0]))),
+    )
+
+
+def gcs_items() -> list[MissionItem]:
+    """Every kind of item the GCS sends (gcs/live.py, gcs/link/vehicle.py), with the values
+    that test the storage: NaN yaw, centimetre rounding, integer params, frame families."""
+    a, b, c = _offset(200, 0), _offset(200, 200), _offset(0, 200)
+    return [
+        MissionItem.takeoff(120.0),
+        MissionItem.waypoint(*a, 0.0),  # the UGV's waypoints
+        MissionItem.waypoint(*b, 120.0),  # a UAV's
+        MissionItem.waypoint(
+            *c, 0.337, hold_s=5.7, acceptance_radius_m=3.9, pass_radius_m=7.2, yaw_deg=45.0
+        ),
+        MissionItem.waypoint(*a, 320.004, frame=mavlink.MAV_FRAME_GLOBAL_INT),
+        MissionItem.waypoint(*b, 60.0, frame=mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT),
+        MissionItem.change_speed(5.5),
+        MissionItem.return_to_launch(),
+    ]
+
+
+def _as_sim(item: MissionItem, seq: int) -> SimItem:
+    return SimItem(
+        seq, item.frame, item.command, 0, int(item.autocontinue), item.param1, item.param2,
+        item.param3, item.param4, item.x, item.y, item.z, item.mission_type,
+    )  # fmt: skip
+
+
+def _fields(m: MissionItem | SimItem) -> tuple[float, ...]:
+    return (m.frame, m.command, m.param1, m.param2, m.param3, m.param4, m.x, m.y, m.z)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_the_gcs_reads_back_what_ardupilot_stores_and_so_does_the_simulator(kind: str) -> None:
+    items = gcs_items()
+    with gcs_on_sitl(kind) as (_sitl, fleet):
+        v = fleet.vehicle("v")
+        v.wait_ready(timeout_s=READY_S)
+        report = v.upload_mission(items)  # verified: the read-back is the stored form
+        assert report.verified and report.result == "MAV_MISSION_ACCEPTED"
+        back = v.download_mission()
+        assert len(back) == len(items)
+        for i, (sent, got) in enumerate(zip(items, back, strict=True)):
+            expect, modelled = stored_form(sent, v.autopilot, v.kind)
+            assert modelled and expect.matches(got), (i, sent, expect, got)
+            # the bundled simulator's ArduPilot keeps the same
+            sim = ardupilot_storage(_as_sim(sent, i + 1), kind)
+            assert _fields(sim) == _fields(got), (i, sim, got)
+        assert math.isnan(items[1].param4) and back[1].param4 == 0.0  # NaN yaw is not kept
+        # every message ArduPilot sent was counted, its own dialect's too (Rover and Plane
+        # stream MEMINFO, AHRS, EKF_STATUS_REPORT, ... unasked; Copter only what is asked
+        # for), and none was lost on loopback
+        rx = fleet.rx_totals()
+        assert rx.unknown_msgid == 0 and rx.lost == 0, rx
+        if kind != "multicopter":
+            assert rx.not_decoded > 0, rx
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_a_cold_vehicle_is_started_once_it_is_ready(kind: str) -> None:
+    """SITL started and the GCS connected at once, as a user does: fly_mission waits for
+    position, home, GPS and the pre-arm checks, uploads (verified), arms and starts."""
+    alt = 0.0 if kind == "ugv" else 60.0
+    items = [MissionItem.waypoint(*_offset(300.0 * k, 100.0 * k), alt) for k in (1, 2, 3)]
+    with gcs_on_sitl(kind) as (_sitl, fleet):
+        v = fleet.vehicle("v")
+        assert v.not_ready(), "a vehicle at boot should not be ready"
+        v.fly_mission(items, takeoff_altitude_m=alt or None, timeout_s=READY_S)
+        mission_mode = v.modes.role_mode(Role.MISSION) if v.modes else "AUTO"
+        st = v.wait_until(lambda s: s.armed and s.mode == mission_mode, timeout_s=120.0)
+        assert not v.not_ready() and st.armed
+        if kind != "ugv":
+            st = v.wait_until(
+                lambda s: (s.relative_altitude_m or 0.0) > 20.0, timeout_s=300.0, what="climb"
+            )
+        else:
+            st = v.wait_until(
+                lambda s: (s.ground_speed_m_s or 0.0) > 0.5, timeout_s=120.0, what="drive"
+            )
