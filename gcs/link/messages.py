@@ -26,6 +26,7 @@ __all__ = [
     "ExtendedState",
     "Footprint",
     "FootprintRates",
+    "FtpReply",
     "GlobalPosition",
     "GpsRaw",
     "Heartbeat",
@@ -184,6 +185,22 @@ class MissionCurrent:
     seq: int
     total: int | None  # None: not reported
     mission_state: int  # MISSION_STATE (0 unknown)
+
+
+@dataclass(frozen=True)
+class FtpReply:
+    """A FILE_TRANSFER_PROTOCOL message's payload (MAVLink FTP), as the vehicle sent it."""
+
+    seq: int
+    session: int
+    opcode: int
+    size: int
+    req_opcode: int
+    burst_complete: int
+    offset: int
+    data: bytes
+    target_system: int
+    target_component: int
 
 
 @dataclass(frozen=True)
@@ -514,6 +531,21 @@ def _extended_sys_state(m: Message) -> ExtendedState:
     return ExtendedState(m.vtol_state, m.landed_state)
 
 
+def _ftp(m: Message) -> FtpReply:
+    raw = bytes(m.payload)
+    if len(raw) < 12:
+        raise InvalidMessage("FILE_TRANSFER_PROTOCOL: payload shorter than its header")
+    seq, session, opcode, size, req_opcode, burst, _pad, offset = struct.unpack_from(
+        "<HBBBBBBI", raw
+    )
+    if size > len(raw) - 12:
+        raise InvalidMessage(f"FILE_TRANSFER_PROTOCOL: size {size} > {len(raw) - 12} bytes")
+    return FtpReply(
+        seq, session, opcode, size, req_opcode, burst, offset, raw[12 : 12 + size],
+        m.target_system, m.target_component,
+    )  # fmt: skip
+
+
 def _mission_current(m: Message) -> MissionCurrent:
     total = getattr(m, "total", 0)
     state = getattr(m, "mission_state", 0)
@@ -745,6 +777,7 @@ DECODERS: Final[dict[str, Callable[[Message], object]]] = {
     "HOME_POSITION": _home_position,
     "EXTENDED_SYS_STATE": _extended_sys_state,
     "MISSION_CURRENT": _mission_current,
+    "FILE_TRANSFER_PROTOCOL": _ftp,
     "MISSION_ITEM_REACHED": _mission_item_reached,
     "STATUSTEXT": _statustext,
     "COMMAND_ACK": _command_ack,

@@ -42,12 +42,14 @@ from gcs.link.events import (
     VehicleRebooted,
     VehicleState,
 )
+from gcs.link.ftp import FtpWrite, mission_dat
 from gcs.link.messages import (
     Attitude,
     AutopilotVersion,
     BatteryStatus,
     CommandAck,
     ExtendedState,
+    FtpReply,
     GlobalPosition,
     GpsRaw,
     Heartbeat,
@@ -199,6 +201,10 @@ class Vehicle:
         self._probes = 0
         self._next_probe_s = 0.0
         self._statustext_count = 0
+        self._ftp_seq = 0  # MAVLink FTP request numbers, one counter per vehicle
+        self._ftp_refused = False  # an FTP mission write failed once: the mission protocol only
+        self._vehicle_count: int | None = None  # items the vehicle holds (wire count)
+        self.ftp_writes = 0
 
     # ------------------------------------------------------------------------------------
     # identity
@@ -329,6 +335,7 @@ class Vehicle:
         MissionRequest: _on_mission_message,
         MissionAck: _on_mission_message,
         ReceivedItem: _on_mission_message,
+        FtpReply: _on_mission_message,
     }
 
     # ------------------------------------------------------------------------------------
@@ -622,8 +629,14 @@ class Vehicle:
         verify: bool = True,
         mission_type: int = MISSION,
         current_index: int | None = None,
+        method: str = "auto",
     ) -> Future[UploadReport]:
         """Start an upload (and read-back); the Future gives the report or raises.
+
+        ``method``: ``"mission"`` (the mission protocol), ``"ftp"`` (the whole list over
+        MAVLink FTP, ArduPilot) or ``"auto"``: FTP where it spares a flying ArduPilot a
+        restart of its current command per item (:meth:`_ftp_worthwhile`), else the mission
+        protocol.
 
         A transfer that failed for a reason that may pass (a timeout, a lost ACK, the
         vehicle busy or answering out of turn) is tried again from the start, up to
@@ -655,9 +668,12 @@ class Vehicle:
                 detail += f"after {tries['n']} attempts"
             result.set_exception(MissionTransferFailed(self.name, operation, why, detail))
 
-        def report(outcome_up: Outcome, t_up: float, verified: bool, extra: int) -> None:
+        def report(
+            outcome_up: Outcome, t_up: float, verified: bool, extra: int, held: int | None = None
+        ) -> None:
             if mission_type == MISSION:
                 self._mission_items = items
+                self._vehicle_count = len(wire) if held is None else held
             result.set_result(
                 UploadReport(
                     self.name,
@@ -732,12 +748,79 @@ class Vehicle:
             return current["upload"]
 
         def start(now_p: float) -> list[Message]:
+            if method == "ftp" or (method == "auto" and self._ftp_worthwhile(mission_type)):
+                return self._enqueue(ftp_op(), now_p)
             up = new_upload()
             return self._enqueue(_Op(up, uploaded_cb()), now_p)
+
+        def ftp_op() -> _Op:
+            """The whole list written at once over MAVLink FTP (gcs/link/ftp.py): padded to
+            what the vehicle holds with copies of the last item, read back, and the mission
+            protocol taken instead if the vehicle refuses it."""
+            padded = list(wire)
+            held = self._vehicle_count or 0
+            padded += [wire[-1]] * max(held - len(wire), 0)
+            data = mission_dat(padded[shim:], start=shim, target=self.target)
+            fw = FtpWrite(self.target, mission_type, fleet.timing, self.rtt, data=data,
+                          seq0=self._ftp_seq)  # fmt: skip
+
+            def written(outcome: Outcome) -> None:
+                self._ftp_seq = fw.next_seq
+                t_up = clock.now()
+                if outcome.state is not TransferState.DONE:
+                    log.warning(
+                        "%s: mission over MAVLink FTP failed (%s); using the mission protocol",
+                        self.name, outcome.result,
+                    )  # fmt: skip
+                    self._ftp_refused = True
+                    self._ops.appendleft(_Op(new_upload(), uploaded_cb()))
+                    return
+                self.ftp_writes += 1
+                dl = Download(self.target, mission_type, fleet.timing, self.rtt)
+                self._ops.appendleft(_Op(dl, ftp_verified(outcome, t_up, len(padded))))
+
+            return _Op(fw, written)
+
+        def ftp_verified(outcome_up: Outcome, t_up: float, n: int) -> Callable[[Outcome], None]:
+            def done(outcome: Outcome) -> None:
+                if outcome.state is not TransferState.DONE:
+                    fail("read-back", outcome.result, "after a MAVLink FTP write")
+                    return
+                back = outcome.items[shim:]
+                sent = list(wire[shim:]) + [wire[-1]] * (n - len(wire))
+                mismatch = first_mismatch(sent, back, self.autopilot, self.kind)
+                if mismatch is not None:
+                    result.set_exception(
+                        MissionTransferFailed(
+                            self.name, "upload", "VERIFY_MISMATCH", f"{mismatch} (MAVLink FTP)"
+                        )
+                    )
+                    return
+                report(outcome_up, t_up, True, outcome.retransmissions, len(outcome.items))
+
+            return done
 
         self._check_link()
         fleet._submit_io(self, start)
         return result
+
+    def _ftp_worthwhile(self, mission_type: int) -> bool:
+        """Write the mission over MAVLink FTP: ArduPilot, which says it speaks FTP, while it
+        flies a mission as a Rover or Copter (then every item the mission protocol writes
+        restarts its current command), with its item count known (to pad a shorter list)."""
+        hb, caps = self._t.heartbeat, self._t.capabilities
+        return bool(
+            mission_type == MISSION
+            and self.autopilot is Autopilot.ARDUPILOT
+            and not self._ftp_refused
+            and caps is not None
+            and caps.has(mavlink.MAV_PROTOCOL_CAPABILITY_FTP)
+            and self.kind in (VehicleKind.ROVER, VehicleKind.COPTER)  # Plane: no such restarts
+            and hb is not None
+            and self.modes is not None
+            and self.modes.is_role(hb.custom_mode, Role.MISSION)
+            and self._vehicle_count is not None
+        )
 
     def upload_mission(
         self,
@@ -746,11 +829,19 @@ class Vehicle:
         verify: bool = True,
         mission_type: int = MISSION,
         current_index: int | None = None,
+        method: str = "auto",
     ) -> UploadReport:
         """Upload ``items`` and (by default) read them back; raise
-        :class:`MissionTransferFailed` with the vehicle's reason when it fails."""
+        :class:`MissionTransferFailed` with the vehicle's reason when it fails. ``method``:
+        see :meth:`upload_mission_async`."""
+        if method not in ("auto", "mission", "ftp"):
+            raise ValueError(f"upload method must be auto, mission or ftp, got {method!r}")
         fut = self.upload_mission_async(
-            items, verify=verify, mission_type=mission_type, current_index=current_index
+            items,
+            verify=verify,
+            mission_type=mission_type,
+            current_index=current_index,
+            method=method,
         )
         return _wait_future(
             fut,
@@ -772,6 +863,7 @@ class Vehicle:
                 items = list(outcome.items[shim:])
                 if mission_type == MISSION:
                     self._mission_items = tuple(items)
+                    self._vehicle_count = len(outcome.items)
                 result.set_result(items)
 
         def start(now_p: float) -> list[Message]:

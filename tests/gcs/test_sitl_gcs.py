@@ -134,3 +134,44 @@ def test_a_cold_vehicle_is_started_once_it_is_ready(kind: str) -> None:
             st = v.wait_until(
                 lambda s: (s.ground_speed_m_s or 0.0) > 0.5, timeout_s=120.0, what="drive"
             )
+
+
+def _restarts(v: object, since: int) -> int:
+    return sum(
+        "Auto mission changed" in t.text
+        for t in v.status_texts(since)  # type: ignore[attr-defined]
+    )
+
+
+def test_a_route_update_to_a_driving_rover_restarts_its_command_once() -> None:
+    """ArduPilot Rover in AUTO restarts its current command for every item the mission
+    protocol writes (docs/ardupilot_sitl.md (c)); the GCS writes a flying Rover's mission in
+    one go over MAVLink FTP: one restart per update, whatever its length, and the read-back is
+    the route (the vehicle's list padded with the last item when the new one is shorter)."""
+    route = [MissionItem.waypoint(*_offset(250.0 * k, 0.0), 0.0) for k in range(1, 31)]
+    with gcs_on_sitl("ugv") as (_sitl, fleet):
+        v = fleet.vehicle("v")
+        v.fly_mission(route, timeout_s=READY_S)
+        v.wait_until(lambda s: (s.ground_speed_m_s or 0.0) > 0.5, timeout_s=300.0, what="drive")
+        st = v.state()
+        assert st.mission_index is not None
+        keep = st.mission_index + 1  # the item driven to stays; the rest bends east
+        bent = route[:keep] + [
+            MissionItem.waypoint(*_offset(250.0 * k, 150.0), 0.0) for k in range(keep + 1, 31)
+        ]
+        mark, writes = v.statustext_count, v.ftp_writes
+        report = v.upload_mission(bent)
+        assert report.verified and v.ftp_writes == writes + 1
+        # a shorter route: written the same way, padded with its last item
+        shorter = bent[:-10]
+        v.upload_mission(shorter)
+        assert v.ftp_writes == writes + 2 and v.mission_items == tuple(shorter)
+        v.wait_until(lambda s: True, timeout_s=10.0)  # let the texts arrive (mission time)
+        assert _restarts(v, mark) <= 2, [t.text for t in v.status_texts(mark)]
+        st = v.state()
+        assert st.armed and st.mode == "AUTO"
+        # the mission protocol, for comparison: a restart per item written
+        mark = v.statustext_count
+        v.upload_mission(bent, method="mission")
+        v.wait_until(lambda s: True, timeout_s=10.0)
+        assert _restarts(v, mark) >= 10
