@@ -41,7 +41,7 @@ import collections
 import math
 import struct
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from sim.dialect import outrider as mavlink
@@ -400,6 +400,7 @@ class MissionServer:
         self.upload_timeout_s = upload_timeout_s
         self.capacity = dict(CAPACITY if capacity is None else capacity)
         self._uploads: dict[int, _Upload] = {}
+        self.last_writes = 0  # item writes the last change of a list amounted to
         self._completed: dict[int, tuple[tuple[int, int], int, float]] = {}
         self.handlers: dict[str, Callable[[Any, float], None]] = {
             "MISSION_COUNT": self._on_count,
@@ -535,9 +536,44 @@ class MissionServer:
         self.counters["mission_upload_rejected"] += 1
         self._ack(up.partner, err, up.mission_type)
 
+    def write_in_place(self, mtype: int, start: int, msgs: list[Any], *, clear: bool) -> bool:
+        """Items written at ``start``.. as one change (a MAVLink FTP mission.dat): validated
+        and stored like uploaded ones, the list kept beyond them (cleared first with
+        ``clear``). False, changing nothing, when one is refused or they leave a gap."""
+        if mtype not in TYPES or mtype in self._uploads:
+            return False
+        old = [] if clear else list(self.store.lists[mtype])
+        if start > len(old):
+            return False
+        new = list(old)
+        for k, msg in enumerate(msgs):
+            item = MissionItem.from_msg(msg)
+            if isinstance(item, int):
+                return False
+            seq = start + k
+            item = replace(item, seq=seq)
+            home_slot = self.home_at_zero and mtype == MISSION and seq == 0
+            if validate_item(item, max(len(new), start + len(msgs)), home_slot=home_slot) != (
+                mavlink.MAV_MISSION_ACCEPTED
+            ):
+                return False
+            stored = self._storage(item)
+            if seq < len(new):
+                new[seq] = stored
+            else:
+                new.append(stored)
+        self.store.replace(mtype, new)
+        self.last_writes = 1  # one write, however many items
+        self._on_change(mtype)
+        return True
+
     def _commit(
         self, mtype: int, items: list[MissionItem], src: tuple[int, int], now: float
     ) -> None:
+        # what ArduPilot's in-place writes amount to: one per item past home, and one more
+        # when the list got shorter
+        before = len(self.store.lists[mtype])
+        self.last_writes = max(len(items) - 1, 0) + (len(items) < before)
         self.store.replace(mtype, items)
         self._completed[mtype] = (src, len(items), now)
         self.counters["mission_uploads_accepted"] += 1

@@ -57,6 +57,7 @@ from planners.errors import ValidationError
 from planners.grid import Grid
 from sim.dialect import outrider as mavlink
 from sim.mavlink_autopilot import Autopilot, Home, Settings
+from sim.mavlink_ftp import MissionFile, MissionFtpServer
 from sim.mavlink_link import MavlinkChannel, SigningConfig, signing_timestamp
 from sim.mavlink_mission import MISSION, MissionItem, MissionServer, ardupilot_storage
 from sim.mavlink_modes import Behaviour, ModeEntry, mode_table, px4_custom_mode
@@ -292,7 +293,13 @@ class MavlinkVehicle:
             "REQUEST_DATA_STREAM": self._on_request_data_stream,
             "TIMESYNC": self._on_timesync,
             "SETUP_SIGNING": self._on_setup_signing,
+            "FILE_TRANSFER_PROTOCOL": self._on_ftp,
         }
+        self.ftp = (
+            MissionFtpServer(send=self._send, apply=self._ftp_mission)
+            if self.flavour == "ardupilot"
+            else None
+        )
         self.commands: dict[int, Callable[[_Cmd, float], int]] = {
             M.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm,
             M.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
@@ -491,6 +498,33 @@ class MavlinkVehicle:
     def _mission_changed(self, mission_type: int) -> None:
         if mission_type == MISSION:
             self.autopilot.load_mission(self.missions.store.lists[MISSION])
+            if (
+                self.flavour == "ardupilot"
+                and self.kind in ("ugv", "multicopter")
+                and self.mode.behaviour is Behaviour.AUTO
+            ):
+                # Rover and Copter restart the current command once per item written while in
+                # AUTO (AP_Mission_ChangeDetector; docs/ardupilot_sitl.md "(c)")
+                for _ in range(self.missions.last_writes):
+                    self.text(M.MAV_SEVERITY_CRITICAL, "Auto mission changed, restarted command")
+                self.counters["mission_restarts"] += self.missions.last_writes
+
+    def _ftp_mission(self, f: MissionFile) -> bool:
+        return self.missions.write_in_place(
+            f.mission_type, f.start, list(f.items), clear=f.clear and not self._mission_running()
+        )
+
+    def _mission_running(self) -> bool:
+        """ArduPilot's clear() refuses while armed with the mission running."""
+        return self.autopilot.armed and self.mode.behaviour is Behaviour.AUTO
+
+    def _on_ftp(self, msg: Any, now: float) -> None:
+        if msg.target_system != self.sysid or msg.target_component not in (0, 1):
+            self.counters["rx_not_for_us"] += 1
+            return
+        if self.ftp is None:
+            return  # PX4 flavour: no mission files (its FTP is not modelled)
+        self.ftp.handle(msg)
 
     def set_mode(self, entry: ModeEntry, now: float) -> str | None:
         """Switch to ``entry``; returns the reason it refused, or None."""
@@ -1312,7 +1346,12 @@ class MavlinkVehicle:
             caps = CAPABILITIES | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
             version = (1 << 24) | (15 << 16) | (0 << 8) | 255  # 1.15.0 official
         else:
-            caps = CAPABILITIES | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+            # ArduPilot: MAVLink FTP (only @MISSION/mission.dat is served, sim/mavlink_ftp.py)
+            caps = (
+                CAPABILITIES
+                | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+                | M.MAV_PROTOCOL_CAPABILITY_FTP
+            )
             version = (4 << 24) | (5 << 16) | (7 << 8) | 255  # 4.5.7 official
         uid = (0x4F555452 << 32) | (self.index << 8) | self.sysid  # "OUTR"
         return M.MAVLink_autopilot_version_message(

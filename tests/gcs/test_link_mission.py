@@ -288,3 +288,34 @@ def test_waiting_for_a_vehicle_that_never_gets_ready_says_what_is_missing() -> N
                            "no position yet; no home position yet; GPS fix type 1 "
                            r"\(3D fix needed\); pre-arm checks failing"):  # fmt: skip
             v.wait_ready(timeout_s=10.0)
+
+
+def test_a_route_update_to_a_driving_rover_restarts_its_command_once() -> None:
+    """The scenario of tests/gcs/test_sitl_gcs.py on the bundled simulator, which behaves as
+    ArduPilot did there: a Rover in AUTO restarts its command once per item the mission
+    protocol writes, and once per MAVLink FTP mission.dat, which the GCS uses for it."""
+    with (
+        running_sim(SimVehicle("ugv", "ardupilot", 1), speedup=20.0) as sim,
+        fleet_for(sim, names=["ugv"]) as fleet,
+    ):
+        v = fleet.vehicle("ugv")
+        sv = sim.vehicles[0]
+        road = road_mission(12, every=3)
+        v.fly_mission(road)
+        v.wait_until(lambda s: s.mode == "AUTO" and s.armed, timeout_s=30.0)
+        before = sv.counters["mission_restarts"]
+        assert before == 0  # the start's upload ran before AUTO
+        writes = v.ftp_writes
+        bent = road[:4] + list(reversed(road[4:]))
+        report = v.upload_mission(bent)
+        assert report.verified and v.ftp_writes == writes + 1
+        assert sv.ftp is not None and sv.ftp.uploads == 1
+        assert sv.counters["mission_restarts"] == 1
+        shorter = bent[:-3]  # padded on the vehicle with copies of its last item
+        v.upload_mission(shorter)
+        assert v.mission_items == tuple(shorter) and sv.counters["mission_restarts"] == 2
+        assert len(sv.missions.store.lists[0]) == 1 + len(bent)
+        v.upload_mission(bent, method="mission")
+        assert sv.counters["mission_restarts"] == 2 + len(bent)
+        texts = [t.text for t in v.status_texts()]
+        assert texts.count("Auto mission changed, restarted command") >= 3
