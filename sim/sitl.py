@@ -545,6 +545,14 @@ class SitlInstance:
         _LIVE.add(self)
         self._wait_listening()
 
+    def listening(self, serial: int = 0) -> bool:
+        """Whether SERIAL``serial``'s TCP port listens (without connecting to it: a
+        connection would take the port's one client place). SERIAL1 and SERIAL2 listen once
+        SERIAL0 has its client and the autopilot booted."""
+        if self._proc is None or self.log_path is None or self._proc.poll() is not None:
+            return False
+        return _pid_listens(self._proc.pid, serial_port(self.instance or 0, serial), self.log_path)
+
     def _wait_listening(self) -> None:
         assert self._proc is not None and self.log_path is not None
         port = serial_port(self.instance or 0, 0)

@@ -11,9 +11,13 @@ No timing is asserted: waits are generous and end as soon as the condition holds
 
 from __future__ import annotations
 
+import json
 import math
+import subprocess
+import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
+from pathlib import Path
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
@@ -22,7 +26,8 @@ from gcs.clock import WallClock
 from gcs.link import FleetConfig, MavlinkFleet, MissionItem, VehicleSpec
 from gcs.link.modes import Role
 from gcs.link.stored import stored_form
-from sim.sitl import SITL_DIR_ENV, SitlInstance, find_sitl_dir
+from missions import mission_path
+from sim.sitl import SITL_DIR_ENV, SitlFleet, SitlInstance, find_sitl_dir
 
 if find_sitl_dir() is None:
     pytest.skip(
@@ -39,6 +44,7 @@ SPEEDUP = 5.0
 HOME = (49.5034259, 11.2512573, 300.0, 0.0)
 READY_S = 600.0  # mission (simulated) seconds: ~25-42 s measured (docs/ardupilot_sitl.md)
 KINDS = ["ugv", "fixed_wing", "multicopter"]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @contextmanager
@@ -175,3 +181,78 @@ def test_a_route_update_to_a_driving_rover_restarts_its_command_once() -> None:
         v.upload_mission(bent, method="mission")
         v.wait_until(lambda s: True, timeout_s=10.0)
         assert _restarts(v, mark) >= 10
+
+
+# ---- the whole mission: missions/ardupilot_sitl.toml on SITL, payloads through SERIAL1 ------
+
+
+def _cli(*args: str, **kw: object) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, "-m", "gcs.cli", *args], cwd=ROOT, text=True, **kw  # type: ignore[call-overload]
+    )
+
+
+def _statustexts(log: Path) -> list[tuple[str, str]]:
+    from mcap.reader import make_reader
+
+    out = []
+    with log.open("rb") as f:
+        for _s, _c, message in make_reader(f).iter_messages(topics=["/gcs/events"]):
+            event = json.loads(message.data)
+            if event.get("kind") == "StatusTextEvent":
+                d = event.get("data", {})
+                out.append((d.get("vehicle", ""), d.get("text", "")))
+    return out
+
+
+def test_the_sitl_mission_reaches_the_goal_with_the_payloads_attached_through_serial1(
+    tmp_path: Path,
+) -> None:
+    """The issue's scenario as a user runs it: SITL started cold (a Rover and three Planes,
+    missions/ardupilot_sitl.toml), `outrider gcs --speedup 5` at once, the payloads
+    (`outrider sim --payload-only`) on each plane's SERIAL1 as on a companion computer; the
+    GCS hears them only through ArduPilot's routing (TUNNEL). The goal is reached with every
+    vehicle launched, the belief fed by the payloads, at most one restart of the Rover's
+    command per route update, 100% of the frames on loopback, and the log replays."""
+    mission = mission_path("ardupilot_sitl")
+    out = tmp_path / "gcs"
+    procs: list[subprocess.Popen[str]] = []
+    with SitlFleet.from_mission(mission, speedup=SPEEDUP) as sitl:
+        gcs_err = (tmp_path / "gcs.err").open("w")
+        gcs = _cli("gcs", "--mission", str(mission), "--speedup", str(SPEEDUP), "--out",
+                   str(out), "--max-time", "4000", "--quiet", stdout=subprocess.DEVNULL,
+                   stderr=gcs_err)  # fmt: skip
+        try:
+            planes = [inst for inst in sitl if inst.kind == "fixed_wing"]
+            clock = WallClock()
+            while not all(p.listening(1) for p in planes):
+                assert gcs.poll() is None, (tmp_path / "gcs.err").read_text()[-3000:]
+                assert clock.now() < 300.0, "SERIAL1 never listened (the GCS did not connect)"
+                clock.sleep(0.2)
+            for p in planes:
+                procs.append(
+                    _cli("sim", "--mission", str(mission), "--payload-only", "--attach",
+                         p.serial1, "--sysid", str(p.sysid), stdout=subprocess.DEVNULL,
+                         stderr=subprocess.DEVNULL)
+                )
+            assert gcs.wait(timeout=3000) == 0, (tmp_path / "gcs.err").read_text()[-3000:]
+        finally:
+            for p in [gcs, *procs]:
+                if p.poll() is None:
+                    p.terminate()
+                    p.wait(timeout=30)
+            gcs_err.close()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["reached_goal"] and summary["errors"] == [], summary
+    pay = summary["payload"]
+    assert pay["footprints"] > 100 and pay["tunnel_messages"] > 1000, pay
+    assert pay["tunnel_lost"] == 0 and pay["tunnel_malformed"] == 0, pay
+    assert summary["coverage"] > 0.2 and summary["detections"], summary
+    texts = _statustexts(out / "gcs.mcap")
+    restarts = sum(t == "Auto mission changed, restarted command" for _, t in texts)
+    assert restarts <= summary["route_versions"], (restarts, summary["route_versions"])
+    verify = subprocess.run(
+        [sys.executable, "-m", "gcs.cli", "replay", str(out / "gcs.mcap"), "--verify"],
+        cwd=ROOT, capture_output=True, text=True, timeout=900,
+    )  # fmt: skip
+    assert verify.returncode == 0, verify.stdout[-2000:] + verify.stderr[-2000:]
