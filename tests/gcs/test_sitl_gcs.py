@@ -256,3 +256,73 @@ def test_the_sitl_mission_reaches_the_goal_with_the_payloads_attached_through_se
         cwd=ROOT, capture_output=True, text=True, timeout=900,
     )  # fmt: skip
     assert verify.returncode == 0, verify.stdout[-2000:] + verify.stderr[-2000:]
+
+
+# ---- through MAVProxy as the router ----------------------------------------------------
+
+
+def _mavproxy() -> str | None:
+    """MAVProxy's mavproxy.py: $OUTRIDER_MAVPROXY, else on PATH (.ci/run installs it in a
+    venv of its own: it is not a dependency of the project)."""
+    import os
+    import shutil
+
+    return os.environ.get("OUTRIDER_MAVPROXY") or shutil.which("mavproxy.py")
+
+
+@pytest.mark.skipif(_mavproxy() is None, reason="MAVProxy not found (set $OUTRIDER_MAVPROXY)")
+def test_payload_reports_cross_a_plane_and_mavproxy_to_the_gcs() -> None:
+    """A companion computer on a Plane's SERIAL1 sends payload reports wrapped in TUNNEL;
+    MAVProxy, the router on SERIAL0, forwards what ArduPilot routes to it, and the GCS on
+    MAVProxy's output unwraps every one of them."""
+    import socket
+
+    from pymavlink import mavutil
+
+    from sim.dialect import outrider as dialect
+    from sim.dialect.tunnel import Wrapper
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    with SitlInstance("fixed_wing", sysid=2, home=HOME, speedup=SPEEDUP) as sitl:
+        router = subprocess.Popen(
+            [str(_mavproxy()), "--master", sitl.serial0, "--out", f"udp:127.0.0.1:{port}",
+             "--daemon", "--non-interactive", "--default-modules", "",
+             "--state-basedir", str(ROOT / "runs" / "mavproxy-test")],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=ROOT,
+        )  # fmt: skip
+        try:
+            cfg = FleetConfig(vehicles=(VehicleSpec("plane", f"udpin:127.0.0.1:{port}", sysid=2),))
+            with MavlinkFleet(cfg, clock=WallClock(speedup=SPEEDUP)) as fleet:
+                fleet.wait_for_vehicles(timeout_s=120.0)
+                clock = WallClock()
+                while not sitl.listening(1):
+                    assert clock.now() < 120.0, "SERIAL1 never listened"
+                    clock.sleep(0.2)
+                companion = mavutil.mavlink_connection(
+                    sitl.serial1, source_system=2, source_component=191, dialect="ardupilotmega"
+                )
+                try:
+                    wrap, n = Wrapper(2, 191), 300
+                    clock.sleep(3.0)  # let the router settle (its first seconds drop frames)
+                    for k in range(n):
+                        msg = dialect.MAVLink_outrider_footprint_rates_message(
+                            k, 10, 20, 41, 41, 0, 112, 0, [k % 100] * 112
+                        )
+                        for t in wrap.wrap(msg):
+                            companion.mav.send(t)
+                        clock.sleep(0.02)
+                    got: list[object] = []
+                    while clock.now() < 120.0 and len(got) < n:
+                        got += fleet.payload_messages()
+                        clock.sleep(0.1)
+                finally:
+                    companion.close()
+                counts = fleet.tunnel_counters()
+        finally:
+            router.terminate()
+            router.wait(timeout=30)
+    assert len(got) == n, (len(got), counts)
+    assert counts["messages"] == n and counts["lost"] == 0 and counts["malformed"] == 0
+    assert all(getattr(m, "sysid", None) == 2 for m in got)
