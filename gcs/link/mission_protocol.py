@@ -13,13 +13,16 @@ Per https://mavlink.io/en/services/mission.html:
   a re-send. Waiting for the next request (or the final MISSION_ACK) the item timeout applies
   (250 ms, or the measured RTT when adaptive, never more): on expiry the last item is sent again
   (a vehicle that has it re-requests the one it wants). The transfer gives up after the
-  silence the spec's retries amount to (timeout x (5 + 1)); anything heard restarts that.
+  silence the spec's retries amount to (the default timeout x (5 + 1)); anything heard
+  restarts that.
 * Download: MISSION_REQUEST_LIST, MISSION_COUNT, then MISSION_REQUEST_INT for each item in
   order (re-requested on timeout; out-of-sequence items dropped), then MISSION_ACK.
 * Clear: MISSION_CLEAR_ALL until MISSION_ACK.
 * Any MISSION_ACK with an error ends the transfer with that result, except
   MAV_MISSION_INVALID_SEQUENCE during an upload, which ArduPilot sends for a duplicate item
-  without abandoning the upload, and, in a download, an error ACK that answers the previous
+  without abandoning the upload (when it answers our re-send of the last item, the vehicle
+  has that item and its request for the next was lost: the next is sent at once), and, in a
+  download, an error ACK that answers the previous
   upload: an upload that sent its last item k times (re-sent while the vehicle's final ACK
   was on its way) is answered k - 1 more times after it ended, by ArduPilot with
   MAV_MISSION_ERROR ("no upload in progress"). The download queued behind it is told how
@@ -109,14 +112,15 @@ class Transfer:
     def _arm(self, now: float, *, item: bool, heard: bool) -> None:
         """Start the re-send timer: the item timeout (adaptive) or the default one.
 
-        The transfer gives up after as much silence as the spec's timeout times (retries + 1)
-        (1.5 s while items flow, 9 s otherwise), however often an adaptive timer re-sent.
+        The transfer gives up after as much silence as the spec's default timeout times
+        (retries + 1) (9 s), however often a timer re-sent: not after the item timeout's
+        1.5 s, since ArduPilot re-requests a lost item only every 1-2 s (and itself abandons
+        an upload after 8 s of silence; docs/ardupilot_sitl.md).
         """
         t = self.timing
-        cap = t.mission_item_timeout_s if item else t.mission_timeout_s
         if heard:
             self._retry.heard_at = now
-        self._retry.give_up_after_s = cap * (t.mission_retries + 1)
+        self._retry.give_up_after_s = t.mission_timeout_s * (t.mission_retries + 1)
         self._retry.deadline = now + (self._item_timeout() if item else self._default_timeout())
 
     def _default_timeout(self) -> float:
@@ -231,7 +235,18 @@ class Upload(Transfer):
                     self._finish(TransferState.DONE, value.result_name)
                 return []
             if value.result == mavlink.MAV_MISSION_INVALID_SEQUENCE:
-                return []  # ArduPilot NACKs a duplicate item and carries on
+                # ArduPilot NACKs a duplicate item and carries on. After our re-send of the
+                # last item it had, it wants the next one and its request for it was lost
+                # (it asks again only every 1-2 s): send that one now
+                nxt = self._last_seq + 1
+                if 0 <= self._last_seq and self._sent_count.get(self._last_seq, 0) > 1 and (
+                    nxt < len(self.items) and nxt not in self._sent_at
+                ):
+                    self.retransmissions += 1
+                    self._awaiting_ack = nxt == len(self.items) - 1
+                    self._arm(now, item=True, heard=True)
+                    return [self._send_item(nxt, now)]
+                return []
             if self._awaiting_ack and self._sent_count.get(self._last_seq, 0) > 1:
                 # after re-sending the last item, an error may only mean "not receiving any
                 # more" (the first ACK was lost): the read-back decides

@@ -154,6 +154,7 @@ class _Op:
     transfer: Transfer
     on_done: Callable[[Outcome], None]
     started: bool = False
+    not_before: float = 0.0  # protocol-clock time before which it does not start (a retry)
 
 
 class Vehicle:
@@ -365,6 +366,8 @@ class Vehicle:
         if self._ops and self._ops[0].started:
             out += self._ops[0].transfer.on_tick(now_p)
             out += self._after_transfer_step(now_p)
+        elif self._ops:
+            out += self._start_next_op(now_p)  # a retry whose wait is over
         return out
 
     def _tick_params(self, now_p: float) -> list[Message]:
@@ -395,7 +398,7 @@ class Vehicle:
         return out
 
     def _start_next_op(self, now_p: float) -> list[Message]:
-        if self._ops and not self._ops[0].started:
+        if self._ops and not self._ops[0].started and now_p >= self._ops[0].not_before:
             self._ops[0].started = True
             return self._ops[0].transfer.start(now_p)
         return []
@@ -657,11 +660,15 @@ class Vehicle:
             """Retry (queued first, in the I/O thread) or give up."""
             if why in _RETRYABLE and tries["n"] < attempts:
                 tries["n"] += 1
+                # 0.5 s, 1 s, ... apart: ArduPilot refuses uploads (NO_SPACE) for the first
+                # half second after boot, and a busy vehicle needs a moment
+                wait = 0.5 * 2 ** (tries["n"] - 2)
                 log.info(
-                    "%s: mission %s failed: %s; trying again (%d of %d)",
-                    self.name, operation, why, tries["n"], attempts,
+                    "%s: mission %s failed: %s; trying again in %g s (%d of %d)",
+                    self.name, operation, why, wait, tries["n"], attempts,
                 )  # fmt: skip
-                self._ops.appendleft(_Op(new_upload(), uploaded_cb()))
+                op = _Op(new_upload(), uploaded_cb(), not_before=clock.now() + wait)
+                self._ops.appendleft(op)
                 return
             if tries["n"] > 1:
                 detail = f"{detail}; " if detail else ""
@@ -1285,6 +1292,7 @@ def _said(texts: Sequence[StatusText]) -> str:
 # transfer results worth a second try: the link or the vehicle's timing, not the items
 _RETRYABLE = frozenset(
     {
+        "MAV_MISSION_NO_SPACE",  # ArduPilot right after boot ("Only 0 items are supported")
         "TIMEOUT",
         "ACK_LOST",
         "MAV_MISSION_ERROR",

@@ -238,11 +238,12 @@ def test_duplicate_requests_are_damped_and_re_requests_answered() -> None:
     assert up.on_message(MissionRequest(0, MISSION, 255, 190, True), 0.011) == []  # duplicate
     again = up.on_message(MissionRequest(0, MISSION, 255, 190, True), 0.300)  # a re-request
     assert len(again) == 1 and again[0].seq == 0
-    # ArduPilot's NACK of a duplicate item does not end the upload
-    assert (
-        up.on_message(MissionAck(mavlink.MAV_MISSION_INVALID_SEQUENCE, MISSION, 255, 190), 0.31)
-        == []
-    )
+    # ArduPilot's NACK of a duplicate item does not end the upload: it has item 0 and wants
+    # the next, whose request it repeats only every 1-2 s -- item 1 goes out at once
+    nack = MissionAck(mavlink.MAV_MISSION_INVALID_SEQUENCE, MISSION, 255, 190)
+    nxt = up.on_message(nack, 0.31)
+    assert [m.seq for m in nxt] == [1] and not up.done
+    assert up.on_message(nack, 0.32) == []  # not twice
     assert not up.done
 
 
