@@ -217,6 +217,9 @@ def gcs_upload(endpoint: str, items: list[Any]) -> float:
     with MavlinkFleet(cfg) as fleet:
         fleet.wait_for_vehicles(timeout_s=30.0)
         v = fleet.vehicle("rover")
+        # the fleet's own start-up (capability probe, stream requests) is not the upload's
+        v.wait_until(lambda s: s.capabilities is not None, timeout_s=60.0, what="probe")
+        WallClock().sleep(1.0)
         clock = WallClock()
         report = v.upload_mission(items, method="mission")  # verified (read back)
         took = clock.now()
