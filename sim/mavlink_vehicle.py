@@ -52,6 +52,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from pymavlink.dialects.v20 import ardupilotmega as APM
 
 from planners.errors import ValidationError
 from planners.grid import Grid
@@ -1144,6 +1145,9 @@ class MavlinkVehicle:
         if now + 1e-9 >= self._next_heartbeat:
             self._next_heartbeat = max(self._next_heartbeat + 1.0, now + 0.5)
             self._send(self._heartbeat(now))
+            if self.flavour == "ardupilot":
+                for m in self._ardupilot_extras(now):
+                    self._send(m)
         due = self._next_due
         for mid, iv in self.intervals.items():
             if iv <= 0 or now + 1e-9 < due[mid]:
@@ -1155,6 +1159,20 @@ class MavlinkVehicle:
             self._send(self.producers[mid](now))
 
     # ---- messages out
+    def _ardupilot_extras(self, now: float) -> list[Any]:
+        """What ArduPilot streams at 1 Hz beside common's messages, in its own dialect
+        (ardupilotmega: MEMINFO 152, AHRS2 178, EKF_STATUS_REPORT 193; docs/ardupilot_sitl.md
+        "(e)"): a GCS that knows only common must frame and count them, not take them for
+        lost messages."""
+        s = self.autopilot.state
+        lat, lon = self._latlon(now) if self.ready(now) else (0, 0)
+        flags = 831 if self.ready(now) else 167  # EKF: + horizontal position once ready
+        return [
+            APM.MAVLink_meminfo_message(4096, 65535),
+            APM.MAVLink_ahrs2_message(0.0, 0.0, float(math.pi / 2 - s.yaw_rad), s.alt_m, lat, lon),
+            APM.MAVLink_ekf_status_report_message(flags, 0.01, 0.02, 0.01, 0.0, 0.0),
+        ]
+
     def _heartbeat(self, now: float) -> Any:
         ap = self.autopilot
         b = self.mode.behaviour

@@ -265,6 +265,9 @@ def test_a_cold_vehicle_is_waited_for_and_a_refused_arm_is_retried() -> None:
         assert sv.refuse_arm == []
         texts = [t.text for t in v.status_texts()]
         assert texts.count("Arm: Gyros inconsistent") == 2 and "EKF3 IMU0 is using GPS" in texts
+        # ArduPilot's own messages (MEMINFO, AHRS2, EKF_STATUS_REPORT) are counted, not lost
+        rx = fleet.rx_totals()
+        assert rx.not_decoded > 0 and rx.unknown_msgid == 0 and rx.lost == 0, rx
 
 
 def test_an_arm_refused_for_good_fails_with_the_vehicles_reason() -> None:

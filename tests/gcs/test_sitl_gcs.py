@@ -25,7 +25,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from gcs.clock import WallClock
 from gcs.link import FleetConfig, MavlinkFleet, MissionItem, VehicleSpec
 from gcs.link.modes import Role
-from gcs.link.stored import stored_form
+from gcs.link.stored import first_mismatch, stored_form
 from missions import mission_path
 from sim.sitl import SITL_DIR_ENV, SitlFleet, SitlInstance, find_sitl_dir
 
@@ -326,3 +326,26 @@ def test_payload_reports_cross_a_plane_and_mavproxy_to_the_gcs() -> None:
     assert len(got) == n, (len(got), counts)
     assert counts["messages"] == n and counts["lost"] == 0 and counts["malformed"] == 0
     assert all(getattr(m, "sysid", None) == 2 for m in got)
+
+
+def test_an_upload_through_20_percent_frame_loss_reads_back_whole() -> None:
+    """A 100-item mission to ArduPilot Rover through a proxy that drops 20% of the MAVLink
+    frames each way (benchmarks/bench_sitl.py measures how long it takes)."""
+    from benchmarks.bench_sitl import LossyProxy
+
+    items = [MissionItem.waypoint(*_offset(5.0 * k, 0.0), 0.0) for k in range(1, 101)]
+    with SitlInstance("ugv", sysid=1, home=HOME, speedup=1.0) as sitl:
+        port = int(sitl.serial0.rsplit(":", 1)[1])
+        proxy = LossyProxy(("127.0.0.1", port), loss=0.2, seed=5)
+        try:
+            cfg = FleetConfig(vehicles=(VehicleSpec("rover", proxy.endpoint, sysid=1),))
+            with MavlinkFleet(cfg) as fleet:
+                fleet.wait_for_vehicles(timeout_s=60.0)
+                v = fleet.vehicle("rover")
+                v.wait_until(lambda s: s.capabilities is not None, timeout_s=120.0)
+                report = v.upload_mission(items, method="mission")
+                assert report.verified and report.retransmissions > 0
+                assert first_mismatch(items, v.download_mission(), v.autopilot, v.kind) is None
+        finally:
+            proxy.close()
+        assert proxy.dropped > 50

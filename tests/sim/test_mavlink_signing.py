@@ -62,8 +62,13 @@ def test_the_vehicle_signs_everything_and_accepts_the_right_key_only() -> None:
     verify.robust_parsing = True
     sim.step()
     out = verify.parse_buffer(tr.take()) or []
-    assert out and all(getattr(m, "_signed", False) for m in out)  # all signed, all verify
-    assert verify.signing.goodsig_count == len(out) and verify.signing.badsig_count == 0
+    # all signed, all verify (ArduPilot's own messages, MEMINFO and the like, are not in this
+    # dialect: pymavlink cannot check them, but they carry the signed flag)
+    known = [m for m in out if not isinstance(m, M.MAVLink_unknown)]
+    foreign = [m for m in out if isinstance(m, M.MAVLink_unknown)]
+    assert known and all(getattr(m, "_signed", False) for m in known)
+    assert all(m.get_msgbuf()[2] & 1 for m in foreign)
+    assert verify.signing.goodsig_count == len(known) and verify.signing.badsig_count == 0
     asks_version(good)
     assert answered(sim, good)
     unsigned = LockstepGcs(tr, sysid=254)

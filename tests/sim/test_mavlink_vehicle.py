@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import struct
+from typing import Any
 
 import numpy as np
 import pytest
@@ -68,7 +69,17 @@ def test_heartbeat_and_streams_at_their_rates(kind, autopilot, mav_type, ap, mod
     assert len(payload_hb) == (0 if kind == "ugv" else 10)
     if payload_hb:
         assert payload_hb[0].type == M.MAV_TYPE_ONBOARD_CONTROLLER
-    assert all(m.get_header().srcSystem == 1 for m in msgs)
+    ours = [m for m in msgs if not isinstance(m, M.MAVLink_unknown)]
+    assert all(m.get_header().srcSystem == 1 for m in ours)
+    # ArduPilot also streams its own dialect's MEMINFO, AHRS2, EKF_STATUS_REPORT at 1 Hz
+    def msgid(m: Any) -> int:
+        b = m.get_msgbuf()
+        return int(b[7] | b[8] << 8 | b[9] << 16)
+
+    unknown = [msgid(m) for m in msgs if isinstance(m, M.MAVLink_unknown)]
+    assert sorted(set(unknown)) == ([152, 178, 193] if autopilot == "ardupilot" else [])
+    if unknown:
+        assert unknown.count(193) == 10
 
 
 def test_time_is_simulated_time() -> None:
