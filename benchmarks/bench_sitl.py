@@ -48,6 +48,7 @@ class LossyProxy:
         self._listen.listen(1)
         self.port = self._listen.getsockname()[1]
         self.dropped = 0
+        self._client: socket.socket | None = None
         self._stop = False
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
@@ -91,36 +92,41 @@ class LossyProxy:
         return rest
 
     def _run(self) -> None:
-        client: socket.socket | None = None
         to_up, to_client = bytearray(), bytearray()
-        while not self._stop:
-            socks = [self._listen, self._up] + ([client] if client else [])
-            ready, _, _ = select.select(socks, [], [], 0.1)
-            if self._listen in ready:  # a new client replaces the old one
-                if client is not None:
-                    client.close()
-                client, _ = self._listen.accept()
-                to_up.clear()
-                continue
-            for s in ready:
-                try:
-                    data = s.recv(65536)
-                except OSError:
-                    data = b""
-                if s is self._up:
-                    if not data:
-                        return
-                    to_client += data
+        try:
+            while not self._stop:
+                client = self._client
+                socks = [self._listen, self._up] + ([client] if client else [])
+                ready, _, _ = select.select(socks, [], [], 0.1)
+                if self._listen in ready:  # a new client replaces the old one
                     if client is not None:
-                        to_client = self._forward(to_client, client)
+                        client.close()
+                    self._client, _ = self._listen.accept()
+                    to_up.clear()
+                    continue
+                for s in ready:
+                    try:
+                        data = s.recv(65536)
+                    except OSError:
+                        data = b""
+                    if s is self._up:
+                        if not data:
+                            return
+                        to_client += data
+                        if self._client is not None:
+                            to_client = self._forward(to_client, self._client)
+                        else:
+                            to_client.clear()
+                    elif not data:
+                        s.close()
+                        self._client = None
                     else:
-                        to_client.clear()
-                elif not data:
-                    client.close()  # type: ignore[union-attr]
-                    client = None
-                else:
-                    to_up += data
-                    to_up = self._forward(to_up, self._up)
+                        to_up += data
+                        to_up = self._forward(to_up, self._up)
+        finally:
+            if self._client is not None:
+                self._client.close()
+                self._client = None
 
     def close(self) -> None:
         self._stop = True

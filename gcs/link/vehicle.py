@@ -637,9 +637,9 @@ class Vehicle:
         """Start an upload (and read-back); the Future gives the report or raises.
 
         ``method``: ``"mission"`` (the mission protocol), ``"ftp"`` (the whole list over
-        MAVLink FTP, ArduPilot) or ``"auto"``: FTP where it spares a flying ArduPilot a
-        restart of its current command per item (:meth:`_ftp_worthwhile`), else the mission
-        protocol.
+        MAVLink FTP, ArduPilot) or ``"auto"``: FTP where it spares an ArduPilot Rover or
+        Copter a restart of its current command per item (:meth:`_ftp_worthwhile`), else the
+        mission protocol.
 
         A transfer that failed for a reason that may pass (a timeout, a lost ACK, the
         vehicle busy or answering out of turn) is tried again from the start, up to
@@ -669,6 +669,13 @@ class Vehicle:
                 )  # fmt: skip
                 op = _Op(new_upload(), uploaded_cb(), not_before=clock.now() + wait)
                 self._ops.appendleft(op)
+                if operation == "upload":
+                    # end the vehicle's side of the broken upload (else it answers the next
+                    # MISSION_COUNT with DENIED until its own 8 s timeout)
+                    cancel = mavlink.MAVLink_mission_ack_message(
+                        *self.target, mavlink.MAV_MISSION_OPERATION_CANCELLED, mission_type
+                    )
+                    fleet._io_send(self, [cancel])
                 return
             if tries["n"] > 1:
                 detail = f"{detail}; " if detail else ""
@@ -812,10 +819,11 @@ class Vehicle:
         return result
 
     def _ftp_worthwhile(self, mission_type: int) -> bool:
-        """Write the mission over MAVLink FTP: ArduPilot, which says it speaks FTP, while it
-        flies a mission as a Rover or Copter (then every item the mission protocol writes
-        restarts its current command), with its item count known (to pad a shorter list)."""
-        hb, caps = self._t.heartbeat, self._t.capabilities
+        """Write the mission over MAVLink FTP: an ArduPilot Rover or Copter that says it speaks
+        FTP (in AUTO, every item the mission protocol writes restarts its current command),
+        with its item count known (to pad a shorter list). Not only while its heartbeat says
+        AUTO: the first update after a start can go out before that heartbeat arrives."""
+        caps = self._t.capabilities
         return bool(
             mission_type == MISSION
             and self.autopilot is Autopilot.ARDUPILOT
@@ -823,9 +831,6 @@ class Vehicle:
             and caps is not None
             and caps.has(mavlink.MAV_PROTOCOL_CAPABILITY_FTP)
             and self.kind in (VehicleKind.ROVER, VehicleKind.COPTER)  # Plane: no such restarts
-            and hb is not None
-            and self.modes is not None
-            and self.modes.is_role(hb.custom_mode, Role.MISSION)
             and self._vehicle_count is not None
         )
 
