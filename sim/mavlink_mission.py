@@ -543,8 +543,8 @@ class MissionServer:
         if mtype not in TYPES or mtype in self._uploads:
             return False
         old = [] if clear else list(self.store.lists[mtype])
-        if start > len(old):
-            return False
+        if start > len(old) or max(len(old), start + len(msgs)) > self.capacity[mtype]:
+            return False  # a gap, or more than the vehicle holds
         new = list(old)
         for k, msg in enumerate(msgs):
             item = MissionItem.from_msg(msg)

@@ -786,7 +786,9 @@ class Vehicle:
                         "%s: mission over MAVLink FTP failed (%s); using the mission protocol",
                         self.name, outcome.result,
                     )  # fmt: skip
-                    self._ftp_refused = True
+                    # no such file or command, or no answer: not again; a refused list (too
+                    # long, an item it does not take) only this time: the protocol says why
+                    self._ftp_refused = outcome.result in _FTP_UNSUPPORTED
                     self._ops.appendleft(_Op(new_upload(), uploaded_cb()))
                     return
                 self.ftp_writes += 1
@@ -1275,6 +1277,11 @@ class Vehicle:
         self.set_mission_current(target)
         return report
 
+
+# MAVLink FTP answers that mean the vehicle will not take a mission file at all
+_FTP_UNSUPPORTED = frozenset(
+    {"FTP_NAK_FILE_NOT_FOUND", "FTP_NAK_UNKNOWN_COMMAND", "FTP_NAK_FILE_PROTECTED", "TIMEOUT"}
+)
 
 # command results that mean "not now": a start step is tried again
 _REFUSED = frozenset(
