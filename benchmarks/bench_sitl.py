@@ -4,9 +4,15 @@ uploader on the same real autopilot, and how long a cold start to AUTO takes.
 * ``upload_100_s_gcs`` / ``upload_100_s_pymavlink``: a 100-item mission upload and its
   read-back (MISSION_COUNT to the last item downloaded) to ArduPilot Rover SITL, median of
   ``repeats`` each, alternating, over loopback TCP; ``upload_100_ratio_vs_pymavlink`` is the
-  GCS's time over the plain uploader's (target <= 1.0). The plain uploader is what a script
-  written from the spec does: answer each request, re-send after the spec's timeouts (1.5 s,
-  250 ms per item), read back item by item.
+  GCS's time over the plain uploader's (target <= 1.0). The plain uploader is what a ground
+  station script written from the spec does: send its GCS HEARTBEAT at 1 Hz (the heartbeat
+  protocol; ArduPilot's GCS failsafe counts on it), answer each request, re-send after the
+  spec's timeouts (1.5 s, 250 ms per item), read back item by item.
+* ``upload_100_s_pymavlink_no_heartbeat`` (and its ratio): the same script sending no
+  heartbeat, which no ground station may do, reported because ArduPilot answers the mission
+  request after each GCS heartbeat about 40 ms (two loop periods) late: 100 items plus their
+  read-back take about 4.08 s without heartbeats, 4.24 s with 1 Hz, 4.79 s with 4 Hz
+  (measured on Rover 4.7.0-dev SITL, loopback).
 * ``upload_100_loss20_*``: the same through a proxy that drops 20% of the MAVLink frames in
   each direction (whole frames, seeded), ``*_failures`` the transfers that gave up (left out
   of the medians).
@@ -142,9 +148,12 @@ def _items(n: int) -> list[Any]:
     return [MissionItem.waypoint(lat + k * 2e-5, lon, 0.0) for k in range(1, n + 1)]
 
 
-def plain_pymavlink_upload(endpoint: str, items: list[Any], *, timeout_s: float = 60.0) -> float:
+def plain_pymavlink_upload(
+    endpoint: str, items: list[Any], *, timeout_s: float = 60.0, heartbeat_hz: float = 1.0
+) -> float:
     """A 100-item upload and read-back as a script written from the mission protocol spec
-    does it with pymavlink; returns the seconds it took (raises on failure)."""
+    does it with pymavlink, sending a GCS HEARTBEAT every ``1 / heartbeat_hz`` s (0: none);
+    returns the seconds it took (raises on failure)."""
     from pymavlink import mavutil
     from pymavlink.dialects.v20 import common as mav
 
@@ -158,11 +167,22 @@ def plain_pymavlink_upload(endpoint: str, items: list[Any], *, timeout_s: float 
         wire += [it.to_mavlink(1, 1, k + 1) for k, it in enumerate(items)]
         clock = WallClock()
         deadline = timeout_s
+        period = 1.0 / heartbeat_hz if heartbeat_hz > 0 else math.inf
+        next_hb = [0.0]
+
+        def heartbeat() -> None:
+            if clock.now() >= next_hb[0]:
+                conn.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0,
+                                        mav.MAV_STATE_ACTIVE)  # fmt: skip
+                next_hb[0] += period
+
+        heartbeat()
         count_msg = mav.MAVLink_mission_count_message(1, 1, len(wire), 0)
         conn.mav.send(count_msg)
         last: Any = count_msg  # re-sent on a timeout
         timer = clock.now() + 1.5
         while True:
+            heartbeat()
             if clock.now() > deadline:
                 raise RuntimeError("upload timed out")
             m = conn.recv_match(type=["MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_ACK"],
@@ -185,6 +205,7 @@ def plain_pymavlink_upload(endpoint: str, items: list[Any], *, timeout_s: float 
         conn.mav.mission_request_list_send(1, 1, 0)
         count, timer = None, clock.now() + 1.5
         while count is None:
+            heartbeat()
             if clock.now() > deadline:
                 raise RuntimeError("download timed out")
             m = conn.recv_match(type="MISSION_COUNT", blocking=True, timeout=0.05)
@@ -197,6 +218,7 @@ def plain_pymavlink_upload(endpoint: str, items: list[Any], *, timeout_s: float 
         conn.mav.mission_request_int_send(1, 1, 0, 0)
         timer = clock.now() + 0.25
         while got < count:
+            heartbeat()
             if clock.now() > deadline:
                 raise RuntimeError("download timed out")
             m = conn.recv_match(type="MISSION_ITEM_INT", blocking=True, timeout=0.05)
@@ -234,14 +256,23 @@ def gcs_upload(endpoint: str, items: list[Any]) -> float:
         return took
 
 
-def _compare(endpoint: str, repeats: int, progress: bool, label: str) -> dict[str, Any]:
+def _silent_uploader(endpoint: str, items: list[Any]) -> float:
+    return plain_pymavlink_upload(endpoint, items, heartbeat_hz=0.0)
+
+
+def _compare(
+    endpoint: str, repeats: int, progress: bool, label: str, *, silent: bool = False
+) -> dict[str, Any]:
     items = _items(100)
-    gcs, plain, fails = [], [], {"gcs": 0, "pymavlink": 0}
+    gcs, plain, quiet = [], [], []  # type: ignore[var-annotated]
+    fails = {"gcs": 0, "pymavlink": 0, "no_heartbeat": 0}
     for k in range(repeats):
         runs: list[tuple[str, Callable[[str, list[Any]], float], list[float]]] = [
             ("gcs", gcs_upload, gcs),
             ("pymavlink", plain_pymavlink_upload, plain),
         ]
+        if silent:
+            runs.append(("no_heartbeat", _silent_uploader, quiet))
         for name, fn, out in runs:
             try:
                 out.append(fn(endpoint, items))
@@ -251,11 +282,14 @@ def _compare(endpoint: str, repeats: int, progress: bool, label: str) -> dict[st
                     print(f"  {label} {name} #{k}: failed ({exc})")
                 WallClock().sleep(10.0)  # the vehicle abandons a broken upload after 8 s
         if progress:
-            print(f"  {label} #{k}: gcs {gcs[-1:]}, pymavlink {plain[-1:]}")
+            extra = f", without heartbeat {quiet[-1:]}" if silent else ""
+            print(f"  {label} #{k}: gcs {gcs[-1:]}, pymavlink {plain[-1:]}{extra}")
     g = statistics.median(gcs) if gcs else math.nan
     p = statistics.median(plain) if plain else math.nan
+    q = statistics.median(quiet) if quiet else math.nan
     return {"gcs_s": g, "pymavlink_s": p, "ratio": g / p, "gcs_failures": fails["gcs"],
-            "pymavlink_failures": fails["pymavlink"]}  # fmt: skip
+            "pymavlink_failures": fails["pymavlink"], "no_heartbeat_s": q,
+            "no_heartbeat_failures": fails["no_heartbeat"]}  # fmt: skip
 
 
 def cold_start(kind: str, *, speedup: float = 5.0) -> tuple[float, float]:
@@ -288,7 +322,7 @@ def run(*, progress: bool = True, repeats: int = 5) -> dict[str, Any]:
         for loss, key in ((0.0, "upload_100"), (0.2, "upload_100_loss20")):
             proxy = LossyProxy((host, port), loss=loss, seed=13)
             try:
-                r = _compare(proxy.endpoint, repeats, progress, key)
+                r = _compare(proxy.endpoint, repeats, progress, key, silent=not loss)
             finally:
                 proxy.close()
             out[f"{key}_s_gcs"] = r["gcs_s"]
@@ -298,6 +332,10 @@ def run(*, progress: bool = True, repeats: int = 5) -> dict[str, Any]:
             out[f"{key}_failures_pymavlink"] = r["pymavlink_failures"]
             if loss:
                 out[f"{key}_frames_dropped"] = proxy.dropped
+            else:
+                out[f"{key}_s_pymavlink_no_heartbeat"] = r["no_heartbeat_s"]
+                out[f"{key}_ratio_vs_pymavlink_no_heartbeat"] = r["gcs_s"] / r["no_heartbeat_s"]
+                out[f"{key}_failures_pymavlink_no_heartbeat"] = r["no_heartbeat_failures"]
     out["cold_start_to_auto_s"], out["cold_start_wall_s"] = {}, {}
     for kind in ("ugv", "fixed_wing", "multicopter"):
         sim_s, wall_s = cold_start(kind)

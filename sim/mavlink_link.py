@@ -9,7 +9,12 @@ Transports (all non-blocking, driven by the simulator's loop):
 
 * :class:`TcpServerTransport` -- the vehicle listens (ArduPilot SITL's ``tcp:127.0.0.1:5760``);
   any number of clients; what one client sends is also forwarded to the others (a hub, as an
-  autopilot routes between its links), so a companion and a GCS see each other;
+  autopilot routes between its links), so a companion and a GCS see each other. As on a real
+  autopilot only messages of its own dialect cross (``routable``): ArduPilot's parser takes a
+  frame of an id it does not know for a bad CRC and PX4's does the same, so Outrider's private
+  payload messages do not reach a GCS through them (``rx_not_routed``) and TUNNEL does; and
+  only to clients it has heard a message from (ArduPilot forwards to a link once a MAVLink
+  message came in on it: a GCS that sends nothing gets the vehicle's own streams only);
 * :class:`TcpClientTransport` -- connects out (the payload-only mode attaching to a vehicle);
 * :class:`UdpTransport` -- ``udpout`` (send to a fixed GCS address, answer whoever replies) or
   ``udpin`` (listen, answer every peer heard);
@@ -26,6 +31,7 @@ in the channel's ``counters`` (a :class:`collections.Counter` shared with the ve
 ``rx_bad_flags`` (unknown incompat flags), ``rx_bad_payload``, ``rx_bad_other``,
 ``rx_unknown_msgid``, ``rx_bad_signature`` (signed with another key or replayed),
 ``rx_unsigned_rejected``, ``rx_unsigned_accepted`` (HEARTBEAT/RADIO_STATUS on a signed link),
+``rx_not_routed`` (good frames of ids outside the autopilot's dialect, not forwarded),
 ``rx_seq_gaps`` (frames missing by sequence number), ``rx_fault_dropped``, ``tx_frames``,
 ``tx_fault_dropped``, ``tx_fault_duplicated``, ``tx_backlog_dropped``, ``tcp_clients_accepted``.
 
@@ -146,7 +152,14 @@ class Transport:
         """Everything received since the last call, as ``(peer id, bytes)``."""
         raise NotImplementedError
 
-    def send_frames(self, frames: list[bytes], *, exclude_peer: int | None = None) -> None:
+    def send_frames(
+        self,
+        frames: list[bytes],
+        *,
+        exclude_peer: int | None = None,
+        only: set[int] | None = None,
+    ) -> None:
+        """Send to every peer but ``exclude_peer`` (``only``: to those of them only)."""
         raise NotImplementedError
 
     def flush(self) -> None:
@@ -188,7 +201,13 @@ class MemoryTransport(Transport):
         self._in.clear()
         return items
 
-    def send_frames(self, frames: list[bytes], *, exclude_peer: int | None = None) -> None:
+    def send_frames(
+        self,
+        frames: list[bytes],
+        *,
+        exclude_peer: int | None = None,
+        only: set[int] | None = None,
+    ) -> None:
         if not self.closed:
             self._out.extend(frames)
 
@@ -248,12 +267,18 @@ class _TcpBase(Transport):
                     break
         return out
 
-    def send_frames(self, frames: list[bytes], *, exclude_peer: int | None = None) -> None:
+    def send_frames(
+        self,
+        frames: list[bytes],
+        *,
+        exclude_peer: int | None = None,
+        only: set[int] | None = None,
+    ) -> None:
         if not frames or not self._peers:
             return
         data = b"".join(frames)
         for pid, peer in list(self._peers.items()):
-            if pid == exclude_peer:
+            if pid == exclude_peer or (only is not None and pid not in only):
                 continue
             if len(peer.outbuf) + len(data) > TCP_BACKLOG_BYTES:
                 self.counters["tx_backlog_dropped"] += len(frames)
@@ -444,7 +469,13 @@ class UdpTransport(Transport):
             out.append((self._peers.index(addr), data))
         return out
 
-    def send_frames(self, frames: list[bytes], *, exclude_peer: int | None = None) -> None:
+    def send_frames(
+        self,
+        frames: list[bytes],
+        *,
+        exclude_peer: int | None = None,
+        only: set[int] | None = None,
+    ) -> None:
         if not frames or not self._peers:
             return
         datagrams: list[bytes] = []
@@ -459,7 +490,7 @@ class UdpTransport(Transport):
         if chunk:
             datagrams.append(b"".join(chunk))
         for i, addr in enumerate(self._peers):
-            if i == exclude_peer:
+            if i == exclude_peer or (only is not None and i not in only):
                 continue
             for d in datagrams:
                 try:
@@ -788,12 +819,15 @@ class MavlinkChannel:
         faults: FaultInjector,
         signing: SigningConfig | None = None,
         route: bool = True,
+        routable: frozenset[int] | None = None,
     ) -> None:
         self.transport = transport
         self._sysid = sysid
         self.counters = counters
         self.faults = faults
         self.route = route
+        self.routable = routable  # message ids forwarded between clients (None: all)
+        self._heard: set[int] = set()  # peers a good frame came from (forwarded to)
         self._parsers: dict[int, _MAVLink] = {}
         self._packers: dict[int, mavlink.MAVLink] = {}
         self._writer = _Writer()
@@ -867,6 +901,7 @@ class MavlinkChannel:
         self._parsers.clear()
         self._last_seq.clear()
         self._pending.clear()
+        self._heard.clear()
 
     # ---- in
     def receive(self, now: float) -> list[Any]:
@@ -874,6 +909,7 @@ class MavlinkChannel:
         for peer in self.transport.dropped_peers():
             self._parsers.pop(peer, None)
             self._pending.pop(peer, None)
+            self._heard.discard(peer)
         polled = self.transport.poll()
         if self._parsers:
             polled = self._stale_partials(now) + polled
@@ -890,12 +926,16 @@ class MavlinkChannel:
             for m in parsed:
                 if not self._good(m):
                     continue
+                self._heard.add(peer)
                 frame = bytes(m.get_msgbuf())
                 if self.route and self.transport.multi_peer:
-                    forward.append(frame)
+                    if self.routable is None or m.get_msgId() in self.routable:
+                        forward.append(frame)
+                    else:
+                        self.counters["rx_not_routed"] += 1
                 msgs.extend(m for _ in self.faults.filter("rx", peer, frame, now))
             if forward:
-                self.transport.send_frames(forward, exclude_peer=peer)
+                self.transport.send_frames(forward, exclude_peer=peer, only=self._heard)
         for direction, _peer, frame in self.faults.due(now):
             if direction == "tx":
                 self.transport.send_frames([frame])

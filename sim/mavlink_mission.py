@@ -305,9 +305,7 @@ def ardupilot_storage(item: MissionItem, vehicle: str) -> MissionItem:
         x, y = item.x, item.y
     else:
         frame, x, y, z = mavlink.MAV_FRAME_GLOBAL, 0, 0, 0.0
-    return MissionItem(
-        item.seq, frame, cmd, 0, 1, *params, x, y, z, item.mission_type
-    )
+    return MissionItem(item.seq, frame, cmd, 0, 1, *params, x, y, z, item.mission_type)
 
 
 def validate_item(item: MissionItem, count: int, *, home_slot: bool) -> int:
@@ -372,6 +370,13 @@ class MissionServer:
     on_change : called with the mission type after a list was replaced.
     counters : shared counters (``mission_*`` keys).
     storage : what the autopilot keeps of an accepted item (None: the item as sent).
+    text : sends a STATUSTEXT ``(severity, text)`` (ArduPilot explains some refusals).
+
+    ``ready_at_s``: until then (simulated seconds) the storage is not up and every upload of
+    items is refused with NO_SPACE, as ArduPilot does for the first half second after boot
+    ("Only 0 items are supported"; docs/ardupilot_sitl.md); the vehicle sets it at each boot.
+    ``protocols_up``: False (ArduPilot, from boot to its first HEARTBEAT) answers a
+    MISSION_COUNT with UNSUPPORTED, as ArduPilot does before its mission protocols exist.
     """
 
     def __init__(
@@ -387,8 +392,12 @@ class MissionServer:
         upload_timeout_s: float = 5.0,
         capacity: dict[int, int] | None = None,
         storage: Callable[[MissionItem], MissionItem] | None = None,
+        text: Callable[[int, str], None] = lambda _sev, _text: None,
     ) -> None:
         self.sysid = sysid
+        self._text = text
+        self.ready_at_s = 0.0
+        self.protocols_up = True
         self._storage = storage or (lambda item: item)
         self.store = MissionStore()
         self._send = send
@@ -471,6 +480,15 @@ class MissionServer:
         busy = self._uploads.get(mtype)
         if busy is not None and busy.partner != src:
             self._ack(src, mavlink.MAV_MISSION_DENIED, mtype)
+            return
+        if not self.protocols_up:
+            self._ack(src, mavlink.MAV_MISSION_UNSUPPORTED, mtype)
+            return
+        if count > 0 and now < self.ready_at_s:  # storage not up yet: it holds nothing
+            self._uploads.pop(mtype, None)
+            self._ack(src, mavlink.MAV_MISSION_NO_SPACE, mtype)
+            self._text(mavlink.MAV_SEVERITY_WARNING, "Only 0 items are supported")
+            self.counters["mission_refused_not_ready"] += 1
             return
         if count > self.capacity[mtype]:
             self._uploads.pop(mtype, None)

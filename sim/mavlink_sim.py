@@ -51,7 +51,7 @@ from sim.mavlink_link import (
     signing_timestamp,
 )
 from sim.mavlink_payload import SensorParams
-from sim.mavlink_vehicle import MavlinkVehicle, VehicleSpec
+from sim.mavlink_vehicle import MavlinkVehicle, VehicleSpec, autopilot_dialect
 from sim.world import GroundTruth, WorldParams, sample_ground_truth
 
 __all__ = ["SimConfig", "SimWorld", "Simulator", "default_vehicles"]
@@ -272,7 +272,12 @@ class Simulator:
                 else None
             )
             channel = MavlinkChannel(
-                transport, sysid=spec.sysid, counters=counters, faults=faults, signing=signing
+                transport,
+                sysid=spec.sysid,
+                counters=counters,
+                faults=faults,
+                signing=signing,
+                routable=autopilot_dialect(spec.autopilot),
             )
             if spec.home_latlon is not None:
                 hx, hy = g.latlon_to_world(*spec.home_latlon)

@@ -53,6 +53,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as APM
+from pymavlink.dialects.v20 import development as PX4_DIALECT
 
 from planners.errors import ValidationError
 from planners.grid import Grid
@@ -68,12 +69,28 @@ from sim.mavlink_payload import SensorParams, SensorPayload
 from sim.vehicles import VehicleState
 from sim.world import GroundTruth
 
-__all__ = ["KINDS", "MavlinkVehicle", "VehicleSpec"]
+__all__ = ["KINDS", "MavlinkVehicle", "VehicleSpec", "autopilot_dialect"]
 
 log = logging.getLogger(__name__)
 
 KINDS = ("ugv", "fixed_wing", "multicopter")
 AUTOPILOTS = ("ardupilot", "px4")
+_DIALECTS = {
+    # ArduPilot is built with ardupilotmega (common and ArduPilot's own), PX4 with development
+    # (common and the messages proposed for it)
+    "ardupilot": frozenset(APM.mavlink_map),
+    "px4": frozenset(PX4_DIALECT.mavlink_map),
+}
+
+
+def autopilot_dialect(flavour: str) -> frozenset[int]:
+    """The message ids the ``flavour`` autopilot's parser knows, i.e. those it routes between
+    its links (any other id fails its CRC check there and is dropped)."""
+    if flavour not in _DIALECTS:
+        raise ValidationError(f"autopilot must be one of {AUTOPILOTS}, got {flavour!r}")
+    return _DIALECTS[flavour]
+
+
 MAV_TYPES = {
     "ugv": mavlink.MAV_TYPE_GROUND_ROVER,
     "fixed_wing": mavlink.MAV_TYPE_FIXED_WING,
@@ -84,6 +101,9 @@ UINT16_MAX = 65535
 INT16_MAX = 32767
 
 M = mavlink
+# ArduPilot refuses uploads (NO_SPACE, "Only 0 items are supported") until its mission storage
+# is up, about half a second after its first HEARTBEAT (docs/ardupilot_sitl.md) [s, simulated]
+ARDUPILOT_STORAGE_UP_S = 0.5
 # default stream intervals [s]; HEARTBEAT is sent separately at 1 Hz
 DEFAULT_INTERVALS = {
     M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.1,
@@ -272,6 +292,7 @@ class MavlinkVehicle:
                 if self.flavour == "ardupilot"
                 else None
             ),
+            text=self.text,
         )
         self.payload: SensorPayload | None = None
         if spec.has_payload and truth is not None:
@@ -347,7 +368,15 @@ class MavlinkVehicle:
         self.mode: ModeEntry = self.modes.initial
         self.autopilot.armed = False
         self.autopilot.set_behaviour(self.mode.behaviour)
+        if self.flavour == "ardupilot":
+            self.missions.ready_at_s = now + ARDUPILOT_STORAGE_UP_S
+            self.missions.protocols_up = False  # until the first HEARTBEAT goes out
         self.intervals: dict[int, float] = dict(DEFAULT_INTERVALS)
+        if self.flavour == "ardupilot" and self.kind == "multicopter":
+            # ArduCopter streams nothing but HEARTBEAT until a GCS asks (SET_MESSAGE_INTERVAL,
+            # REQUEST_DATA_STREAM); Rover and Plane stream from boot (docs/ardupilot_sitl.md)
+            self.intervals = {mid: -1.0 for mid in DEFAULT_INTERVALS}
+        self._extras_on = not (self.flavour == "ardupilot" and self.kind == "multicopter")
         # stagger vehicles so their streams do not all go out on the same tick
         phase = (self.index * 0.0137) % 0.1
         self._next_due = {mid: now + phase for mid in self.intervals}
@@ -938,6 +967,7 @@ class MavlinkVehicle:
             return M.MAV_RESULT_UNSUPPORTED
         if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
             return M.MAV_RESULT_ACCEPTED if us in (0, 1_000_000) else M.MAV_RESULT_DENIED
+        self._extras_on = True  # a GCS asked for streams (ArduCopter's extras start too)
         if us == -1:
             self.intervals[mid] = -1.0
         elif us == 0:
@@ -1046,6 +1076,7 @@ class MavlinkVehicle:
             if sid == M.MAV_DATA_STREAM_ALL
             else DATA_STREAMS.get(sid, ())
         )
+        self._extras_on = True
         for mid in ids:
             self.intervals[mid] = 1.0 / rate if on and rate > 0 else -1.0
             self._next_due[mid] = now
@@ -1145,7 +1176,8 @@ class MavlinkVehicle:
         if now + 1e-9 >= self._next_heartbeat:
             self._next_heartbeat = max(self._next_heartbeat + 1.0, now + 0.5)
             self._send(self._heartbeat(now))
-            if self.flavour == "ardupilot":
+            self.missions.protocols_up = True
+            if self.flavour == "ardupilot" and self._extras_on:
                 for m in self._ardupilot_extras(now):
                     self._send(m)
         due = self._next_due

@@ -87,6 +87,19 @@ class LockstepGcs:
         )
 
 
+def ask_for_streams(sim: Simulator, gcs: LockstepGcs, target: int = 1) -> None:
+    """Ask for every telemetry stream at its default rate (SET_MESSAGE_INTERVAL 0), as a GCS
+    does on connecting (an ArduCopter streams nothing else until asked); the answers are
+    taken in and dropped."""
+    from sim.mavlink_vehicle import DEFAULT_INTERVALS
+
+    for mid in DEFAULT_INTERVALS:
+        gcs.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 0, target=target)
+    sim.step()
+    gcs.recv()
+    gcs.inbox.clear()
+
+
 def make_sim(
     *specs: VehicleSpec, world: SimWorld | None = None, **config: Any
 ) -> tuple[Simulator, list[MemoryTransport]]:
@@ -165,10 +178,26 @@ def item_int(
     )
 
 
+def wait_storage_up(sim: Simulator, sysid: int = 1) -> None:
+    """Step until vehicle ``sysid``'s mission storage takes uploads (ArduPilot: just after
+    boot; at once for PX4)."""
+    v = sim.vehicle(sysid)
+    for _ in range(int(10.0 / sim.dt)):
+        if v.missions.protocols_up and sim.t >= v.missions.ready_at_s:
+            return
+        sim.step()
+    raise AssertionError(f"vehicle {sysid}: mission storage not up after 10 s")
+
+
 def upload(
     sim: Simulator, gcs: LockstepGcs, items: list[Any], *, mission_type: int = 0, target: int = 1
 ) -> Any:
-    """Run a mission upload to the end; returns the vehicle's MISSION_ACK (or None)."""
+    """Run a mission upload to the end; returns the vehicle's MISSION_ACK (or None).
+
+    As a GCS does, it starts once the vehicle can take one: an ArduPilot refuses uploads
+    while it starts (UNSUPPORTED before its first HEARTBEAT, NO_SPACE until its storage is up,
+    about 0.5 s), so the simulator is stepped past that first."""
+    wait_storage_up(sim, target)
     gcs.send(M.MAVLink_mission_count_message(target, 1, len(items), mission_type))
     for _ in range(int(10.0 / sim.dt)):
         sim.step()

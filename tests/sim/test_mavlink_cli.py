@@ -142,6 +142,8 @@ def test_payload_only_command_reports_into_the_vehicles_link(tmp_path: Path, mon
         gcs = mavutil.mavlink_connection(sim.endpoints[0], dialect="outrider", source_system=255)
         try:
             assert gcs.wait_heartbeat(timeout=5) is not None
+            # a GCS says who it is: an autopilot forwards only to links it has heard from
+            gcs.mav.heartbeat_send(6, 8, 0, 0, 0)  # MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID
             cfg = SimCmdConfig(
                 mission=mission, payload_only=True, attach=sim.endpoints[0], duration_s=2.0
             )

@@ -16,6 +16,7 @@ from sim.dialect import outrider as M
 from sim.mavlink_vehicle import VehicleSpec
 from tests.sim.mavlink_support import (
     LockstepGcs,
+    ask_for_streams,
     collect,
     item_int,
     make_sim,
@@ -29,7 +30,10 @@ ACK = "COMMAND_ACK"
 
 def vehicle(kind: str = "multicopter", autopilot: str = "ardupilot", **config):
     sim, (tr,) = make_sim(VehicleSpec(kind, autopilot, 1, "memory:"), **config)
-    return sim, LockstepGcs(tr), sim.vehicles[0]
+    gcs = LockstepGcs(tr)
+    if kind == "multicopter" and autopilot == "ardupilot":
+        ask_for_streams(sim, gcs)  # ArduCopter streams nothing until asked
+    return sim, gcs, sim.vehicles[0]
 
 
 def still_alive(sim, gcs) -> None:
@@ -127,12 +131,13 @@ def test_nan_fields_in_messages_are_refused() -> None:
 
 def test_absurd_packet_sequence_numbers_are_counted_as_gaps() -> None:
     sim, gcs, v = vehicle()
+    before = v.counters["rx_frames"]
     for seq in (0, 1, 200, 201, 5):
         gcs.mav.seq = seq
         gcs.heartbeat()
     sim.step()
     # 1 -> 200 looks like a reordering (backwards by 57); 201 -> 5 like 59 lost frames
-    assert v.counters["rx_frames"] == 5 and v.counters["rx_seq_gaps"] == 59
+    assert v.counters["rx_frames"] - before == 5 and v.counters["rx_seq_gaps"] == 59
     still_alive(sim, gcs)
 
 

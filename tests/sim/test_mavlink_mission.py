@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -19,6 +20,7 @@ from tests.sim.mavlink_support import (
     route_points,
     run_until,
     upload,
+    wait_storage_up,
 )
 
 FENCE, RALLY = M.MAV_MISSION_TYPE_FENCE, M.MAV_MISSION_TYPE_RALLY
@@ -217,6 +219,7 @@ def test_do_jump_must_point_into_the_mission() -> None:
 
 def test_too_many_items_no_space_and_unknown_type_unsupported() -> None:
     sim, gcs = rover()
+    wait_storage_up(sim)
     gcs.send(M.MAVLink_mission_count_message(1, 1, 65535, 0))
     ack = run_until(sim, gcs, lambda m: m.get_type() == "MISSION_ACK")
     assert ack.type == M.MAV_MISSION_NO_SPACE
@@ -240,6 +243,7 @@ def test_partial_lists_are_unsupported() -> None:
 
 def test_lost_items_are_re_requested_every_250_ms_and_a_silent_upload_is_abandoned() -> None:
     sim, gcs = rover()
+    wait_storage_up(sim)
     gcs.send(M.MAVLink_mission_count_message(1, 1, 3, 0))
     msgs = collect(sim, gcs, 1.1)
     reqs = of_type(msgs, "MISSION_REQUEST_INT")
@@ -313,3 +317,28 @@ def test_messages_for_another_system_are_ignored() -> None:
     msgs = collect(sim, gcs, 0.5)
     assert not of_type(msgs, "MISSION_REQUEST_INT") and not of_type(msgs, "MISSION_ACK")
     assert sim.vehicles[0].counters["rx_not_for_us"] == 1
+
+
+@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+def test_ardupilot_refuses_uploads_while_it_starts(autopilot: str) -> None:
+    """ArduPilot (tests/sim/test_sim_matches_sitl.py checks it against SITL): UNSUPPORTED
+    before its first HEARTBEAT, NO_SPACE with "Only 0 items are supported" until its storage
+    is up half a second after boot, then accepted; PX4 takes it at once."""
+    sim, gcs = rover(autopilot)
+    items = wps(sim, 2)
+
+    def count() -> list[Any]:
+        gcs.send(M.MAVLink_mission_count_message(1, 1, len(items), 0))
+        return collect(sim, gcs, 0.04)
+
+    first = count()
+    if autopilot == "px4":
+        assert of_type(first, "MISSION_REQUEST_INT")
+        return
+    assert [a.type for a in of_type(first, "MISSION_ACK")] == [M.MAV_MISSION_UNSUPPORTED]
+    second = count()
+    assert [a.type for a in of_type(second, "MISSION_ACK")] == [M.MAV_MISSION_NO_SPACE]
+    assert [t.text for t in of_type(second, "STATUSTEXT")] == ["Only 0 items are supported"]
+    collect(sim, gcs, 0.5)
+    assert upload(sim, gcs, items).type == M.MAV_MISSION_ACCEPTED
+    assert sim.vehicles[0].counters["mission_refused_not_ready"] == 1

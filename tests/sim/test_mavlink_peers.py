@@ -19,6 +19,7 @@ from pymavlink import mavutil, mavwp
 from gcs.clock import WallClock
 from sim.dialect import outrider as M
 from sim.dialect import register_with_mavutil
+from sim.dialect.tunnel import Unwrapper
 from sim.mavlink_link import FaultInjector, MavlinkChannel, open_transport
 from sim.mavlink_payload import PayloadOnly
 from sim.mavlink_sim import SimConfig, Simulator
@@ -144,12 +145,17 @@ def test_mavwp_loader_uploads_and_reads_back(sims, links, tmp_path: Path) -> Non
     assert c.wait_heartbeat(timeout=5) is not None
     c.target_system, c.target_component = 1, 1
     # upload as MAVProxy's wp module does: answer each request with the loader's item
+    # (as a user of MAVProxy does, it tries again while ArduPilot starts: NO_SPACE)
     c.waypoint_count_send(loader.count())
     while True:
         m = c.recv_match(
             type=["MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_ACK"], blocking=True, timeout=3
         )
         assert m is not None, "upload stalled"
+        if m.get_type() == "MISSION_ACK" and m.type == M.MAV_MISSION_NO_SPACE:
+            WallClock().sleep(0.1)
+            c.waypoint_count_send(loader.count())
+            continue
         if m.get_type() == "MISSION_ACK":
             assert m.type == M.MAV_MISSION_ACCEPTED
             break
@@ -271,6 +277,8 @@ def test_payload_only_attaches_to_a_vehicle_and_reports_through_its_link(sims, l
     sim.call(fly_over_threat)
     gcs = connect(sim.endpoints[0], links)  # a GCS on the vehicle's link
     assert gcs.wait_heartbeat(timeout=5) is not None
+    # a GCS says who it is: an autopilot forwards only to links it has heard from
+    gcs.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
     counters: collections.Counter[str] = collections.Counter()
     transport = open_transport(sim.endpoints[0], role="client", counters=counters)
     channel = MavlinkChannel(
@@ -281,14 +289,17 @@ def test_payload_only_attaches_to_a_vehicle_and_reports_through_its_link(sims, l
         route=False,
     )
     links.append(channel)
-    payload = PayloadOnly(channel, truth=sim.world.truth, encoding="direct")
+    # wrapped in TUNNEL: an autopilot routes only its own dialect between its links
+    payload = PayloadOnly(channel, truth=sim.world.truth)
+    unwrap = Unwrapper()
     clock = WallClock()
     detection = None
     while clock.now() < 10.0 and detection is None:
         payload.service(clock.now())
-        m = gcs.recv_match(type=["OUTRIDER_FOOTPRINT", "OUTRIDER_THREAT_DETECTION"], blocking=False)
-        if m is not None and m.get_type() == "OUTRIDER_THREAT_DETECTION":
-            detection = m
+        m = gcs.recv_match(type="TUNNEL", blocking=False)
+        for w in unwrap.feed(m) if m is not None and Unwrapper.is_tunnel(m) else []:
+            if w.get_type() == "OUTRIDER_THREAT_DETECTION":
+                detection = w
         clock.sleep(0.005)
     assert payload.sysid == 5 and payload.position is not None
     assert detection is not None, dict(counters)

@@ -16,6 +16,7 @@ from sim.mavlink_vehicle import VehicleSpec
 from tests.sim.mavlink_support import (
     EPOCH,
     LockstepGcs,
+    ask_for_streams,
     collect,
     item_int,
     make_sim,
@@ -50,7 +51,12 @@ def ack_of(sim, gcs, command: int, timeout_s: float = 1.0):
 )
 def test_heartbeat_and_streams_at_their_rates(kind, autopilot, mav_type, ap, mode) -> None:
     sim, gcs, _ = one(kind, autopilot)
-    collect(sim, gcs, 0.51)
+    quiet = collect(sim, gcs, 0.51)
+    if (kind, autopilot) == ("multicopter", "ardupilot"):
+        # ArduCopter streams nothing but HEARTBEAT until a GCS asks (SITL does the same)
+        assert {m.get_type() for m in quiet if m.get_srcComponent() == 1} == {"HEARTBEAT"}
+        ask_for_streams(sim, gcs)
+        collect(sim, gcs, 0.49)
     msgs = collect(sim, gcs, 10.0)
     hbs = of_type(msgs, "HEARTBEAT", compid=1)
     assert len(hbs) == 10
@@ -71,6 +77,7 @@ def test_heartbeat_and_streams_at_their_rates(kind, autopilot, mav_type, ap, mod
         assert payload_hb[0].type == M.MAV_TYPE_ONBOARD_CONTROLLER
     ours = [m for m in msgs if not isinstance(m, M.MAVLink_unknown)]
     assert all(m.get_header().srcSystem == 1 for m in ours)
+
     # ArduPilot also streams its own dialect's MEMINFO, AHRS2, EKF_STATUS_REPORT at 1 Hz
     def msgid(m: Any) -> int:
         b = m.get_msgbuf()
@@ -275,6 +282,7 @@ def test_fixed_wing_turns_at_its_radius_and_passes_its_waypoints() -> None:
 
 def test_copter_guided_takeoff_reposition_and_land_ardupilot() -> None:
     sim, gcs, v = one("multicopter")
+    ask_for_streams(sim, gcs)
     gcs.command(M.MAV_CMD_DO_SET_MODE, 1, 4)  # GUIDED
     ack_of(sim, gcs, M.MAV_CMD_DO_SET_MODE)
     gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)

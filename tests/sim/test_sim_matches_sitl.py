@@ -1,0 +1,207 @@
+"""The bundled simulator against real ArduPilot SITL: the same scenario, the same assertions.
+
+Where they disagree the simulator is wrong (it is a model of the autopilot). Each test runs on
+``sim`` (the bundled simulator's ArduPilot, over TCP as ``outrider sim`` serves it) and on
+``sitl`` (ArduPilot SITL from ``$OUTRIDER_SITL_DIR`` or ../shared/sitl; skipped with the reason
+where the binaries are not found), with the same plain pymavlink ground station
+(tests/sim/plain_gcs.py). What they check is what the GCS depends on:
+
+* uploads are refused while the autopilot starts (UNSUPPORTED before its first HEARTBEAT,
+  then NO_SPACE, "Only 0 items are supported", until its mission storage is up) and accepted
+  after;
+* ArduCopter streams no telemetry until a GCS asks for it, Rover does from boot;
+* only messages of the autopilot's own dialect cross between its links, and only toward a link
+  it has heard from: a companion's TUNNEL reaches a GCS that sent its HEARTBEAT, Outrider's
+  private payload messages do not.
+"""
+
+from __future__ import annotations
+
+import socket
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Any
+
+import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as apm
+
+from sim.dialect import outrider as odialect
+from sim.dialect.tunnel import PAYLOAD_TYPE, Wrapper
+from sim.mavlink_sim import SimConfig, Simulator
+from sim.mavlink_vehicle import VehicleSpec
+from sim.sitl import SITL_DIR_ENV, SitlInstance, find_sitl_dir
+from tests.sim.mavlink_support import EPOCH, small_world
+from tests.sim.plain_gcs import (
+    BOOT_TIMEOUT_S,
+    HOME,
+    LAT7,
+    LON7,
+    REL_INT,
+    REPLY_TIMEOUT_S,
+    WAYPOINT,
+    Gcs,
+    Item,
+    home_item,
+)
+
+pytestmark = pytest.mark.slow
+
+TARGETS = ["sim", "sitl"]
+WATCH_S = 3.0  # wall seconds of listening (15 s simulated at 5x)
+
+
+@pytest.fixture(autouse=True)
+def _mavlink2(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
+    monkeypatch.setenv("MAVLINK20", "1")
+    saved = (mavutil.mavlink, mavutil.current_dialect)
+    yield
+    mavutil.mavlink, mavutil.current_dialect = saved
+
+
+@dataclass
+class Autopilot:
+    """One running autopilot: where the GCS connects (``serial0``), where a companion computer
+    does (``serial1``: SITL's second port; the simulator's one port, which routes between its
+    clients as an autopilot routes between its links), and a GCS on ``serial0``."""
+
+    gcs: Gcs
+    serial1: str
+    sysid: int
+
+
+@contextmanager
+def autopilot(
+    target: str,
+    kind: str,
+    *,
+    speedup: float = 1.0,
+    on_connected: Callable[[Gcs], None] | None = None,
+) -> Iterator[Autopilot]:
+    """Boot ``kind`` on ``target`` with a GCS connected from its first moment: SITL boots when
+    its SERIAL0 is connected; the simulator is started once the GCS's connection is in its
+    listening socket's queue. ``on_connected(gcs)`` runs before the autopilot answers."""
+    if target == "sitl":
+        if find_sitl_dir() is None:
+            pytest.skip(f"ArduPilot SITL binaries not found (set ${SITL_DIR_ENV})")
+        with SitlInstance(kind, home=HOME, speedup=speedup) as s:
+            g = Gcs(s.serial0, s.sysid, on_connected=on_connected)
+            try:
+                yield Autopilot(g, s.serial1, s.sysid)
+            finally:
+                g.close()
+        return
+    spec = VehicleSpec(kind, "ardupilot", 1, "tcp:127.0.0.1:0", name=kind)
+    cfg = SimConfig(vehicles=(spec,), speedup=speedup, unix_epoch_s=EPOCH)
+    with Simulator(cfg, world=small_world()) as sim:
+        endpoint = sim.endpoints[0]
+
+        def started(g: Gcs) -> None:
+            if on_connected is not None:
+                on_connected(g)
+            sim.start()
+
+        g = Gcs(endpoint, 1, on_connected=started)
+        try:
+            yield Autopilot(g, endpoint, 1)
+        finally:
+            g.close()
+
+
+def _mission() -> list[Item]:
+    wp = Item(WAYPOINT, REL_INT, 0, 0, 0, 0, LAT7 + 9000, LON7, 0.0)
+    return [home_item(), wp]
+
+
+@pytest.mark.parametrize("target", TARGETS)
+def test_uploads_are_refused_while_the_autopilot_starts(target: str) -> None:
+    """A MISSION_COUNT already there when the autopilot starts is answered UNSUPPORTED (its
+    mission protocols do not exist yet); one sent on its first HEARTBEAT NO_SPACE with "Only 0
+    items are supported" (its storage is not up); the same upload is accepted a moment
+    later."""
+    items = _mission()
+
+    def count_at_once(g: Gcs) -> None:
+        g.conn.mav.mission_count_send(1, 1, len(items), 0)
+
+    with autopilot(target, "ugv", on_connected=count_at_once) as ap:
+        first = ap.gcs.answer_requests(items, since=0)
+        assert first.ack == apm.MAV_MISSION_UNSUPPORTED, first
+        second = ap.gcs.upload(items)
+        assert second.ack == apm.MAV_MISSION_NO_SPACE, second
+        said = ap.gcs.wait("STATUSTEXT", REPLY_TIMEOUT_S, lambda m: "items are" in m.text, 0)
+        assert said is not None and said.text == "Only 0 items are supported"
+        ap.gcs.upload_when_booted(items, timeout=BOOT_TIMEOUT_S)
+        assert len(ap.gcs.download()) == len(items)
+
+
+TELEMETRY = ("GLOBAL_POSITION_INT", "SYS_STATUS", "GPS_RAW_INT", "ATTITUDE", "MISSION_CURRENT")
+
+
+def _from(ap: Autopilot, since: int) -> set[str]:
+    return {m.get_type() for _t, _b, m in ap.gcs.log[since:] if m.get_srcSystem() == ap.sysid}
+
+
+@pytest.mark.parametrize("target", TARGETS)
+def test_copter_streams_nothing_until_asked_and_rover_streams_from_boot(target: str) -> None:
+    with autopilot(target, "multicopter", speedup=5.0) as ap:
+        ap.gcs.pump(WATCH_S)
+        heard = _from(ap, 0)
+        assert "HEARTBEAT" in heard
+        assert not heard & set(TELEMETRY), heard
+        ack = ap.gcs.set_interval(apm.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 2.0)
+        assert ack is not None and ack.result == apm.MAV_RESULT_ACCEPTED
+        mark = len(ap.gcs.log)
+        assert ap.gcs.wait("GLOBAL_POSITION_INT", 10 * WATCH_S, since=mark) is not None
+    with autopilot(target, "ugv", speedup=5.0) as ap:
+        ap.gcs.pump(WATCH_S)
+        heard = _from(ap, 0)
+        assert {"GLOBAL_POSITION_INT", "SYS_STATUS", "MISSION_CURRENT"} <= heard, heard
+
+
+def _companion_frames(sysid: int) -> bytes:
+    """A companion computer's HEARTBEAT, an OUTRIDER_FOOTPRINT as the direct link carries it,
+    and the same footprint wrapped in TUNNEL, as frames (component 191)."""
+    mav = odialect.MAVLink(None, srcSystem=sysid, srcComponent=191)
+    fp = odialect.MAVLink_outrider_footprint_message(
+        1000, 7, LAT7, LON7, 80.0, 60.0, 1.0, -3.0, 0, 0
+    )
+    hb = odialect.MAVLink_heartbeat_message(odialect.MAV_TYPE_ONBOARD_CONTROLLER, 8, 0, 0, 4, 3)
+    out = hb.pack(mav) + fp.pack(mav)
+    for t in Wrapper(sysid, 191).wrap(fp):
+        out += t.pack(mav)
+    return bytes(out)
+
+
+@pytest.mark.parametrize("target", TARGETS)
+def test_only_the_autopilots_own_dialect_crosses_its_links(target: str) -> None:
+    """What a companion computer sends into its port reaches the GCS's link only once the GCS
+    has said something there (ArduPilot forwards to links it has heard from); then its TUNNEL
+    does and its private OUTRIDER_FOOTPRINT (unknown to ArduPilot: a bad CRC there) never
+    does."""
+
+    def from_companion(since: int = 0) -> list[Any]:
+        return [m for _t, _b, m in ap.gcs.log[since:] if m.get_srcComponent() == 191]
+
+    with autopilot(target, "ugv", speedup=5.0) as ap:
+        host, port = ap.serial1.split(":")[1:]
+        with socket.create_connection((host, int(port)), timeout=10) as comp:
+            frames = _companion_frames(ap.sysid)
+            for _ in range(5):
+                comp.sendall(frames)
+                ap.gcs.pump(0.3)
+            assert not from_companion(), [m.get_type() for m in from_companion()]
+            mark = len(ap.gcs.log)
+            ap.gcs.conn.mav.heartbeat_send(apm.MAV_TYPE_GCS, apm.MAV_AUTOPILOT_INVALID, 0, 0, 4)
+            ap.gcs.pump(0.3)
+            for _ in range(5):
+                comp.sendall(frames)
+                ap.gcs.pump(0.3)
+        got = from_companion(mark)
+        tunnels = [m for m in got if m.get_type() == "TUNNEL" and m.payload_type == PAYLOAD_TYPE]
+        assert tunnels, [m.get_type() for m in got]
+        assert "HEARTBEAT" in {m.get_type() for m in got}
+        # (pymavlink gives a frame of an id outside its dialect as UNKNOWN_<id>, no header)
+        footprint = f"UNKNOWN_{odialect.MAVLINK_MSG_ID_OUTRIDER_FOOTPRINT}"
+        assert not [m for _t, _b, m in ap.gcs.log if m.get_type() == footprint]
