@@ -5,9 +5,12 @@ A GCS opens the file (CreateFile or OpenFileWO: a session), writes it (WriteFile
 up to 239 bytes), and closes it (TerminateSession); on close the vehicle parses it -- a 10-byte
 header (magic 0x763d, MAV_MISSION_TYPE, options, start, item count) and packed MISSION_ITEM_INT
 payloads -- and writes the items in place from ``start`` (the old list is cleared first unless
-options bit 0, NO_CLEAR, is set). A file that does not parse is refused on close with a NAK
-(FAIL_ERRNO, EINVAL: ArduPilot's close() fails with EINVAL; the NAK is this model's reading of
-it, not checked on SITL), leaving the mission as it was. One upload at a time; a repeated request
+options bit 0, NO_CLEAR, is set). TerminateSession is ACKed whether the vehicle could take the
+file or not: one that does not parse (bad magic, truncated), starts beyond the list's end or
+holds more than the vehicle stores changes nothing, silently (measured on ArduRover 4.7.0-dev
+SITL: every such close was ACKed, the mission read back unchanged; a list longer than the old
+one, or one starting at its end, is taken and extends it). A GCS learns what happened only by
+reading the list back (``rejected`` counts them here). One upload at a time; a repeated request
 (the same sequence number: the GCS missed the reply) gets the last reply again. ResetSessions
 closes everything; every other opcode or path is answered with a NAK (UNKNOWN_COMMAND,
 FILE_NOT_FOUND), as a vehicle without those files would.
@@ -35,7 +38,7 @@ OP_TERMINATE, OP_RESET, OP_CREATE, OP_WRITE, OP_OPEN_WO = 1, 2, 6, 7, 11
 OP_ACK, OP_NAK = 128, 129
 ERR_FAIL_ERRNO, ERR_INVALID_SESSION, ERR_NO_SESSIONS = 2, 4, 5
 ERR_UNKNOWN_COMMAND, ERR_FILE_NOT_FOUND = 7, 10
-EINVAL, ENOSPC = 22, 28
+ENOSPC = 28
 MAX_FILE = 1 << 20
 
 
@@ -89,7 +92,8 @@ class MissionFtpServer:
         self._mav = mavlink.MAVLink(None)
         self._sessions: dict[int, _Session] = {}
         self._last: tuple[tuple[int, int], int, Any] | None = None  # (peer, request seq, reply)
-        self.uploads = 0
+        self.uploads = 0  # files taken
+        self.rejected = 0  # files closed (and ACKed) that changed nothing
 
     def handle(self, msg: Any) -> None:
         raw = bytes(msg.payload)
@@ -138,7 +142,8 @@ class MissionFtpServer:
             del self._sessions[session]
             parsed = parse_mission_dat(bytes(s.data), self._mav)
             if parsed is None or not self._apply(parsed):
-                return False, session, bytes([ERR_FAIL_ERRNO, EINVAL])
-            self.uploads += 1
+                self.rejected += 1  # ACKed all the same, as ArduPilot does
+            else:
+                self.uploads += 1
             return True, session, b""
         return False, session, bytes([ERR_UNKNOWN_COMMAND])

@@ -770,7 +770,8 @@ class Vehicle:
         def ftp_op() -> _Op:
             """The whole list written at once over MAVLink FTP (gcs/link/ftp.py): padded to
             what the vehicle holds with copies of the last item, read back, and the mission
-            protocol taken instead if the vehicle refuses it."""
+            protocol taken instead if the vehicle refuses the file or it does not read back
+            (ArduPilot ACKs a file it did not take)."""
             padded = list(wire)
             held = self._vehicle_count or 0
             padded += [wire[-1]] * max(held - len(wire), 0)
@@ -806,11 +807,15 @@ class Vehicle:
                 sent = list(wire[shim:]) + [wire[-1]] * (n - len(wire))
                 mismatch = first_mismatch(sent, back, self.autopilot, self.kind)
                 if mismatch is not None:
-                    result.set_exception(
-                        MissionTransferFailed(
-                            self.name, "upload", "VERIFY_MISMATCH", f"{mismatch} (MAVLink FTP)"
-                        )
-                    )
+                    # ArduPilot ACKs the close of a file it did not take (too long for its
+                    # storage, a gap) and keeps its list: the mission protocol, which says
+                    # why it refuses, goes instead, for this upload only
+                    log.warning(
+                        "%s: the mission written over MAVLink FTP did not read back (%s); "
+                        "using the mission protocol", self.name, mismatch,
+                    )  # fmt: skip
+                    tries["retransmissions"] += outcome_up.retransmissions
+                    self._ops.appendleft(_Op(new_upload(), uploaded_cb()))
                     return
                 report(outcome_up, t_up, True, outcome.retransmissions, len(outcome.items))
 

@@ -322,3 +322,28 @@ def test_a_route_update_to_a_driving_rover_restarts_its_command_once() -> None:
         assert sv.counters["mission_restarts"] == 2 + len(bent)
         texts = [t.text for t in v.status_texts()]
         assert texts.count("Auto mission changed, restarted command") >= 3
+
+
+def test_a_mission_file_the_rover_does_not_take_goes_by_the_mission_protocol_once() -> None:
+    """ArduPilot ACKs the close of a mission.dat it could not take and keeps its list (checked
+    on SITL, docs/ardupilot_sitl.md): the GCS's read-back sees the old list and the mission
+    protocol goes instead, which says why (NO_SPACE); the next update is a file again."""
+    with (
+        running_sim(SimVehicle("ugv", "ardupilot", 1), speedup=20.0) as sim,
+        fleet_for(sim, names=["ugv"]) as fleet,
+    ):
+        v = fleet.vehicle("ugv")
+        sv = sim.vehicles[0]
+        road = road_mission(12, every=3)
+        v.fly_mission(road)
+        v.wait_until(lambda s: s.mode == "AUTO" and s.armed, timeout_s=30.0)
+        sim.call(lambda: sv.missions.capacity.__setitem__(0, len(road) + 2))
+        longer = road + road[-3:]  # more than the vehicle now holds
+        writes = v.ftp_writes
+        with pytest.raises(MissionTransferFailed, match="MAV_MISSION_NO_SPACE"):
+            v.upload_mission(longer)
+        assert sv.ftp is not None and sv.ftp.rejected == 1 and v.ftp_writes == writes + 1
+        assert len(sv.missions.store.lists[0]) == 1 + len(road)  # as it was
+        bent = road[:4] + list(reversed(road[4:]))
+        report = v.upload_mission(bent)
+        assert report.verified and v.ftp_writes == writes + 2 and sv.ftp.uploads == 1

@@ -78,12 +78,17 @@ def test_lost_requests_and_replies_are_sent_again_and_do_not_write_twice() -> No
 
 def test_a_broken_file_an_unknown_path_and_a_second_upload_are_refused() -> None:
     server, sent, applied = _server()
-    bad = mission_dat(_items(3), start=1, target=TARGET)[:-5]  # truncated
-    fw = FtpWrite(TARGET, 0, LinkTiming(), RttEstimator(), data=bad)
-    _run(fw, server, sent)
-    assert fw.outcome is not None and fw.outcome.state is TransferState.FAILED
-    assert fw.outcome.result == "FTP_NAK_FAIL_ERRNO" and applied == []
-    other = FtpWrite(TARGET, 0, LinkTiming(), RttEstimator(), path="@PARAM/param.pck", data=b"x")
+    # a file it cannot take is closed with an ACK all the same and changes nothing, as
+    # ArduPilot SITL does (only a read-back tells): truncated, bad magic
+    good = mission_dat(_items(3), start=1, target=TARGET)
+    for k, bad in enumerate((good[:-5], b"\0\0" + good[2:])):
+        fw = FtpWrite(TARGET, 0, LinkTiming(), RttEstimator(), data=bad, seq0=100 * k)
+        _run(fw, server, sent)
+        assert fw.outcome is not None and fw.outcome.state is TransferState.DONE
+    assert applied == [] and server.rejected == 2 and server.uploads == 0
+    other = FtpWrite(
+        TARGET, 0, LinkTiming(), RttEstimator(), path="@PARAM/param.pck", data=b"x", seq0=300
+    )
     _run(other, server, sent)
     assert other.outcome is not None and other.outcome.result == "FTP_NAK_FILE_NOT_FOUND"
     # an upload in progress: a second CreateFile is refused

@@ -10,6 +10,8 @@ where the binaries are not found), with the same plain pymavlink ground station
   then NO_SPACE, "Only 0 items are supported", until its mission storage is up) and accepted
   after;
 * ArduCopter streams no telemetry until a GCS asks for it, Rover does from boot;
+* a mission.dat it cannot take is closed with an ACK and changes nothing (a GCS must read
+  back); a good one is written in place;
 * only messages of the autopilot's own dialect cross between its links, and only toward a link
   it has heard from: a companion's TUNNEL reaches a GCS that sent its HEARTBEAT, Outrider's
   private payload messages do not.
@@ -18,15 +20,18 @@ where the binaries are not found), with the same plain pymavlink ground station
 from __future__ import annotations
 
 import socket
+import struct
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as apm
 
+from gcs.link.ftp import MISSION_FILE, mission_dat
+from gcs.link.messages import MissionItem
 from sim.dialect import outrider as odialect
 from sim.dialect.tunnel import PAYLOAD_TYPE, Wrapper
 from sim.mavlink_sim import SimConfig, Simulator
@@ -205,3 +210,64 @@ def test_only_the_autopilots_own_dialect_crosses_its_links(target: str) -> None:
         # (pymavlink gives a frame of an id outside its dialect as UNKNOWN_<id>, no header)
         footprint = f"UNKNOWN_{odialect.MAVLINK_MSG_ID_OUTRIDER_FOOTPRINT}"
         assert not [m for _t, _b, m in ap.gcs.log if m.get_type() == footprint]
+
+
+_FTP_HEADER = struct.Struct("<HBBBBBBI")
+
+
+def _ftp_write(g: Gcs, data: bytes, seq: int) -> list[int]:
+    """Write ``data`` to @MISSION/mission.dat by hand (CreateFile, WriteFile chunks,
+    TerminateSession); the reply opcodes (128 ACK, 129 NAK)."""
+
+    def ask(session: int, opcode: int, offset: int, payload: bytes) -> tuple[int, int]:
+        head = _FTP_HEADER.pack(seq + len(replies) * 2, session, opcode, len(payload), 0, 0, 0,
+                                offset)  # fmt: skip
+        mark = len(g.log)
+        g.conn.mav.file_transfer_protocol_send(0, 1, 1, list((head + payload).ljust(251, b"\0")))
+        m = g.wait("FILE_TRANSFER_PROTOCOL", REPLY_TIMEOUT_S, None, mark)
+        assert m is not None, f"no FTP reply to opcode {opcode}"
+        _s, sess, op, *_rest = _FTP_HEADER.unpack(bytes(m.payload[:12]))
+        replies.append(op)
+        return sess, op
+
+    replies: list[int] = []
+    session, _op = ask(0, 6, 0, MISSION_FILE.encode())
+    for off in range(0, len(data), 239):
+        ask(session, 7, off, data[off : off + 239])
+    ask(session, 1, 0, b"")
+    return replies
+
+
+@pytest.mark.parametrize("target", TARGETS)
+def test_a_mission_file_it_cannot_take_is_acked_and_changes_nothing(target: str) -> None:
+    """ArduPilot closes a mission.dat that does not parse (bad magic, fewer items than its
+    header says) or leaves a gap with an ACK and keeps its list; a good one replaces items in
+    place and may extend it."""
+    with autopilot(target, "ugv", speedup=2.0) as ap:
+        g = ap.gcs
+        g.conn.mav.heartbeat_send(apm.MAV_TYPE_GCS, apm.MAV_AUTOPILOT_INVALID, 0, 0, 4)
+        items = [*_mission(), replace(_mission()[1], x=LAT7 + 18000)]
+        g.upload_when_booted(items)
+        before = g.download()
+        one = [MissionItem.waypoint(HOME[0] + 0.002, HOME[1], 0.0)]
+        good = mission_dat(one, start=1, target=(ap.sysid, 1))
+        # (a file cut inside its last item is not here: SITL took one cut by 5 bytes with
+        # zeros for them, and refused one cut by 19; the GCS never closes a partial file)
+        bad = {
+            "bad magic": b"\0\0" + good[2:],
+            "a gap": mission_dat(one, start=len(items) + 2, target=(ap.sysid, 1)),
+            "header only": good[:10],
+            "count above the items": good[:8] + (5).to_bytes(2, "little") + good[10:],
+        }
+        seq = 10
+        for why, data in bad.items():
+            assert _ftp_write(g, data, seq)[-1] == 128, why
+            seq += 20
+            assert g.download() == before, why
+        assert _ftp_write(g, good, seq) == [128, 128, 128]
+        after = g.download()
+        assert len(after) == len(items) and after[1].x == round((HOME[0] + 0.002) * 1e7)
+        assert after[2] == before[2]
+        five = [MissionItem.waypoint(HOME[0] + 0.001 * k, HOME[1], 0.0) for k in range(1, 6)]
+        assert _ftp_write(g, mission_dat(five, start=1, target=(ap.sysid, 1)), seq + 20)[-1] == 128
+        assert len(g.download()) == 6
