@@ -59,8 +59,8 @@ def bench_uploads(
     *, repeats: int = 5, items: int = 100, loss: float = 0.0, adaptive: bool = True
 ) -> dict[str, float]:
     """Median/max upload time of ``items`` items to one in-process simulated UGV."""
-    from sim.mavlink_sim import SimConfig, Simulator, SimWorld
-    from sim.mavlink_vehicle import VehicleSpec as SimVehicle
+    from sim.mavlink.simulator import SimConfig, Simulator, SimWorld
+    from sim.mavlink.vehicle import VehicleSpec as SimVehicle
 
     world = SimWorld.build(seed=1, size_m=2000.0)
     cfg = SimConfig(

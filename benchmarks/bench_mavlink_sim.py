@@ -185,9 +185,9 @@ def _worker(n: int, port: int, duration_s: float, cpu: int) -> None:
     """Run ``n`` vehicles in real time for ``duration_s`` and print the figures as JSON."""
     if cpu >= 0:
         os.sched_setaffinity(0, {cpu})
-    from sim.mavlink_modes import Behaviour
-    from sim.mavlink_sim import SimConfig, Simulator, SimWorld
-    from sim.mavlink_vehicle import VehicleSpec
+    from sim.mavlink.modes import Behaviour
+    from sim.mavlink.simulator import SimConfig, Simulator, SimWorld
+    from sim.mavlink.vehicle import VehicleSpec
     from sim.vehicles import VehicleState
 
     world = SimWorld.build(seed=1, size_m=3000.0)

@@ -14,7 +14,7 @@ import time
 from dataclasses import replace
 from typing import Any
 
-from gcs.experiments import Condition, ExperimentSpec, load_terrain, run_trial_condition
+from gcs.experiments.runner import Condition, ExperimentSpec, load_terrain, run_trial_condition
 from planners.coordination import Regime
 
 

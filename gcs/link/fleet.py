@@ -58,8 +58,8 @@ from gcs.link.signing import SigningConfig, SigningCounters, SigningSession
 from gcs.link.timing import LinkTiming
 from gcs.link.transport import Peer, Received, Transport, open_transport
 from gcs.link.vehicle import Vehicle
+from gcs.wire.tunnel import Unwrapper
 from planners.errors import ValidationError
-from sim.dialect.tunnel import Unwrapper
 
 if TYPE_CHECKING:
     from gcs.link.mavsdk_backend import MavsdkVehicle
@@ -709,7 +709,7 @@ class MavlinkFleet:
 
     def _unwrapped(self, raws: list[Any]) -> list[Any]:
         """``raws`` with every TUNNEL of Outrider's payload type replaced by the payload
-        message it completes (:mod:`sim.dialect.tunnel`)."""
+        message it completes (:mod:`gcs.wire.tunnel`)."""
         if not any(r.get_msgId() == mavlink.MAVLINK_MSG_ID_TUNNEL for r in raws):
             return raws
         out = []

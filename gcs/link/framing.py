@@ -45,7 +45,7 @@ def load_dialect() -> ModuleType:
     import importlib
 
     try:
-        return importlib.import_module("sim.dialect.outrider")
+        return importlib.import_module("gcs.wire.dialect.outrider")
     except ImportError:
         return cast(ModuleType, common_dialect)
 

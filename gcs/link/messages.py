@@ -659,7 +659,7 @@ def _mission_item(m: Message) -> ReceivedItem:
 
 
 # ---------------------------------------------------------------------------------------------
-# Outrider's payload messages (sim/dialect/outrider.xml), sent by a UAV's onboard computer
+# Outrider's payload messages (gcs/wire/dialect/outrider.xml), sent by a UAV's onboard computer
 
 INT16_MAX = 32767
 

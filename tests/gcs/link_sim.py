@@ -18,8 +18,8 @@ from typing import Any
 from gcs.clock import WallClock
 from gcs.link import FleetConfig, LinkTiming, MavlinkFleet, MissionItem, VehicleSpec
 from gcs.link.signing import SigningConfig
-from sim.mavlink_sim import SimConfig, Simulator, SimWorld
-from sim.mavlink_vehicle import VehicleSpec as _SimVehicleSpec
+from sim.mavlink.simulator import SimConfig, Simulator, SimWorld
+from sim.mavlink.vehicle import VehicleSpec as _SimVehicleSpec
 
 __all__ = [
     "SimVehicle",

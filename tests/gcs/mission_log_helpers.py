@@ -1,10 +1,11 @@
 """Mission logs for the log and replay tests: a small procedural mission (the controller tests'
-world) flown in lockstep by :class:`sim.local.LocalFleet` while a :class:`gcs.log.MissionLog`
+world) flown in lockstep by :class:`sim.local.LocalFleet` while a
+:class:`gcs.observe.log.MissionLog`
 records it, as the live GCS does (steps, fixes, routes, plans, layers, events, summary).
 
 The "mission text" of these logs is a tiny TOML naming the trial and team size; ``build_small``
 is the replay builder that turns it back into the same controller (what
-``gcs.live.build_controller`` does for real mission files).
+``gcs.live.loop.build_controller`` does for real mission files).
 """
 
 from __future__ import annotations
@@ -17,8 +18,8 @@ from typing import Any
 import numpy as np
 
 from gcs.controller import ControllerConfig, MissionController
-from gcs.experiments import load_terrain, setup_trial
-from gcs.log import MissionLog, compass_heading_rad, feature_collection, geojson_line
+from gcs.experiments.runner import load_terrain, setup_trial
+from gcs.observe.log import MissionLog, compass_heading_rad, feature_collection, geojson_line
 from gcs.records import encode_input, encode_output
 from sim.local import FleetParams, LocalFleet
 from tests.gcs.test_controller import SMALL

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from gcs.cli import main
+from gcs.cli.main import main
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

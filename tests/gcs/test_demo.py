@@ -16,8 +16,8 @@ from pathlib import Path
 import pytest
 
 from gcs.clock import WallClock
-from gcs.log import read_log
-from gcs.qgc_plan import read_plan
+from gcs.observe.log import read_log
+from gcs.observe.qgc_plan import read_plan
 from sim.truth_log import read_truth_log
 
 SHORT_MISSION = """\
@@ -211,7 +211,7 @@ def test_ctrl_c_ends_the_demo_cleanly_uavs_sent_home(tmp_path: Path) -> None:
     data = read_log(log)
     assert not data.truncated and data.summary is not None
     # the UAVs were told to return to launch (COMMAND_LONG NAV_RETURN_TO_LAUNCH = 20 went out)
-    from sim.dialect import outrider as dialect
+    from gcs.wire.dialect import outrider as dialect
 
     mav = dialect.MAVLink(None)
     rtl = 0

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from gcs.controller import Method
-from gcs.experiments import (
+from gcs.experiments.runner import (
     METRIC_KEYS,
     Condition,
     ExperimentSpec,

@@ -1,4 +1,4 @@
-"""The live GCS loop (gcs/live.py) against the real simulator over loopback TCP.
+"""The live GCS loop (gcs/live/loop.py) against the real simulator over loopback TCP.
 
 The payload assembler is fed the simulator's own sensor messages, framed and parsed by
 pymavlink and decoded by the link layer, as they arrive at the GCS. The mission tests fly a
@@ -23,13 +23,13 @@ from gcs.clock import WallClock
 from gcs.controller import ControllerConfig, MissionController, Telemetry
 from gcs.link import FleetConfig, LinkTiming, MavlinkFleet, VehicleSpec
 from gcs.link.messages import decode
-from gcs.live import GcsOptions, LiveGcs, PayloadAssembler, StatusBoard
+from gcs.live.loop import GcsOptions, LiveGcs, PayloadAssembler, StatusBoard
 from gcs.records import encode_output
+from gcs.wire.dialect import outrider as dialect
 from planners.belief import Footprint
-from sim.dialect import outrider as dialect
-from sim.mavlink_payload import SensorParams, SensorPayload
-from sim.mavlink_sim import SimConfig, Simulator, SimWorld
-from sim.mavlink_vehicle import VehicleSpec as SimSpec
+from sim.mavlink.payload import SensorParams, SensorPayload
+from sim.mavlink.simulator import SimConfig, Simulator, SimWorld
+from sim.mavlink.vehicle import VehicleSpec as SimSpec
 from tests.gcs import link_sim
 
 NAMES = [("ugv", "ugv"), ("uav1", "fixed_wing"), ("uav2", "fixed_wing"), ("uav3", "fixed_wing")]
@@ -256,7 +256,7 @@ def test_the_gcs_flies_a_mission_to_the_goal_without_stopping_or_turning_back(
         assert back.size == 0, [(t_armed[i], seq[i], seq[i + 1]) for i in back[:5]]
     else:
         # PX4 restarts an uploaded mission at the flagged item: one reached during the upload
-        # is flown to again until the GCS's DO_SET_MISSION_CURRENT arrives (gcs/live.py says
+        # is flown to again until the GCS's DO_SET_MISSION_CURRENT arrives (gcs/live/loop.py says
         # so; a known limitation). How often and for how long depends on how long an upload
         # and the fix take, which at 25x on a loaded machine is many simulated seconds; what
         # holds on any machine: at most one back-step per route upload, and each is undone

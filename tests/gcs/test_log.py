@@ -21,7 +21,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.clock import WallClock
 from gcs.link.signing import SigningConfig, signing_timestamp
-from gcs.log import (
+from gcs.observe.log import (
     LogFileError,
     MissionLog,
     read_log,
@@ -141,7 +141,7 @@ _WRITER = textwrap.dedent(
     import sys
     from pathlib import Path
     from gcs.clock import WallClock
-    from gcs.log import MissionLog
+    from gcs.observe.log import MissionLog
     from planners.grid import Grid
 
     grid = Grid(4, 6, 10.0, "EPSG:32632", 650000.0, 5480000.0)
@@ -351,7 +351,7 @@ def test_an_mcap_that_is_not_a_mission_log_is_refused(tmp_path: Path) -> None:
 
 
 def test_big_layers_are_shown_in_blocks_that_keep_north_up() -> None:
-    from gcs.log import display_grid
+    from gcs.observe.log import display_grid
 
     a = np.zeros((600, 500), dtype=np.float32)
     a[0:3, 0:3] = 9.0  # the north-west block

@@ -1,4 +1,4 @@
-"""QGroundControl .plan export (gcs/qgc_plan.py): QGC's format field by field, NaN as null,
+"""QGroundControl .plan export (gcs/observe/qgc_plan.py): QGC's format field by field, NaN as null,
 atomic writes, round trips, and clear errors for plans it cannot read."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import pytest
 from pymavlink.dialects.v20 import common as M
 
 from gcs.link import MissionItem
-from gcs.qgc_plan import PlanFileError, plan_document, read_plan, write_plan
+from gcs.observe.qgc_plan import PlanFileError, plan_document, read_plan, write_plan
 
 HOME = (49.5034259, 11.2512573, 300.0)
 

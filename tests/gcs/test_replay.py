@@ -12,8 +12,8 @@ from typing import Any
 
 import pytest
 
-from gcs.log import MissionLog, read_log
-from gcs.replay import add_parser, summarize, verify
+from gcs.observe.log import MissionLog, read_log
+from gcs.observe.replay import add_parser, summarize, verify
 from tests.gcs.mission_log_helpers import EPOCH_S, Written, build_small, write_lockstep_log
 
 
@@ -144,13 +144,12 @@ def test_a_truncated_log_verifies_up_to_where_it_ends(
 def test_the_outrider_command_line_runs_replay(
     logged: tuple[Path, Written], capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from gcs import cli
+    from gcs.cli import main as cli
 
     path, _ = logged
     choices = next(
         a.choices for a in cli.build_parser()._actions if isinstance(a, argparse._SubParsersAction)
     )
-    if "replay" not in choices:
-        pytest.skip("gcs/cli.py does not register `replay` yet (replay.add_parser(sub))")
+    assert "replay" in choices
     assert cli.main(["replay", str(path), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["steps"] == 181

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gcs.cli import main
-from gcs.scout_cmd import ScoutConfig, run_scouting
+from gcs.cli.main import main
+from gcs.cli.scout import ScoutConfig, run_scouting
 from planners.coordination import Regime
 from planners.errors import ValidationError
 

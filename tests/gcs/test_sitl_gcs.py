@@ -35,8 +35,8 @@ if find_sitl_dir() is None:
         allow_module_level=True,
     )
 
-from sim.mavlink_mission import MissionItem as SimItem
-from sim.mavlink_mission import ardupilot_storage
+from sim.mavlink.mission import MissionItem as SimItem
+from sim.mavlink.mission import ardupilot_storage
 
 pytestmark = pytest.mark.slow
 
@@ -65,7 +65,7 @@ def _offset(dn: float, de: float) -> tuple[float, float]:
 
 
 def gcs_items() -> list[MissionItem]:
-    """Every kind of item the GCS sends (gcs/live.py, gcs/link/vehicle.py), with the values
+    """Every kind of item the GCS sends (gcs/live/loop.py, gcs/link/vehicle.py), with the values
     that test the storage: NaN yaw, centimetre rounding, integer params, frame families."""
     a, b, c = _offset(200, 0), _offset(200, 200), _offset(0, 200)
     return [
@@ -279,8 +279,8 @@ def test_payload_reports_cross_a_plane_and_mavproxy_to_the_gcs() -> None:
 
     from pymavlink import mavutil
 
-    from sim.dialect import outrider as dialect
-    from sim.dialect.tunnel import Wrapper
+    from gcs.wire.dialect import outrider as dialect
+    from gcs.wire.tunnel import Wrapper
 
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))

@@ -1,4 +1,5 @@
-"""The Rerun view (gcs/view.py): a real lockstep mission recorded to an .rrd and read back with
+"""The Rerun view (gcs/observe/view.py): a real lockstep mission recorded to an .rrd and read back
+with
 Rerun's own reader; the raster <-> vehicle coordinate mapping; bad layers refused."""
 
 from __future__ import annotations
@@ -23,9 +24,9 @@ from gcs.controller import (
     Telemetry,
     UavPathCommand,
 )
-from gcs.experiments import Condition, ExperimentSpec, load_terrain, setup_trial
+from gcs.experiments.runner import Condition, ExperimentSpec, load_terrain, setup_trial
+from gcs.observe.view import UAV_COLORS, MissionView, colour_index, view_to_world, world_to_view
 from gcs.records import encode_input, encode_output
-from gcs.view import UAV_COLORS, MissionView, colour_index, view_to_world, world_to_view
 from planners.coordination import Regime
 from planners.errors import ValidationError
 from planners.grid import Grid

@@ -8,10 +8,10 @@ from typing import Any
 
 import numpy as np
 
-from sim.dialect import outrider as M
-from sim.mavlink_link import MemoryTransport
-from sim.mavlink_sim import SimConfig, Simulator, SimWorld
-from sim.mavlink_vehicle import VehicleSpec
+from gcs.wire.dialect import outrider as M
+from sim.mavlink.link import MemoryTransport
+from sim.mavlink.simulator import SimConfig, Simulator, SimWorld
+from sim.mavlink.vehicle import VehicleSpec
 
 EPOCH = 1_750_000_000.0  # a fixed UNIX time for simulated time 0 (deterministic tests)
 
@@ -91,7 +91,7 @@ def ask_for_streams(sim: Simulator, gcs: LockstepGcs, target: int = 1) -> None:
     """Ask for every telemetry stream at its default rate (SET_MESSAGE_INTERVAL 0), as a GCS
     does on connecting (an ArduCopter streams nothing else until asked); the answers are
     taken in and dropped."""
-    from sim.mavlink_vehicle import DEFAULT_INTERVALS
+    from sim.mavlink.vehicle import DEFAULT_INTERVALS
 
     for mid in DEFAULT_INTERVALS:
         gcs.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 0, target=target)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections import Counter
 
 from benchmarks.bench_mavlink_sim import _count_frames, measure
-from sim.dialect import outrider as M
+from gcs.wire.dialect import outrider as M
 
 
 def test_frame_counter_counts_position_reports_per_system() -> None:

@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
-from gcs.cli import main
-from sim.dialect import register_with_mavutil
+from gcs.cli.main import main
+from gcs.wire.dialect import register_with_mavutil
 
 MISSION = """
 [world]
@@ -103,8 +103,8 @@ def test_payload_only_needs_an_endpoint(capsys: pytest.CaptureFixture[str]) -> N
 
 
 def test_signing_and_port_options_make_the_config(tmp_path: Path) -> None:
-    from sim.mavlink_link import key_from_passphrase
-    from sim.sim_cmd import SimCmdConfig, sim_config
+    from gcs.cli.sim import SimCmdConfig, sim_config
+    from sim.mavlink.link import key_from_passphrase
 
     mission = tmp_path / "m.toml"
     mission.write_text(MISSION)
@@ -123,10 +123,10 @@ def test_signing_and_port_options_make_the_config(tmp_path: Path) -> None:
 def test_payload_only_command_reports_into_the_vehicles_link(tmp_path: Path, monkeypatch) -> None:
     import math
 
-    from sim.dialect.tunnel import Unwrapper
-    from sim.mavlink_sim import SimConfig, Simulator
-    from sim.mavlink_vehicle import VehicleSpec
-    from sim.sim_cmd import SimCmdConfig, run
+    from gcs.cli.sim import SimCmdConfig, run
+    from gcs.wire.tunnel import Unwrapper
+    from sim.mavlink.simulator import SimConfig, Simulator
+    from sim.mavlink.vehicle import VehicleSpec
     from tests.sim.mavlink_support import small_world
 
     mission = tmp_path / "m.toml"

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pymavlink
 
-from sim.dialect import DIALECT_XML, GENERATED_MODULE, generate
-from sim.dialect import outrider as M
+from gcs.wire.dialect import DIALECT_XML, GENERATED_MODULE, generate
+from gcs.wire.dialect import outrider as M
 
 OUR_IDS = (59100, 59101, 59102)
 
@@ -18,7 +18,7 @@ OUR_IDS = (59100, 59101, 59102)
 def test_the_committed_module_is_what_mavgen_generates(tmp_path: Path) -> None:
     fresh = generate(tmp_path / "outrider.py")
     assert fresh.read_bytes() == GENERATED_MODULE.read_bytes(), (
-        "sim/dialect/outrider.py is stale: run `python -m sim.dialect`"
+        "gcs/wire/dialect/outrider.py is stale: run `python -m gcs.wire.dialect`"
     )
 
 

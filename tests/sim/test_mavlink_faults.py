@@ -11,9 +11,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from gcs.wire.dialect import outrider as M
 from planners.errors import ValidationError
-from sim.dialect import outrider as M
-from sim.mavlink_vehicle import VehicleSpec
+from sim.mavlink.vehicle import VehicleSpec
 from tests.sim.mavlink_support import (
     LockstepGcs,
     ask_for_streams,

@@ -1,4 +1,4 @@
-"""The simulated ArduPilot's MAVLink FTP mission file (sim/mavlink_ftp.py), driven by the GCS's
+"""The simulated ArduPilot's MAVLink FTP mission file (sim/mavlink/ftp.py), driven by the GCS's
 own FTP writer (gcs/link/ftp.py) and by hand for the refusals."""
 
 from __future__ import annotations
@@ -9,8 +9,8 @@ from gcs.link.ftp import MISSION_FILE, FtpWrite, mission_dat
 from gcs.link.messages import MissionItem, decode
 from gcs.link.mission_protocol import TransferState
 from gcs.link.timing import LinkTiming, RttEstimator
-from sim.dialect import outrider as M
-from sim.mavlink_ftp import MissionFtpServer
+from gcs.wire.dialect import outrider as M
+from sim.mavlink.ftp import MissionFtpServer
 
 TARGET = (1, 1)
 

@@ -8,8 +8,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from sim.dialect import outrider as M
-from sim.mavlink_vehicle import VehicleSpec
+from gcs.wire.dialect import outrider as M
+from sim.mavlink.vehicle import VehicleSpec
 from tests.sim.mavlink_support import (
     LockstepGcs,
     collect,

@@ -182,7 +182,7 @@ def test_a_v1_file_keeps_its_meaning(tmp_path: Path) -> None:
 
 
 def test_the_simulator_builds_the_missions_world() -> None:
-    from sim.mavlink_sim import SimWorld
+    from sim.mavlink.simulator import SimWorld
 
     m = load_mission(mission_path("default"))
     a, b = SimWorld.from_mission(m), SimWorld.build(seed=0, size_m=5000.0, truth_seed=0)
@@ -193,10 +193,10 @@ def test_the_simulator_builds_the_missions_world() -> None:
 
 
 def test_a_missions_ugv_start_is_the_ugvs_default_home(tmp_path: Path) -> None:
+    from gcs.cli.sim import SimCmdConfig, sim_config
     from gcs.worlds import mission_world
-    from sim.mavlink_link import MemoryTransport
-    from sim.mavlink_sim import Simulator, SimWorld
-    from sim.sim_cmd import SimCmdConfig, sim_config
+    from sim.mavlink.link import MemoryTransport
+    from sim.mavlink.simulator import Simulator, SimWorld
 
     f = tmp_path / "m.toml"
     f.write_text("[world]\nseed = 1\nsize_m = 1500.0\n[[vehicles]]\ntype = 'ugv'\n")
@@ -221,7 +221,7 @@ def test_a_missions_ugv_start_is_the_ugvs_default_home(tmp_path: Path) -> None:
 
 
 def test_the_simulator_signs_with_the_missions_key(tmp_path: Path) -> None:
-    from sim.sim_cmd import SimCmdConfig, sim_config
+    from gcs.cli.sim import SimCmdConfig, sim_config
 
     (tmp_path / "fleet.key").write_text("ab" * 32 + "\n")
     (tmp_path / "other.key").write_text("cd" * 32 + "\n")

@@ -17,13 +17,13 @@ import pytest
 from pymavlink import mavutil, mavwp
 
 from gcs.clock import WallClock
-from sim.dialect import outrider as M
-from sim.dialect import register_with_mavutil
-from sim.dialect.tunnel import Unwrapper
-from sim.mavlink_link import FaultInjector, MavlinkChannel, open_transport
-from sim.mavlink_payload import PayloadOnly
-from sim.mavlink_sim import SimConfig, Simulator
-from sim.mavlink_vehicle import VehicleSpec
+from gcs.wire.dialect import outrider as M
+from gcs.wire.dialect import register_with_mavutil
+from gcs.wire.tunnel import Unwrapper
+from sim.mavlink.link import FaultInjector, MavlinkChannel, open_transport
+from sim.mavlink.payload import PayloadOnly
+from sim.mavlink.simulator import SimConfig, Simulator
+from sim.mavlink.vehicle import VehicleSpec
 from tests.sim.mavlink_support import small_world
 
 

@@ -7,16 +7,16 @@ from pathlib import Path
 
 import pytest
 
+from gcs.wire.dialect import outrider as M
 from planners.errors import ValidationError
-from sim.dialect import outrider as M
-from sim.mavlink_link import (
+from sim.mavlink.link import (
     MAVLINK_EPOCH_UNIX_S,
     SigningConfig,
     key_from_passphrase,
     load_key_file,
     signing_timestamp,
 )
-from sim.mavlink_vehicle import VehicleSpec
+from sim.mavlink.vehicle import VehicleSpec
 from tests.sim.mavlink_support import EPOCH, LockstepGcs, collect, make_sim, of_type, run_until
 
 KEY = bytes(range(32))

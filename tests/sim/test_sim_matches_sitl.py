@@ -32,10 +32,10 @@ from pymavlink.dialects.v20 import ardupilotmega as apm
 
 from gcs.link.ftp import MISSION_FILE, mission_dat
 from gcs.link.messages import MissionItem
-from sim.dialect import outrider as odialect
-from sim.dialect.tunnel import PAYLOAD_TYPE, Wrapper
-from sim.mavlink_sim import SimConfig, Simulator
-from sim.mavlink_vehicle import VehicleSpec
+from gcs.wire.dialect import outrider as odialect
+from gcs.wire.tunnel import PAYLOAD_TYPE, Wrapper
+from sim.mavlink.simulator import SimConfig, Simulator
+from sim.mavlink.vehicle import VehicleSpec
 from sim.sitl import SITL_DIR_ENV, SitlInstance, find_sitl_dir
 from tests.sim.mavlink_support import EPOCH, small_world
 from tests.sim.plain_gcs import (

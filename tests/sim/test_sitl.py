@@ -258,7 +258,7 @@ def _mission(tmp_path: Path, endpoint: str, kind: str = "ugv", sysid: int = 3) -
 def test_a_mission_endpoint_that_is_no_sitl_instance_is_a_clear_error(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from gcs.cli import main
+    from gcs.cli.main import main
 
     f = _mission(tmp_path, "udpout:127.0.0.1:14550")
     with pytest.raises(MissionFileError, match=r"vehicles\[0\]\.endpoint: endpoint 'udpout:"):

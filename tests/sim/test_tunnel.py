@@ -1,12 +1,12 @@
-"""Outrider's payload messages wrapped in TUNNEL (sim/dialect/tunnel.py): what crosses a stock
+"""Outrider's payload messages wrapped in TUNNEL (gcs/wire/tunnel.py): what crosses a stock
 autopilot or router comes back out as the same messages, with loss and duplication counted."""
 
 from __future__ import annotations
 
 import random
 
-from sim.dialect import outrider as M
-from sim.dialect.tunnel import MAX_FRAGMENT, PAYLOAD_TYPE, Unwrapper, Wrapper
+from gcs.wire.dialect import outrider as M
+from gcs.wire.tunnel import MAX_FRAGMENT, PAYLOAD_TYPE, Unwrapper, Wrapper
 
 
 def _messages() -> list:

@@ -3,8 +3,9 @@
 Every vehicle of the mission file is a MAVLink 2 system on its own endpoint (vehicle i serves
 tcp:127.0.0.1:5760+10i by default); UAVs carry the sensor payload (component 191) that reports
 footprints and threat detections in Outrider's dialect. The world is the mission file's
-(:meth:`sim.mavlink_sim.SimWorld.from_mission`: its procedural, OSM-file or downloaded terrain,
-the UGV's start and goal -- the same the GCS builds -- and the ground truth of ``[truth]``);
+(:meth:`sim.mavlink.simulator.SimWorld.from_mission`: its procedural, OSM-file or downloaded
+terrain, the UGV's start and goal -- the same the GCS builds -- and the ground truth of
+``[truth]``);
 a mission ``signing_key_file`` signs every vehicle unless an option gives another key.
 Connect QGroundControl, MAVProxy, MAVSDK or ``outrider gcs`` to it. When it listens it prints
 one line::
@@ -147,7 +148,7 @@ def add_parser(sub: Any) -> None:
 
 
 def sim_config(cfg: SimCmdConfig, mission: Any = None) -> Any:
-    """The :class:`~sim.mavlink_sim.SimConfig` of a command line (mission file + options).
+    """The :class:`~sim.mavlink.simulator.SimConfig` of a command line (mission file + options).
 
     ``mission``: the already loaded :class:`gcs.mission.MissionFile` of ``cfg.mission``.
     Signing: ``--signing-key-file`` / ``--signing-passphrase`` win; else the mission's
@@ -155,10 +156,10 @@ def sim_config(cfg: SimCmdConfig, mission: Any = None) -> Any:
     one key, so they must agree).
     """
     from gcs.mission import load_mission
-    from sim.mavlink_link import key_from_passphrase, load_key_file
-    from sim.mavlink_payload import SensorParams
-    from sim.mavlink_sim import SimConfig
-    from sim.mavlink_vehicle import VehicleSpec
+    from sim.mavlink.link import key_from_passphrase, load_key_file
+    from sim.mavlink.payload import SensorParams
+    from sim.mavlink.simulator import SimConfig
+    from sim.mavlink.vehicle import VehicleSpec
 
     m = mission if mission is not None else load_mission(cfg.mission)
     specs = []
@@ -220,7 +221,7 @@ def _ready(payload: dict[str, Any]) -> None:
 
 def run(cfg: SimCmdConfig) -> int:
     from gcs.mission import load_mission
-    from sim.mavlink_sim import Simulator, SimWorld
+    from sim.mavlink.simulator import Simulator, SimWorld
 
     if cfg.payload_only:
         return run_payload_only(cfg)
@@ -294,9 +295,9 @@ def run_payload_only(cfg: SimCmdConfig) -> int:
 
     from gcs.clock import WallClock
     from gcs.mission import load_mission
-    from sim.mavlink_link import FaultInjector, MavlinkChannel, open_transport
-    from sim.mavlink_payload import PayloadOnly, SensorParams
-    from sim.mavlink_sim import SimWorld
+    from sim.mavlink.link import FaultInjector, MavlinkChannel, open_transport
+    from sim.mavlink.payload import PayloadOnly, SensorParams
+    from sim.mavlink.simulator import SimWorld
 
     if cfg.attach is None:
         raise ValidationError("--payload-only needs --attach ENDPOINT (the vehicle's link)")
@@ -339,8 +340,3 @@ def run_payload_only(cfg: SimCmdConfig) -> int:
         channel.close()
     return 0
 
-
-if __name__ == "__main__":  # pragma: no cover
-    from gcs.cli import main
-
-    sys.exit(main(["sim", *sys.argv[1:]]))

@@ -57,8 +57,8 @@ from typing import Any
 import numpy as np
 
 from gcs.files import read_text
+from gcs.wire.dialect import outrider as mavlink
 from planners.errors import ValidationError
-from sim.dialect import outrider as mavlink
 
 __all__ = [
     "ACCEPT_UNSIGNED",

@@ -5,10 +5,10 @@
   UAV plans sent, coverage and an exposure estimate where a belief snapshot has those layers,
   whether the log is truncated, and the GCS's own summary record when there is one;
 * ``--verify``: rebuilds the controller from the log's mission (the same
-  ``gcs.live.build_controller`` the live GCS uses), feeds it every logged input in order and
+  ``gcs.live.loop.build_controller`` the live GCS uses), feeds it every logged input in order and
   compares what it decides with the logged output; reports ``verified: N steps, all decisions
   identical`` or the first step that differs (index, mission time, where) and exits 1;
-* ``--rrd FILE`` / ``--view``: re-draws the mission in Rerun (:class:`gcs.view.MissionView`)
+* ``--rrd FILE`` / ``--view``: re-draws the mission in Rerun (:class:`gcs.observe.view.MissionView`)
   with a time cursor: vehicles, trails, threats, the UGV route, UAV plans, belief layers.
 
 ``--json`` prints one JSON object (the summary, and ``verify`` when asked) instead of text.
@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from gcs.log import MissionLogData, read_log
+from gcs.observe.log import MissionLogData, read_log
 from planners.errors import OutriderError, ValidationError
 
 __all__ = ["Builder", "Mismatch", "VerifyResult", "add_parser", "draw", "summarize", "verify"]
@@ -221,7 +221,7 @@ def verify(data: MissionLogData, build: Builder) -> VerifyResult:
     """Re-run the controller built by ``build(mission_text, mission_source)`` on every logged
     input, in order, and compare each decision with the logged one
     (:func:`gcs.records.first_difference`); stops at the first difference."""
-    from gcs.log import _outrider_version
+    from gcs.observe.log import _outrider_version
     from gcs.records import RECORD_VERSION, decode_input, encode_output, first_difference
 
     if data.record_version != RECORD_VERSION:
@@ -248,10 +248,10 @@ def verify(data: MissionLogData, build: Builder) -> VerifyResult:
 
 
 def draw(data: MissionLogData, build: Builder, *, rrd: Path | None, spawn: bool) -> None:
-    """Re-draw the mission in Rerun (:class:`gcs.view.MissionView`): every step at its
+    """Re-draw the mission in Rerun (:class:`gcs.observe.view.MissionView`): every step at its
     mission time, belief snapshots as layers (those the view draws), running totals as
     scalars. ``rrd`` writes that file, ``spawn`` streams to a local viewer."""
-    from gcs import view as view_module
+    from gcs.observe import view as view_module
 
     known = set(getattr(view_module, "LAYER_NAMES", ()))
 
@@ -306,11 +306,11 @@ def draw(data: MissionLogData, build: Builder, *, rrd: Path | None, spawn: bool)
 
 def _default_builder() -> Builder:
     try:
-        from gcs.live import build_controller
+        from gcs.live.loop import build_controller
     except ImportError as exc:
         raise OutriderError(
             "this Outrider cannot rebuild a mission's controller "
-            f"(gcs.live.build_controller: {exc})"
+            f"(gcs.live.loop.build_controller: {exc})"
         ) from None
     return build_controller
 

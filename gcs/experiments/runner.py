@@ -943,7 +943,7 @@ def write_results(result: ExperimentResult, *, plots: bool = True) -> None:
     summary = summarise(rows, spec)
     _write_atomic(out / "table.md", table_markdown(spec, summary, rows))
     if plots and rows:
-        from gcs.experiment_plots import plot_experiment
+        from gcs.experiments.plots import plot_experiment
 
         plot_experiment(spec, rows, out)
 

@@ -102,7 +102,7 @@ def run_demo(
     status_stream: TextIO | None = None,
     ready_timeout_s: float = 120.0,
 ) -> dict[str, Any]:
-    from gcs.gcs_cmd import GcsCmdConfig, default_out, fly
+    from gcs.cli.gcs import GcsCmdConfig, default_out, fly
     from gcs.mission import load_mission
     from sim.truth_log import exposure_between, read_truth_log
 

@@ -4,9 +4,9 @@
 is committed, and ``tests/sim/test_mavlink_dialect.py`` regenerates it and checks the two are
 identical. After editing the XML, regenerate with::
 
-    python -m sim.dialect
+    python -m gcs.wire.dialect
 
-Use the module directly (``from sim.dialect import outrider``: ``outrider.MAVLink``,
+Use the module directly (``from gcs.wire.dialect import outrider``: ``outrider.MAVLink``,
 ``outrider.MAVLINK_MSG_ID_OUTRIDER_FOOTPRINT``, ...) or, for pymavlink's ``mavutil``, call
 :func:`register_with_mavutil` and open connections with ``dialect="outrider"``.
 """
@@ -55,7 +55,7 @@ def register_with_mavutil() -> ModuleType:
     """
     import importlib
 
-    from sim.dialect import outrider
+    from gcs.wire.dialect import outrider
 
     for wire in ("v10", "v20"):
         package = importlib.import_module(f"pymavlink.dialects.{wire}")

@@ -41,7 +41,7 @@ from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any
 
-from sim.dialect import outrider as mavlink
+from gcs.wire.dialect import outrider as mavlink
 
 __all__ = ["MAX_FRAGMENT", "PAYLOAD_TYPE", "TunnelCounters", "Unwrapper", "Wrapper"]
 

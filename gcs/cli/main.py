@@ -51,17 +51,18 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
 
-    from gcs import demo, experiments, gcs_cmd, replay, route_cmd, scout_cmd
+    from gcs.cli import demo, gcs, route, scout, sim
+    from gcs.experiments import runner as experiments
+    from gcs.observe import replay
+    from sim import sitl
 
     demo.add_parser(sub)
-    gcs_cmd.add_parser(sub)
+    gcs.add_parser(sub)
     replay.add_parser(sub)
-    route_cmd.add_parser(sub)
-    scout_cmd.add_parser(sub)
+    route.add_parser(sub)
+    scout.add_parser(sub)
     experiments.add_parser(sub)
-    from sim import sim_cmd, sitl
-
-    sim_cmd.add_parser(sub)
+    sim.add_parser(sub)
     sitl.add_parser(sub)
 
     bench = sub.add_parser(

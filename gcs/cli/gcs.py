@@ -22,8 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import sys
-from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -135,7 +133,7 @@ def fly(cfg: GcsCmdConfig, *, stream: Any = None) -> dict[str, Any]:
     """``outrider gcs`` as a function: returns the summary (also written to summary.json)."""
     from gcs.clock import UnixClock, WallClock
     from gcs.link import FleetConfig, LinkTiming, MavlinkFleet
-    from gcs.live import GcsOptions, LiveGcs, StatusBoard, build_controller
+    from gcs.live.loop import GcsOptions, LiveGcs, StatusBoard, build_controller
     from gcs.mission import controller_vehicles, load_mission
     from gcs.signals import stop_on_signals
 
@@ -155,7 +153,7 @@ def fly(cfg: GcsCmdConfig, *, stream: Any = None) -> dict[str, Any]:
         signing=_signing(mission),
         timing=LinkTiming(link_loss_s=max(3.0, cfg.speedup)),
     )
-    from gcs.log import MissionLog
+    from gcs.observe.log import MissionLog
 
     vehicles = [(v.name, v.type) for v in order]
     gcs: LiveGcs | None = None
@@ -184,7 +182,7 @@ def fly(cfg: GcsCmdConfig, *, stream: Any = None) -> dict[str, Any]:
         view = None
         try:
             if cfg.view or cfg.rrd is not None:
-                from gcs.view import MissionView
+                from gcs.observe.view import MissionView
 
                 g = world.terrain.grid
                 sx, sy = g.cell_to_world(*world.start_cell)
@@ -247,12 +245,4 @@ def _signing(mission: Any) -> Any:
     return SigningConfig(v.signing_key, p.with_name(p.name + ".gcs.timestamp"))
 
 
-def print_summary(summary: dict[str, Any], stream: Any = None) -> None:
-    s = stream or sys.stdout
-    print(json.dumps(summary, indent=2), file=s)
 
-
-def main(argv: Sequence[str] | None = None) -> int:  # pragma: no cover
-    from gcs.cli import main as cli_main
-
-    return cli_main(["gcs", *(argv or sys.argv[1:])])

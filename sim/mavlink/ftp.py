@@ -23,7 +23,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from sim.dialect import outrider as mavlink
+from gcs.wire.dialect import outrider as mavlink
 
 __all__ = ["MissionFile", "MissionFtpServer"]
 

@@ -44,7 +44,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-from sim.dialect import outrider as mavlink
+from gcs.wire.dialect import outrider as mavlink
 
 __all__ = [
     "DO_COMMANDS",
@@ -255,7 +255,7 @@ def _f32(v: float) -> float:
 
 def ardupilot_storage(item: MissionItem, vehicle: str) -> MissionItem:
     """``item`` packed into ArduPilot's Mission_Command and unpacked again (what a download
-    returns), for a ``vehicle`` of :data:`sim.mavlink_vehicle.KINDS` (Plane's NAV_WAYPOINT
+    returns), for a ``vehicle`` of :data:`sim.mavlink.vehicle.KINDS` (Plane's NAV_WAYPOINT
     keeps other params than Rover's and Copter's). Commands not modelled keep their params."""
     cmd = item.command
     p1, p2, p3, p4 = item.param1, item.param2, item.param3, item.param4

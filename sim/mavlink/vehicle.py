@@ -1,12 +1,12 @@
 """Each simulated vehicle as a MAVLink 2 system, the way an autopilot SITL presents itself.
 
 One :class:`MavlinkVehicle` is system ``sysid``, component 1 (the autopilot), plus -- on UAVs --
-the sensor payload as component 191 (:mod:`sim.mavlink_payload`), on one endpoint
-(:mod:`sim.mavlink_link`). It is modelled on ArduPilot SITL and QGroundControl's MockLink:
+the sensor payload as component 191 (:mod:`sim.mavlink.payload`), on one endpoint
+(:mod:`sim.mavlink.link`). It is modelled on ArduPilot SITL and QGroundControl's MockLink:
 
 * HEARTBEAT at 1 Hz: MAV_TYPE_GROUND_ROVER / FIXED_WING / QUADROTOR, autopilot
   ARDUPILOTMEGA with ArduPilot custom modes, or PX4 with its main/sub mode encoding
-  (:mod:`sim.mavlink_modes`); system status STANDBY, ACTIVE when armed, CRITICAL in failsafe.
+  (:mod:`sim.mavlink.modes`); system status STANDBY, ACTIVE when armed, CRITICAL in failsafe.
 * Streams, in simulated time: GLOBAL_POSITION_INT, GPS_RAW_INT, ATTITUDE, VFR_HUD at 10 Hz;
   SYS_STATUS, BATTERY_STATUS, HOME_POSITION, EXTENDED_SYS_STATE, MISSION_CURRENT, SYSTEM_TIME
   at 1 Hz. SET_MESSAGE_INTERVAL / GET_MESSAGE_INTERVAL / REQUEST_MESSAGE and the legacy
@@ -16,7 +16,7 @@ the sensor payload as component 191 (:mod:`sim.mavlink_payload`), on one endpoin
   MISSION_FENCE | MISSION_RALLY (and MISSION_FLOAT, PARAM_FLOAT, the parameter encoding).
 * MISSION_ITEM_REACHED and MISSION_CURRENT as items complete; STATUSTEXT for what an
   autopilot would say (mode change refused, mission complete, failsafe, ...).
-* The mission protocol for mission, fence and rally (:mod:`sim.mavlink_mission`; ArduPilot
+* The mission protocol for mission, fence and rally (:mod:`sim.mavlink.mission`; ArduPilot
   flavour keeps home at item 0), MISSION_SET_CURRENT, and ArduPilot's guided-mode
   MISSION_ITEM (``current = 2``).
 * Commands (COMMAND_LONG and COMMAND_INT), each answered with COMMAND_ACK: arm/disarm (force
@@ -28,7 +28,7 @@ the sensor payload as component 191 (:mod:`sim.mavlink_payload`), on one endpoin
   MAV_RESULT_DENIED; a valid command the vehicle cannot carry out now gets MAV_RESULT_FAILED.
 * SET_POSITION_TARGET_GLOBAL_INT (positions) in GUIDED (ArduPilot) / OFFBOARD (PX4; entering
   OFFBOARD needs a setpoint within COM_OF_LOSS_T, and losing the stream falls back to Hold).
-* Parameters over the parameter protocol (:mod:`sim.mavlink_params`).
+* Parameters over the parameter protocol (:mod:`sim.mavlink.params`).
 * GCS failsafe: when enabled (FS_GCS_ENABLE, ...), armed, and no GCS heartbeat (ArduPilot:
   from SYSID_MYGCS; PX4: any MAV_TYPE_GCS) for the timeout after one was seen: RTL
   (Copter, Plane), FS_ACTION (Rover: Hold by default), NAV_DLL_ACT (PX4).
@@ -55,17 +55,17 @@ from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as APM
 from pymavlink.dialects.v20 import development as PX4_DIALECT
 
+from gcs.wire.dialect import outrider as mavlink
 from planners.errors import ValidationError
 from planners.grid import Grid
-from sim.dialect import outrider as mavlink
-from sim.mavlink_autopilot import Autopilot, Home, Settings
-from sim.mavlink_ftp import MissionFile, MissionFtpServer
-from sim.mavlink_link import MavlinkChannel, SigningConfig, signing_timestamp
-from sim.mavlink_mission import MISSION, MissionItem, MissionServer, ardupilot_storage
-from sim.mavlink_modes import Behaviour, ModeEntry, mode_table, px4_custom_mode
-from sim.mavlink_params import ParamStore, default_params
-from sim.mavlink_payload import COMPID as PAYLOAD_COMPID
-from sim.mavlink_payload import SensorParams, SensorPayload
+from sim.mavlink.autopilot import Autopilot, Home, Settings
+from sim.mavlink.ftp import MissionFile, MissionFtpServer
+from sim.mavlink.link import MavlinkChannel, SigningConfig, signing_timestamp
+from sim.mavlink.mission import MISSION, MissionItem, MissionServer, ardupilot_storage
+from sim.mavlink.modes import Behaviour, ModeEntry, mode_table, px4_custom_mode
+from sim.mavlink.params import ParamStore, default_params
+from sim.mavlink.payload import COMPID as PAYLOAD_COMPID
+from sim.mavlink.payload import SensorParams, SensorPayload
 from sim.vehicles import VehicleState
 from sim.world import GroundTruth
 
@@ -1396,7 +1396,7 @@ class MavlinkVehicle:
             caps = CAPABILITIES | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
             version = (1 << 24) | (15 << 16) | (0 << 8) | 255  # 1.15.0 official
         else:
-            # ArduPilot: MAVLink FTP (only @MISSION/mission.dat is served, sim/mavlink_ftp.py)
+            # ArduPilot: MAVLink FTP (only @MISSION/mission.dat is served, sim/mavlink/ftp.py)
             caps = (
                 CAPABILITIES
                 | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST

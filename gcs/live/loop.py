@@ -12,8 +12,8 @@ One loop, on the caller's thread:
 3. hand the commands to one sender thread per vehicle (the loop never waits on a radio):
    the UGV's route as a mission that keeps the waypoints it is driving on (never a stop or a
    turn back), each UAV's new plan as a mission that replaces what is ahead of it;
-4. log inputs, outputs, positions, routes and belief layers (:class:`gcs.log.MissionLog`),
-   draw the Rerun view (:class:`gcs.view.MissionView`), print a status block.
+4. log inputs, outputs, positions, routes and belief layers (:class:`gcs.observe.log.MissionLog`),
+   draw the Rerun view (:class:`gcs.observe.view.MissionView`), print a status block.
 
 Start: wait for every vehicle of the mission and its position; plan; upload and start every
 vehicle as its autopilot wants (:meth:`Vehicle.fly_mission`: arm, take off, AUTO / mission).
@@ -944,7 +944,7 @@ class LiveGcs:
     def _export_plan(self, i: int, items: Sequence[MissionItem]) -> None:
         if self.plans_dir is None:
             return
-        from gcs.qgc_plan import write_plan
+        from gcs.observe.qgc_plan import write_plan
 
         st = self.links[i].state()
         home = (

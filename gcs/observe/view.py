@@ -46,7 +46,7 @@ threats drawn over each), the map view and the time series.
 
 Cost: a step logs the vehicles' positions (one call) and, only when something changed, a
 trail segment, footprints, threats, route or plans; lat/lon points once a second of mission
-time. Layers are colour-mapped here (matplotlib colormaps, the colours of :mod:`gcs.plots`)
+time. Layers are colour-mapped here (matplotlib colormaps, the colours of :mod:`gcs.observe.plots`)
 into 8-bit palette PNGs (small, lossless, -1/NaN transparent), downsampled to at most
 MAX_LAYER_PX pixels a side, and a layer that did not change since the last call is not sent
 again. A view is used from one thread.
@@ -426,7 +426,7 @@ class MissionView:
         assert rec is not None
         scale = rr.Transform3D(scale=[self.scale_m, self.scale_m, 1.0])
         # terrain classes
-        from gcs.plots import TERRAIN_COLORS
+        from gcs.observe.plots import TERRAIN_COLORS
 
         classes = _block_sample(np.asarray(terrain.classes), self.factor)
         pal = _palette([TERRAIN_COLORS[c] for c in TerrainClass])
@@ -574,7 +574,7 @@ class MissionView:
         )
 
     def _legend(self) -> str:
-        from gcs.plots import TERRAIN_COLORS
+        from gcs.observe.plots import TERRAIN_COLORS
 
         lines = ["### Vehicles", ""]
         for i, name in enumerate(self.names):

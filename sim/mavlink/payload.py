@@ -34,10 +34,10 @@ from typing import Any
 
 import numpy as np
 
+from gcs.wire.dialect import outrider as mavlink
+from gcs.wire.tunnel import WRAPPED_IDS, Wrapper
 from planners.belief import Footprint
 from planners.grid import Grid
-from sim.dialect import outrider as mavlink
-from sim.dialect.tunnel import WRAPPED_IDS, Wrapper
 from sim.world import GroundTruth
 
 __all__ = ["COMPID", "PayloadOnly", "SensorParams", "SensorPayload"]
@@ -227,7 +227,7 @@ class PayloadOnly:
     """The simulated sensor attached to an external vehicle over ``channel``.
 
     sysid : the vehicle to follow (None: the first autopilot heard).
-    encoding : ``"tunnel"`` (the reports wrapped in TUNNEL, :mod:`sim.dialect.tunnel`: what
+    encoding : ``"tunnel"`` (the reports wrapped in TUNNEL, :mod:`gcs.wire.tunnel`: what
         crosses a flight controller's or router's port) or ``"direct"`` (the OUTRIDER_*
         messages themselves, for a link with nothing in between).
     Call :meth:`service` whenever the channel may have data; it tracks the vehicle's

@@ -1,7 +1,7 @@
 """The flight controller of a simulated autopilot: what the vehicle does in each mode, how it
 flies a mission, takes off, lands and returns -- with no MAVLink in it.
 
-The bridge (:mod:`sim.mavlink_vehicle`) turns messages into calls here (:meth:`Autopilot.arm`,
+The bridge (:mod:`sim.mavlink.vehicle`) turns messages into calls here (:meth:`Autopilot.arm`,
 :meth:`Autopilot.set_behaviour`, :meth:`Autopilot.goto`, ...) and reads back the state and the
 events (:class:`Event`) each :meth:`Autopilot.step` produces (mission items reached, texts,
 landings). The motion itself is the shared kinematic models of :mod:`sim.vehicles`, so a
@@ -32,10 +32,10 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import NDArray
 
+from gcs.wire.dialect import outrider as mavlink
 from planners.grid import Grid
-from sim.dialect import outrider as mavlink
-from sim.mavlink_mission import DO_COMMANDS, MissionItem
-from sim.mavlink_modes import Behaviour
+from sim.mavlink.mission import DO_COMMANDS, MissionItem
+from sim.mavlink.modes import Behaviour
 from sim.vehicles import (
     FixedWingParams,
     MulticopterParams,

@@ -2,7 +2,7 @@
 
 :class:`Simulator` builds the world of a :class:`SimConfig` (the procedural terrain of
 ``world_seed``, the ground truth of ``truth_seed`` sampled on the UGV's prior route from its
-start to its goal -- :mod:`sim.world`), one :class:`~sim.mavlink_vehicle.MavlinkVehicle` per
+start to its goal -- :mod:`sim.world`), one :class:`~sim.mavlink.vehicle.MavlinkVehicle` per
 vehicle on its endpoint, and runs them in one thread on one clock:
 
 * lockstep: :meth:`Simulator.step` advances every vehicle by one tick (``1 / rate_hz``
@@ -41,7 +41,7 @@ from gcs.worlds import UAV_SPACING_M
 from planners.errors import ValidationError
 from planners.grid import Grid
 from planners.terrain import TerrainMap, TerrainTable
-from sim.mavlink_link import (
+from sim.mavlink.link import (
     FaultInjector,
     MavlinkChannel,
     SigningConfig,
@@ -50,8 +50,8 @@ from sim.mavlink_link import (
     open_transport,
     signing_timestamp,
 )
-from sim.mavlink_payload import SensorParams
-from sim.mavlink_vehicle import MavlinkVehicle, VehicleSpec, autopilot_dialect
+from sim.mavlink.payload import SensorParams
+from sim.mavlink.vehicle import MavlinkVehicle, VehicleSpec, autopilot_dialect
 from sim.world import GroundTruth, WorldParams, sample_ground_truth
 
 __all__ = ["SimConfig", "SimWorld", "Simulator", "default_vehicles"]
@@ -214,7 +214,7 @@ class Simulator:
     """Vehicles of a :class:`SimConfig` as MAVLink systems (see the module docstring).
 
     transports : one per vehicle instead of opening the configured endpoints (tests pass
-        :class:`~sim.mavlink_link.MemoryTransport`).
+        :class:`~sim.mavlink.link.MemoryTransport`).
     """
 
     def __init__(

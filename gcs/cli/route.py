@@ -142,7 +142,7 @@ def _threats_on(route: Route, terrain: TerrainMap, n: int, seed: int) -> list[Th
 
 
 def run(config: RouteConfig) -> int:
-    from gcs.plots import plot_route_map
+    from gcs.observe.plots import plot_route_map
 
     terrain = load_world(
         seed=config.seed, osm_file=config.osm_file, bbox=config.bbox, place=config.place

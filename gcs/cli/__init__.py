@@ -1,0 +1,1 @@
+"""The ``outrider`` command: one module per subcommand."""

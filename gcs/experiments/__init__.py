@@ -1,0 +1,1 @@
+"""The paper's experiments: specs, trials, the runner, reports and plots."""

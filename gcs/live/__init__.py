@@ -1,0 +1,1 @@
+"""The live GCS: the controller flying real MAVLink vehicles."""

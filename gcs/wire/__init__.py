@@ -1,0 +1,1 @@
+"""The MAVLink wire format the GCS and the simulator share."""
