@@ -429,7 +429,7 @@ class _Reader:
         return p if p.is_absolute() else (self.base_dir / p).resolve()
 
     def key_file(self, v: Any, key: str) -> tuple[Path, bytes | None]:
-        from gcs.link.signing import KEY_BYTES, load_key_file
+        from gcs.wire.signing import KEY_BYTES, load_key_file
 
         p = self.path(v, key)
         if not self.load_keys:

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from planners.errors import OutriderError, ValidationError
+from gcs.wire.signing import SigningKeyError  # a signing key (file or passphrase) is unusable
+from planners.errors import OutriderError
 
 __all__ = [
     "CommandFailed",
@@ -28,10 +29,6 @@ class EndpointError(LinkError, ConnectionError):
         self.endpoint = endpoint
         self.problem = problem
         super().__init__(f"{endpoint}: {problem}")
-
-
-class SigningKeyError(LinkError, ValidationError):
-    """A signing key (file or passphrase) is unusable."""
 
 
 class VehicleNotFound(LinkError, TimeoutError):

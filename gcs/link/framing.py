@@ -16,7 +16,6 @@ truncated frame (:meth:`Codec.feed` with ``datagram=True``).
 
 from __future__ import annotations
 
-import hashlib
 import logging
 from dataclasses import dataclass, fields
 from types import ModuleType
@@ -25,6 +24,7 @@ from typing import Any, cast
 from pymavlink.dialects.v20 import common as common_dialect
 
 from gcs.link.signing import SigningSession
+from gcs.wire.signing import check_signature as wire_check_signature
 
 __all__ = ["Codec", "RxCounters", "load_dialect"]
 
@@ -81,26 +81,7 @@ def _signed_codec_class(dialect: ModuleType) -> type:
         advanced: upstream stores the timestamp of any signed packet, so one forged packet
         with a far-future timestamp would make every genuine packet after it "old"."""
 
-        def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
-            signing = self.signing
-            h = hashlib.new("sha256")
-            h.update(signing.secret_key)
-            h.update(msgbuf[:-6])
-            if h.digest()[:6] != bytes(msgbuf[-6:]):
-                return False
-            tlow, thigh = self.mav_sign_unpacker.unpack(msgbuf[-12:-6])
-            timestamp = tlow + (thigh << 32)
-            link_id = msgbuf[-13]
-            key = (link_id, srcSystem, srcComponent)
-            last = signing.stream_timestamps.get(key)
-            if last is not None:
-                if timestamp <= last:
-                    return False  # replay or reordering
-            elif timestamp + 6000 * 1000 < signing.timestamp:
-                return False  # a new stream more than a minute behind us
-            signing.stream_timestamps[key] = timestamp
-            signing.timestamp = max(signing.timestamp, timestamp)
-            return True
+        check_signature = wire_check_signature
 
     return _MAVLink
 

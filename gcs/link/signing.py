@@ -14,10 +14,8 @@ configures it and reads its counters.
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import os
-import re
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,12 +23,22 @@ from pathlib import Path
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.clock import Clock, UnixClock
-from gcs.files import read_text
-from gcs.link.errors import SigningKeyError
+from gcs.wire.signing import (
+    ACCEPT_UNSIGNED,
+    KEY_BYTES,
+    MAVLINK_EPOCH_UNIX_S,
+    SigningKeyError,
+    TimestampFile,
+    key_from_passphrase,
+    load_key_file,
+    signing_timestamp,
+    write_key_file,
+)
 
 __all__ = [
     "ACCEPT_UNSIGNED",
     "KEY_BYTES",
+    "MAVLINK_EPOCH_UNIX_S",
     "SigningConfig",
     "SigningCounters",
     "SigningSession",
@@ -41,47 +49,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-KEY_BYTES = 32
-MAVLINK_EPOCH_UNIX_S = 1_420_070_400  # 2015-01-01T00:00:00Z
-ACCEPT_UNSIGNED = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
-_HEX_KEY = re.compile(r"^[0-9a-fA-F]{64}$")
-
-
-def key_from_passphrase(passphrase: str) -> bytes:
-    """The 32-byte key of a passphrase: SHA-256 of its UTF-8 bytes."""
-    if not passphrase:
-        raise SigningKeyError("a signing passphrase must not be empty")
-    return hashlib.sha256(passphrase.encode("utf-8")).digest()
-
-
-def load_key_file(path: str | os.PathLike[str]) -> bytes:
-    """Read a key file: one line of 64 hex digits (blank and ``#`` lines ignored)."""
-    p = Path(path)
-    text = read_text(p, "signing key file", SigningKeyError)
-    lines = [ln.strip() for ln in text.splitlines()]
-    lines = [ln for ln in lines if ln and not ln.startswith("#")]
-    if len(lines) != 1 or not _HEX_KEY.match(lines[0]):
-        raise SigningKeyError(
-            f"{p}: a signing key file holds one line of 64 hex digits (a 32-byte key)"
-        )
-    return bytes.fromhex(lines[0])
-
-
-def write_key_file(path: str | os.PathLike[str], key: bytes) -> Path:
-    """Write ``key`` as a key file readable only by its owner."""
-    if len(key) != KEY_BYTES:
-        raise SigningKeyError(f"a signing key is {KEY_BYTES} bytes, got {len(key)}")
-    p = Path(path)
-    fd = os.open(p, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "w", encoding="utf-8") as f:
-        f.write("# MAVLink 2 signing key (32 bytes, hex)\n" + key.hex() + "\n")
-    return p
-
-
-def signing_timestamp(unix_s: float) -> int:
-    """MAVLink signing timestamp (10 us units since 2015-01-01 UTC) of a Unix time."""
-    return max(0, int((unix_s - MAVLINK_EPOCH_UNIX_S) * 100_000))
 
 
 @dataclass(frozen=True)
@@ -150,11 +117,11 @@ class SigningSession:
 
     def _persisted(self) -> int:
         path = self.config.timestamp_file
-        if path is None or not path.exists():
+        if path is None:
             return 0
         try:
-            return int(path.read_text().strip() or 0)
-        except (OSError, ValueError):
+            return TimestampFile(path).load()
+        except SigningKeyError:
             log.warning("%s: unreadable signing timestamp, starting from the clock", path)
             return 0
 
@@ -192,9 +159,7 @@ class SigningSession:
         path = self.config.timestamp_file
         if path is None:
             return
-        tmp = path.with_name(path.name + ".part")
-        tmp.write_text(f"{self.last_timestamp()}\n")
-        tmp.replace(path)
+        TimestampFile(path).save(self.last_timestamp())
 
     @staticmethod
     def counters(codecs: Iterable[mavlink.MAVLink]) -> SigningCounters:

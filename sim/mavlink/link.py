@@ -35,29 +35,36 @@ in the channel's ``counters`` (a :class:`collections.Counter` shared with the ve
 ``rx_seq_gaps`` (frames missing by sequence number), ``rx_fault_dropped``, ``tx_frames``,
 ``tx_fault_dropped``, ``tx_fault_duplicated``, ``tx_backlog_dropped``, ``tcp_clients_accepted``.
 
-Signing (MAVLink 2): :func:`load_key_file` (one line of 64 hex digits, ``#`` comments) or
-:func:`key_from_passphrase` (SHA-256, like MAVProxy); timestamps in 10 us units since
-2015-01-01, following the simulator's clock; :class:`TimestampFile` persists the last one.
+Signing (MAVLink 2), with the basics the GCS uses too (:mod:`gcs.wire.signing`):
+:func:`load_key_file` (one line of 64 hex digits, ``#`` comments) or :func:`key_from_passphrase`
+(SHA-256, like MAVProxy); timestamps in 10 us units since 2015-01-01, following the
+simulator's clock; :class:`TimestampFile` persists the last one.
 """
 
 from __future__ import annotations
 
 import collections
 import errno
-import hashlib
 import logging
 import math
 import re
 import socket
 import threading
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from gcs.files import read_text
 from gcs.wire.dialect import outrider as mavlink
+from gcs.wire.signing import (
+    ACCEPT_UNSIGNED,
+    MAVLINK_EPOCH_UNIX_S,
+    TimestampFile,
+    check_signature,
+    key_from_passphrase,
+    load_key_file,
+    signing_timestamp,
+)
 from planners.errors import ValidationError
 
 __all__ = [
@@ -82,8 +89,6 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-MAVLINK_EPOCH_UNIX_S = 1_420_070_400  # 2015-01-01T00:00:00Z, the signing timestamps' origin
-ACCEPT_UNSIGNED = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
 UDP_DATAGRAM_BYTES = 1200  # frames are packed into datagrams up to this size
 TCP_BACKLOG_BYTES = 1 << 20  # per client: beyond this, new output is dropped (counted)
 _RECV_BYTES = 65536
@@ -650,57 +655,6 @@ class FaultInjector:
 
 
 # ---- signing -------------------------------------------------------------------------------
-_HEX_KEY = re.compile(r"^[0-9a-fA-F]{64}$")
-
-
-def key_from_passphrase(passphrase: str) -> bytes:
-    """The 32-byte signing key of a passphrase: SHA-256 of its UTF-8 bytes (MAVProxy's way)."""
-    if not passphrase:
-        raise ValidationError("a signing passphrase must not be empty")
-    return hashlib.sha256(passphrase.encode("utf-8")).digest()
-
-
-def load_key_file(path: str | Path) -> bytes:
-    """A key file: one line of 64 hex digits (blank lines and ``#`` comment lines ignored)."""
-    p = Path(path)
-    text = read_text(p, "signing key file")
-    lines = [s.strip() for s in text.splitlines() if s.strip() and not s.strip().startswith("#")]
-    if len(lines) != 1 or not _HEX_KEY.match(lines[0]):
-        raise ValidationError(f"{p}: a signing key file holds one line of 64 hex digits")
-    return bytes.fromhex(lines[0])
-
-
-def signing_timestamp(unix_s: float) -> int:
-    """MAVLink 2 signing timestamp (10 us units since 2015-01-01 UTC) of a UNIX time."""
-    return max(0, int((unix_s - MAVLINK_EPOCH_UNIX_S) * 100_000))
-
-
-class TimestampFile:
-    """The last signing timestamp used with a key, kept in ``path`` (one decimal integer) so a
-    restart never signs with an older one."""
-
-    def __init__(self, path: str | Path) -> None:
-        self.path = Path(path)
-
-    def load(self) -> int:
-        try:
-            text = self.path.read_text(encoding="utf-8").strip()
-        except FileNotFoundError:
-            return 0
-        except OSError as exc:
-            raise ValidationError(f"{self.path}: cannot read signing timestamp ({exc})") from None
-        if not text.isdigit():
-            raise ValidationError(f"{self.path}: a signing timestamp file holds one integer")
-        return int(text)
-
-    def save(self, timestamp: int) -> None:
-        try:
-            old = self.load()
-        except ValidationError:
-            old = 0
-        tmp = self.path.with_suffix(self.path.suffix + ".part")
-        tmp.write_text(f"{max(old, int(timestamp))}\n", encoding="utf-8")
-        tmp.replace(self.path)
 
 
 @dataclass(frozen=True)
@@ -730,30 +684,10 @@ class SigningConfig:
 
 
 class _MAVLink(mavlink.MAVLink):
-    """pymavlink's MAVLink with one fix: the signature is checked before the stream's
-    timestamp is recorded (pymavlink records it first, so a single forged frame with a large
-    timestamp would lock the real sender out with "old timestamp")."""
+    """pymavlink's MAVLink with the signature checked before the stream's timestamp is
+    recorded (:func:`gcs.wire.signing.check_signature`)."""
 
-    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
-        signing = self.signing
-        assert signing.secret_key is not None
-        h = hashlib.sha256()
-        h.update(signing.secret_key)
-        h.update(msgbuf[:-6])
-        if h.digest()[:6] != bytes(msgbuf[-6:]):
-            return False
-        tlow, thigh = self.mav_sign_unpacker.unpack(msgbuf[-12:-6])
-        timestamp = tlow + (thigh << 32)
-        stream_key = (msgbuf[-13], srcSystem, srcComponent)
-        last = signing.stream_timestamps.get(stream_key)
-        if last is not None:
-            if timestamp <= last:
-                return False
-        elif timestamp + 6_000_000 < signing.timestamp:  # a new stream more than 60 s behind
-            return False
-        signing.stream_timestamps[stream_key] = timestamp
-        signing.timestamp = max(signing.timestamp, timestamp)
-        return True
+    check_signature = check_signature
 
 
 # ---- the channel ---------------------------------------------------------------------------
