@@ -14,7 +14,8 @@ import time
 from dataclasses import replace
 from typing import Any
 
-from gcs.experiments.runner import Condition, ExperimentSpec, load_terrain, run_trial_condition
+from gcs.experiments.spec import Condition, ExperimentSpec
+from gcs.experiments.trial import load_terrain, run_trial_condition
 from planners.coordination import Regime
 
 

@@ -102,7 +102,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from gcs.controller import ControllerConfig, Method
+from gcs.controller import ControllerConfig, Method, MissionController
 from gcs.files import read_text
 from planners.belief import BeliefParams
 from planners.coordination import CoordinationParams
@@ -748,3 +748,19 @@ def load_mission(path: str | Path) -> MissionFile:
     except tomllib.TOMLDecodeError as exc:
         raise MissionFileError(f"{p}: not valid TOML ({exc})") from None
     return parse_mission(data, source=str(p), base_dir=p.parent)
+
+
+def build_controller(mission_text: str, source: str) -> tuple[MissionController, MissionWorld]:
+    """The controller of a mission file's text, and the mission's world
+    (:class:`gcs.worlds.MissionWorld`): what the live GCS flies and what ``replay --verify``
+    rebuilds from the text a log keeps. Deterministic. Paths in the text (an OSM extract)
+    resolve against ``source``'s folder; signing keys are not loaded."""
+    from gcs.worlds import mission_world
+
+    try:
+        data = tomllib.loads(mission_text)
+    except tomllib.TOMLDecodeError as exc:
+        raise MissionFileError(f"{source}: not valid TOML ({exc})") from None
+    mission = parse_mission(data, source=source, base_dir=Path(source).parent, load_keys=False)
+    world = mission_world(mission)
+    return MissionController(world.terrain, controller_config(mission, world)), world

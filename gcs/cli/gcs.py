@@ -132,9 +132,10 @@ def run(cfg: GcsCmdConfig, *, stream: Any = None) -> int:
 def fly(cfg: GcsCmdConfig, *, stream: Any = None) -> dict[str, Any]:
     """``outrider gcs`` as a function: returns the summary (also written to summary.json)."""
     from gcs.clock import UnixClock, WallClock
-    from gcs.link import FleetConfig, LinkTiming, MavlinkFleet
-    from gcs.live.loop import GcsOptions, LiveGcs, StatusBoard, build_controller
-    from gcs.mission import controller_vehicles, load_mission
+    from gcs.link import LinkTiming, MavlinkFleet
+    from gcs.live.fleet_config import fleet_config
+    from gcs.live.loop import GcsOptions, LiveGcs, StatusBoard
+    from gcs.mission import build_controller, controller_vehicles, load_mission
     from gcs.signals import stop_on_signals
 
     mission = load_mission(cfg.mission)  # validated before anything starts
@@ -146,7 +147,7 @@ def fly(cfg: GcsCmdConfig, *, stream: Any = None) -> dict[str, Any]:
     if log_path.exists():
         raise ValidationError(f"{log_path} exists: give another --out")
     endpoints = None if cfg.endpoints is None else list(cfg.endpoints)
-    fleet_cfg = FleetConfig.from_mission(
+    fleet_cfg = fleet_config(
         mission,
         endpoints=endpoints,
         backends=dict(cfg.backends),
@@ -243,6 +244,3 @@ def _signing(mission: Any) -> Any:
     v = mission.vehicles[0]
     p = Path(v.signing_key_file)
     return SigningConfig(v.signing_key, p.with_name(p.name + ".gcs.timestamp"))
-
-
-

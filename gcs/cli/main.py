@@ -51,8 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
 
-    from gcs.cli import demo, gcs, route, scout, sim
-    from gcs.experiments import runner as experiments
+    from gcs.cli import demo, experiment, gcs, route, scout, sim
     from gcs.observe import replay
     from sim import sitl
 
@@ -61,7 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_parser(sub)
     route.add_parser(sub)
     scout.add_parser(sub)
-    experiments.add_parser(sub)
+    experiment.add_parser(sub)
     sim.add_parser(sub)
     sitl.add_parser(sub)
 

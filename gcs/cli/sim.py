@@ -339,4 +339,3 @@ def run_payload_only(cfg: SimCmdConfig) -> int:
     finally:
         channel.close()
     return 0
-

@@ -107,7 +107,7 @@ def plot_scalability(spec: Any, rows: list[dict[str, Any]], path: Path) -> None:
 
 def plot_trial(spec: Any, condition: Any, k: int, path: Path) -> None:
     """Fig. 6-like: final reward map, UGV route (initial, executed), UAV paths, threat zones."""
-    from gcs.experiments.runner import run_trial_full
+    from gcs.experiments.trial import run_trial_full
 
     row, controller, log, setup, terrain = run_trial_full(spec, condition, k)
     g = terrain.grid

@@ -168,44 +168,6 @@ class FleetConfig:
     )
     connect_timeout_s: float = 3.0
 
-    @classmethod
-    def from_mission(
-        cls,
-        mission: Any,
-        *,
-        endpoints: Sequence[str] | None = None,
-        backends: Mapping[str, str] | None = None,
-        signing: SigningConfig | None = None,
-        timing: LinkTiming | None = None,
-    ) -> FleetConfig:
-        """The fleet of a mission file (:class:`gcs.mission.MissionFile`): each vehicle's
-        endpoint turned to the GCS's side (``udpout`` there is ``udpin`` here), its sysid
-        expected, ``backends`` naming the vehicles to drive through MAVSDK. ``endpoints``
-        replaces the file's vehicle endpoints (in order; e.g. the ephemeral ports an
-        ``outrider sim --base-port 0`` reports on its READY line)."""
-        from gcs.mission import gcs_endpoint
-
-        eps = list(endpoints) if endpoints is not None else [v.endpoint for v in mission.vehicles]
-        if len(eps) != len(mission.vehicles):
-            raise ValidationError(
-                f"{len(eps)} endpoints given for the {len(mission.vehicles)} vehicles of "
-                f"{mission.source}"
-            )
-        chosen = dict(backends or {})
-        unknown = set(chosen) - {v.name for v in mission.vehicles}
-        if unknown:
-            raise ValidationError(f"backends for vehicles not in the mission: {sorted(unknown)}")
-        specs = tuple(
-            VehicleSpec(
-                v.name,
-                gcs_endpoint(ep),
-                sysid=v.sysid,
-                backend=chosen.get(v.name, "pymavlink"),
-            )
-            for v, ep in zip(mission.vehicles, eps, strict=True)
-        )
-        return cls(vehicles=specs, signing=signing, timing=timing or LinkTiming())
-
     def __post_init__(self) -> None:
         names = [v.name for v in self.vehicles]
         dupes = sorted({n for n in names if names.count(n) > 1})

@@ -246,7 +246,6 @@ class Codec:
                 buf.clear()
         return out
 
-
     def _count(self, src_system: int, src_component: int, seq: int) -> None:
         """One well-framed message: count it and any gap in its sender's sequence."""
         c = self.counters

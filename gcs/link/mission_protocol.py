@@ -239,8 +239,10 @@ class Upload(Transfer):
                 # last item it had, it wants the next one and its request for it was lost
                 # (it asks again only every 1-2 s): send that one now
                 nxt = self._last_seq + 1
-                if 0 <= self._last_seq and self._sent_count.get(self._last_seq, 0) > 1 and (
-                    nxt < len(self.items) and nxt not in self._sent_at
+                if (
+                    0 <= self._last_seq
+                    and self._sent_count.get(self._last_seq, 0) > 1
+                    and (nxt < len(self.items) and nxt not in self._sent_at)
                 ):
                     self.retransmissions += 1
                     self._awaiting_ack = nxt == len(self.items) - 1

@@ -42,7 +42,6 @@ import logging
 import math
 import sys
 import threading
-import tomllib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -68,31 +67,11 @@ __all__ = [
     "GcsResult",
     "LiveGcs",
     "PayloadAssembler",
-    "build_controller",
 ]
 
 log = logging.getLogger(__name__)
 
 UAV_TYPES = ("fixed_wing", "multicopter")
-
-
-# ---- building the controller of a mission (the live GCS and replay --verify share this) ----
-
-
-def build_controller(mission_text: str, source: str) -> tuple[MissionController, Any]:
-    """The controller of a mission file's text, and the mission's world
-    (:class:`gcs.worlds.MissionWorld`). Deterministic: replay rebuilds the same controller."""
-    from gcs.mission import controller_config, parse_mission
-    from gcs.worlds import mission_world
-
-    try:
-        data = tomllib.loads(mission_text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ValidationError(f"{source}: not valid TOML ({exc})") from None
-    # paths in the file (an OSM extract) are relative to where it was; keys are not needed
-    mission = parse_mission(data, source=source, base_dir=Path(source).parent, load_keys=False)
-    world = mission_world(mission)
-    return MissionController(world.terrain, controller_config(mission, world)), world
 
 
 # ---- payload reports -> observations ----------------------------------------------------------
@@ -1006,7 +985,6 @@ class LiveGcs:
         from gcs.link.vehicle import Vehicle
 
         for i, sender in enumerate(self.senders):
-
             if not sender.started.is_set():
                 # never launched: nothing to bring home (ArduPilot would take RTL on the
                 # ground as "return to where you stand", or refuse it)

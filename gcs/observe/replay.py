@@ -5,7 +5,7 @@
   UAV plans sent, coverage and an exposure estimate where a belief snapshot has those layers,
   whether the log is truncated, and the GCS's own summary record when there is one;
 * ``--verify``: rebuilds the controller from the log's mission (the same
-  ``gcs.live.loop.build_controller`` the live GCS uses), feeds it every logged input in order and
+  ``gcs.mission.build_controller`` the live GCS uses), feeds it every logged input in order and
   compares what it decides with the logged output; reports ``verified: N steps, all decisions
   identical`` or the first step that differs (index, mission time, where) and exits 1;
 * ``--rrd FILE`` / ``--view``: re-draws the mission in Rerun (:class:`gcs.observe.view.MissionView`)
@@ -306,11 +306,11 @@ def draw(data: MissionLogData, build: Builder, *, rrd: Path | None, spawn: bool)
 
 def _default_builder() -> Builder:
     try:
-        from gcs.live.loop import build_controller
+        from gcs.mission import build_controller
     except ImportError as exc:
         raise OutriderError(
             "this Outrider cannot rebuild a mission's controller "
-            f"(gcs.live.loop.build_controller: {exc})"
+            f"(gcs.mission.build_controller: {exc})"
         ) from None
     return build_controller
 

@@ -5,7 +5,7 @@ records it, as the live GCS does (steps, fixes, routes, plans, layers, events, s
 
 The "mission text" of these logs is a tiny TOML naming the trial and team size; ``build_small``
 is the replay builder that turns it back into the same controller (what
-``gcs.live.loop.build_controller`` does for real mission files).
+``gcs.mission.build_controller`` does for real mission files).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from gcs.controller import ControllerConfig, MissionController
-from gcs.experiments.runner import load_terrain, setup_trial
+from gcs.experiments.trial import load_terrain, setup_trial
 from gcs.observe.log import MissionLog, compass_heading_rad, feature_collection, geojson_line
 from gcs.records import encode_input, encode_output
 from sim.local import FleetParams, LocalFleet

@@ -9,13 +9,8 @@ import numpy as np
 import pytest
 
 from gcs.controller import ControllerConfig, Method, MissionController, Observation, Telemetry
-from gcs.experiments.runner import (
-    Condition,
-    ExperimentSpec,
-    load_terrain,
-    run_trial_full,
-    setup_trial,
-)
+from gcs.experiments.spec import Condition, ExperimentSpec
+from gcs.experiments.trial import load_terrain, run_trial_full, setup_trial
 from planners.coordination import Regime
 from planners.errors import ValidationError
 

@@ -11,19 +11,10 @@ import numpy as np
 import pytest
 
 from gcs.controller import Method
-from gcs.experiments.runner import (
-    METRIC_KEYS,
-    Condition,
-    ExperimentSpec,
-    load_experiment,
-    load_terrain,
-    paired_difference,
-    run_experiment,
-    run_trial_full,
-    setup_trial,
-    summarise,
-    table_markdown,
-)
+from gcs.experiments.report import METRIC_KEYS, paired_difference, summarise, table_markdown
+from gcs.experiments.runner import run_experiment
+from gcs.experiments.spec import Condition, ExperimentSpec, load_experiment
+from gcs.experiments.trial import load_terrain, run_trial_full, setup_trial
 from missions import experiment_names, experiment_path
 from planners.coordination import Regime
 from planners.errors import ValidationError

@@ -13,8 +13,9 @@ from pathlib import Path
 
 import pytest
 
-from gcs.link import FleetConfig, MavlinkFleet, MissionItem
+from gcs.link import MavlinkFleet, MissionItem
 from gcs.link.stored import first_mismatch
+from gcs.live.fleet_config import fleet_config
 from gcs.mission import load_mission
 
 MISSION = """
@@ -67,7 +68,7 @@ def test_uploads_through_20_percent_loss_to_an_outrider_sim_process(tmp_path: Pa
     path.write_text(MISSION)
     mission = load_mission(path)
     with outrider_sim(path, "--loss", "0.2", "--speedup", "1") as endpoints:
-        with MavlinkFleet(FleetConfig.from_mission(mission, endpoints=endpoints)) as fleet:
+        with MavlinkFleet(fleet_config(mission, endpoints=endpoints)) as fleet:
             fleet.wait_for_vehicles(timeout_s=30.0)
             assert fleet.vehicle("uav1").autopilot.value == "px4"
             for name in ("ugv",):

@@ -17,7 +17,7 @@ import pytest
 
 import gcs.worlds as worlds
 from gcs.controller import ControllerConfig, Method
-from gcs.experiments.runner import load_experiment
+from gcs.experiments.spec import load_experiment
 from gcs.mission import (
     MissionFile,
     MissionFileError,

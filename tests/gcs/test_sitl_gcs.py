@@ -188,7 +188,10 @@ def test_a_route_update_to_a_driving_rover_restarts_its_command_once() -> None:
 
 def _cli(*args: str, **kw: object) -> subprocess.Popen[str]:
     return subprocess.Popen(
-        [sys.executable, "-m", "gcs.cli", *args], cwd=ROOT, text=True, **kw  # type: ignore[call-overload]
+        [sys.executable, "-m", "gcs.cli", *args],
+        cwd=ROOT,
+        text=True,
+        **kw,  # type: ignore[call-overload]
     )
 
 
@@ -231,9 +234,18 @@ def test_the_sitl_mission_reaches_the_goal_with_the_payloads_attached_through_se
                 clock.sleep(0.2)
             for p in planes:
                 procs.append(
-                    _cli("sim", "--mission", str(mission), "--payload-only", "--attach",
-                         p.serial1, "--sysid", str(p.sysid), stdout=subprocess.DEVNULL,
-                         stderr=subprocess.DEVNULL)
+                    _cli(
+                        "sim",
+                        "--mission",
+                        str(mission),
+                        "--payload-only",
+                        "--attach",
+                        p.serial1,
+                        "--sysid",
+                        str(p.sysid),
+                        stdout=subprocess.DEVNULL,
+                        stderr=subprocess.DEVNULL,
+                    )
                 )
             assert gcs.wait(timeout=3000) == 0, (tmp_path / "gcs.err").read_text()[-3000:]
         finally:

@@ -24,7 +24,8 @@ from gcs.controller import (
     Telemetry,
     UavPathCommand,
 )
-from gcs.experiments.runner import Condition, ExperimentSpec, load_terrain, setup_trial
+from gcs.experiments.spec import Condition, ExperimentSpec
+from gcs.experiments.trial import load_terrain, setup_trial
 from gcs.observe.view import UAV_COLORS, MissionView, colour_index, view_to_world, world_to_view
 from gcs.records import encode_input, encode_output
 from planners.coordination import Regime

@@ -1,0 +1,292 @@
+"""An experiment file (missions/experiments/*.toml): conditions, trials, parameter overrides."""
+
+from __future__ import annotations
+
+import math
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from gcs.controller import Method
+from planners.belief import BeliefParams
+from planners.coordination import Regime
+from planners.errors import ValidationError
+from planners.reward import RewardKind, RewardParams
+
+
+@dataclass(frozen=True)
+class Condition:
+    name: str
+    method: Method = Method.EXPOSURE
+    uavs: int = 3
+    reward: RewardKind = RewardKind.GATED
+    regime: Regime = Regime.SOFT
+    replan_belief_change: float | None = None  # None: the controller's default
+    reward_params: tuple[tuple[str, Any], ...] = ()  # RewardParams overrides (not ``kind``)
+
+    @property
+    def slug(self) -> str:
+        return re.sub(r"[^a-z0-9]+", "-", self.name.lower()).strip("-")
+
+
+@dataclass(frozen=True)
+class ExperimentSpec:
+    name: str
+    conditions: tuple[Condition, ...]
+    trials: int = 100
+    seed: int = 0
+    table: str | None = None
+    max_time_s: float = 1500.0
+    world_seed: int = 0
+    world_size_m: float = 5000.0
+    osm: str | None = None
+    bbox: tuple[float, float, float, float] | None = None
+    start_goal_m: tuple[float, float] = (2000.0, 3000.0)
+    uav_spread_m: float = 600.0
+    source: str = ""
+    belief: BeliefParams = field(default_factory=BeliefParams)
+    observed_rate: str = "base"
+
+
+# ---- loading --------------------------------------------------------------------------------
+
+
+def _get(
+    table: dict[str, Any], key: str, kind: type | tuple[type, ...], where: str, default: Any
+) -> Any:
+    if key not in table:
+        return default
+    v = table[key]
+    if not isinstance(v, kind) or (isinstance(v, bool) and kind is not bool):
+        raise ValidationError(
+            f"{where}.{key}: expected {getattr(kind, '__name__', kind)}, got {v!r}"
+        )
+    return v
+
+
+def load_experiment(path: str | Path) -> ExperimentSpec:
+    """Read and validate an experiment file; errors name the file, the key and the problem."""
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ValidationError(f"{p}: no such experiment file") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ValidationError(f"{p}: not valid TOML: {exc}") from None
+    try:
+        return _parse(data, str(p))
+    except ValidationError as exc:
+        raise ValidationError(f"{p}: {exc}") from None
+
+
+def _parse(data: dict[str, Any], source: str) -> ExperimentSpec:
+    known_top = {"experiment", "condition"}
+    extra = sorted(set(data) - known_top)
+    if extra:
+        raise ValidationError(f"unknown top-level key(s) {', '.join(extra)}")
+    exp = data.get("experiment")
+    if not isinstance(exp, dict):
+        raise ValidationError("missing [experiment] table")
+    known = {"name", "trials", "seed", "table", "max_time_s", "world", "trial", "belief", "sensing"}
+    extra = sorted(set(exp) - known)
+    if extra:
+        raise ValidationError(f"experiment: unknown key(s) {', '.join(extra)}")
+    name = _get(exp, "name", str, "experiment", None)
+    if not name:
+        raise ValidationError("experiment.name: required")
+    trials = _get(exp, "trials", int, "experiment", 100)
+    if trials < 1:
+        raise ValidationError(f"experiment.trials: must be >= 1, got {trials}")
+    seed = _get(exp, "seed", int, "experiment", 0)
+    table = _get(exp, "table", str, "experiment", None)
+    if table is not None and table not in PAPER_TABLES:
+        raise ValidationError(
+            f"experiment.table: unknown table {table!r} (known: {', '.join(PAPER_TABLES)})"
+        )
+    max_time = float(_get(exp, "max_time_s", (int, float), "experiment", 1500.0))
+    world = _get(exp, "world", dict, "experiment", {})
+    extra = sorted(set(world) - {"seed", "size_m", "osm", "bbox"})
+    if extra:
+        raise ValidationError(f"experiment.world: unknown key(s) {', '.join(extra)}")
+    bbox = _get(world, "bbox", list, "experiment.world", None)
+    if bbox is not None:
+        if len(bbox) != 4 or not all(isinstance(v, (int, float)) for v in bbox):
+            raise ValidationError("experiment.world.bbox: expected [south, west, north, east]")
+        bbox = tuple(float(v) for v in bbox)
+    trial = _get(exp, "trial", dict, "experiment", {})
+    extra = sorted(set(trial) - {"start_goal_m", "uav_spread_m"})
+    if extra:
+        raise ValidationError(f"experiment.trial: unknown key(s) {', '.join(extra)}")
+    sg = _get(trial, "start_goal_m", list, "experiment.trial", [2000.0, 3000.0])
+    if len(sg) != 2 or not (0 < float(sg[0]) <= float(sg[1])):
+        raise ValidationError(
+            "experiment.trial.start_goal_m: expected [low, high] with 0 < low <= high"
+        )
+    belief = _belief(_get(exp, "belief", dict, "experiment", {}))
+    sensing = _get(exp, "sensing", dict, "experiment", {})
+    extra = sorted(set(sensing) - {"observed_rate"})
+    if extra:
+        raise ValidationError(f"experiment.sensing: unknown key(s) {', '.join(extra)}")
+    observed = _get(sensing, "observed_rate", str, "experiment.sensing", "base")
+    from sim.local import OBSERVED_RATES
+
+    if observed not in OBSERVED_RATES:
+        raise ValidationError(
+            f"experiment.sensing.observed_rate: must be one of {', '.join(OBSERVED_RATES)}, "
+            f"got {observed!r}"
+        )
+    conds_raw = data.get("condition")
+    if not isinstance(conds_raw, list) or not conds_raw:
+        raise ValidationError("at least one [[condition]] is required")
+    conditions = []
+    for i, c in enumerate(conds_raw):
+        where = f"condition[{i}]"
+        if not isinstance(c, dict):
+            raise ValidationError(f"{where}: expected a table")
+        extra = sorted(
+            set(c)
+            - {
+                "name",
+                "method",
+                "uavs",
+                "reward",
+                "regime",
+                "replan_belief_change",
+                "reward_params",
+            }
+        )
+        if extra:
+            raise ValidationError(f"{where}: unknown key(s) {', '.join(extra)}")
+        cname = _get(c, "name", str, where, None)
+        if not cname:
+            raise ValidationError(f"{where}.name: required")
+        try:
+            cond = Condition(
+                name=cname,
+                method=Method.from_key(_get(c, "method", str, where, "exposure")),
+                uavs=_get(c, "uavs", int, where, 3),
+                reward=RewardKind.from_key(_get(c, "reward", str, where, "gated")),
+                regime=Regime.from_key(_get(c, "regime", str, where, "soft")),
+                replan_belief_change=_fraction(c, "replan_belief_change", where),
+                reward_params=_reward_params(_get(c, "reward_params", dict, where, {}), where),
+            )
+        except ValidationError as exc:
+            raise ValidationError(f"{where}: {exc}") from None
+        if not 0 <= cond.uavs <= 16:
+            raise ValidationError(f"{where}.uavs: must be 0..16, got {cond.uavs}")
+        conditions.append(cond)
+    slugs = [c.slug for c in conditions]
+    if len(set(slugs)) != len(slugs):
+        raise ValidationError("condition names must be distinct")
+    return ExperimentSpec(
+        name=name,
+        conditions=tuple(conditions),
+        trials=trials,
+        seed=seed,
+        table=table,
+        max_time_s=max_time,
+        world_seed=int(_get(world, "seed", int, "experiment.world", 0)),
+        world_size_m=float(_get(world, "size_m", (int, float), "experiment.world", 5000.0)),
+        osm=_get(world, "osm", str, "experiment.world", None),
+        bbox=bbox,
+        start_goal_m=(float(sg[0]), float(sg[1])),
+        uav_spread_m=float(_get(trial, "uav_spread_m", (int, float), "experiment.trial", 600.0)),
+        source=source,
+        belief=belief,
+        observed_rate=observed,
+    )
+
+
+def _fraction(c: dict[str, Any], key: str, where: str) -> float | None:
+    v = _get(c, key, (int, float), where, None)
+    if v is None:
+        return None
+    if not (math.isfinite(v) and v >= 0):
+        raise ValidationError(f"{where}.{key}: must be >= 0 (0 disables), got {v!r}")
+    return float(v)
+
+
+def _overrides(
+    cls: type, t: dict[str, Any], where: str, *, exclude: frozenset[str] = frozenset()
+) -> dict[str, Any]:
+    """Fields of the parameter dataclass ``cls`` given in table ``t`` (at ``where``): numbers,
+    or for a tuple-valued field a list of as many numbers as its default has; validated by
+    building ``cls`` from them. Errors name ``where`` and the key."""
+    import dataclasses
+
+    defaults = cls()
+    names = {f.name for f in dataclasses.fields(cls)} - exclude
+    extra = sorted(set(t) - names)
+    if extra:
+        known = ", ".join(sorted(names))
+        raise ValidationError(f"{where}: unknown key(s) {', '.join(extra)} (known: {known})")
+
+    def number(x: Any) -> bool:
+        return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+    out: dict[str, Any] = {}
+    for k, v in sorted(t.items()):
+        default = getattr(defaults, k)
+        if isinstance(default, tuple):
+            if not (isinstance(v, list) and len(v) == len(default) and all(map(number, v))):
+                raise ValidationError(f"{where}.{k}: expected {len(default)} numbers, got {v!r}")
+            out[k] = tuple(float(x) for x in v)
+        elif not number(v):
+            raise ValidationError(f"{where}.{k}: must be a number, got {v!r}")
+        else:
+            out[k] = float(v)
+    try:
+        cls(**out)
+    except ValidationError as exc:
+        raise ValidationError(f"{where}: {exc}") from None
+    return out
+
+
+def _reward_params(t: dict[str, Any], where: str) -> tuple[tuple[str, Any], ...]:
+    """``reward_params = { delta_f = 0.3, ... }``: RewardParams fields but ``kind``."""
+    values = _overrides(RewardParams, t, f"{where}.reward_params", exclude=frozenset({"kind"}))
+    return tuple(values.items())
+
+
+def _belief(t: dict[str, Any]) -> BeliefParams:
+    """``[experiment.belief]``: fields of :class:`BeliefParams` (numbers), validated."""
+    return BeliefParams(**_overrides(BeliefParams, t, "experiment.belief"))
+
+
+# ---- one trial ------------------------------------------------------------------------------
+
+
+PAPER_TABLES: dict[str, dict[str, Any]] = {
+    # Table II: oracle-normalised safety [%]
+    "exposure": {
+        "columns": ["O_oracle", "E_oracle", "P_det_oracle"],
+        "rows": {
+            "Static": [15.2, 12.1, 41.7],
+            "Terrain-semantic": [52.8, 45.4, 60.7],
+            "Exposure-aware": [77.0, 72.0, 79.8],
+            "Oracle": [100.0, 100.0, 100.0],
+        },
+    },
+    # Table III: reward architecture, N = 1
+    "reward": {
+        "columns": ["O", "beta_E_base", "beta_E_threat", "C_UGV", "t_75", "n_75", "TDR"],
+        "rows": {
+            "Weighted entropy": [2536.80, 1707.80, 495.04, 72.3, "242.8±14.3", 74, 41],
+            "Additive": [2775.49, 1746.28, 695.60, 64.4, "248.1±19.3", 43, 33],
+            "Multiplicative": [2565.74, 1612.28, 623.14, 69.4, "254.0±22.1", 44, 34],
+            "Gated": [2496.50, 1631.71, 531.52, 71.6, "239.0±17.0", 64, 41],
+        },
+    },
+    # Table IV: coordination, N = 3
+    "coordination": {
+        "columns": ["IG", "eta_useful", "C_red", "C_UGV", "O", "T_prio", "TDR"],
+        "rows": {
+            "No coordination": [41.02, 66.2, 38.8, 85.3, 1845.10, 145.02, 50],
+            "Sampling-bias": [42.56, 71.8, 29.2, 85.1, 1876.19, 130.43, 51],
+            "Soft-regional": [46.91, 92.9, 5.0, 89.1, 1816.81, 128.40, 55],
+            "Hard-regional": [47.39, 94.9, 3.7, 90.6, 1804.91, 127.64, 45],
+        },
+    },
+}

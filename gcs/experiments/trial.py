@@ -1,0 +1,179 @@
+"""One paired trial: its world and ground truth (shared by every condition), one condition flown
+in the lockstep fleet, its metrics."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+import scipy.ndimage
+
+from gcs.controller import ControllerConfig, Method, MissionController
+from gcs.experiments.spec import Condition, ExperimentSpec
+from planners.belief import ExposureBelief
+from planners.coordination import CoordinationParams
+from planners.errors import ValidationError
+from planners.metrics import trial_metrics
+from planners.reward import RewardParams
+from planners.terrain import TerrainClass, TerrainMap
+from planners.ugv import NoPath, UgvPlanner
+
+_TERRAIN_CACHE: dict[tuple[Any, ...], TerrainMap] = {}
+
+
+def load_terrain(spec: ExperimentSpec) -> TerrainMap:
+    key = (spec.world_seed, spec.world_size_m, spec.osm, spec.bbox)
+    if key not in _TERRAIN_CACHE:
+        if spec.osm is not None:
+            from planners.osm import load_osm_file
+
+            _TERRAIN_CACHE[key] = load_osm_file(spec.osm, bbox=spec.bbox)
+        else:
+            from planners.worldgen import WorldGenParams, generate_world
+
+            _TERRAIN_CACHE[key] = generate_world(
+                seed=spec.world_seed, params=WorldGenParams(size_m=spec.world_size_m)
+            )
+    return _TERRAIN_CACHE[key]
+
+
+@dataclass(frozen=True, eq=False)
+class TrialSetup:
+    start: tuple[int, int]
+    goal: tuple[int, int]
+    uav_poses: tuple[tuple[float, float, float], ...]
+    truth: Any  # sim.world.GroundTruth
+    initial_route: np.ndarray
+
+
+def setup_trial(spec: ExperimentSpec, terrain: TerrainMap, k: int, max_uavs: int) -> TrialSetup:
+    """The draw of trial ``k`` (same for every condition of the experiment)."""
+    from sim.world import sample_ground_truth
+
+    rng = np.random.default_rng([spec.seed, k])
+    g = terrain.grid
+    passable = terrain.passable()
+    labels, _ = scipy.ndimage.label(passable, structure=np.ones((3, 3), dtype=bool))
+    sizes = np.bincount(labels.ravel())
+    sizes[0] = 0
+    comp = labels == int(np.argmax(sizes))
+    road = comp & (terrain.classes == TerrainClass.ROAD)
+    rr, cc = np.nonzero(road if road.any() else comp)
+    lo, hi = spec.start_goal_m
+    for _ in range(10_000):
+        i, j = rng.integers(len(rr), size=2)
+        d = math.hypot(rr[i] - rr[j], cc[i] - cc[j]) * g.cell_size_m
+        if lo <= d <= hi:
+            break
+    else:
+        raise ValidationError(f"no start/goal pair {lo:.0f}-{hi:.0f} m apart in this world")
+    start, goal = (int(rr[i]), int(cc[i])), (int(rr[j]), int(cc[j]))
+    belief = ExposureBelief.from_terrain(terrain)
+    route = UgvPlanner(terrain.speed_fraction(), g.cell_size_m).plan(
+        start, goal, belief.lambda_risk
+    )
+    if isinstance(route, NoPath):  # cannot happen within one component; be explicit anyway
+        raise ValidationError(f"trial {k}: {route.reason}")
+    sx, sy = g.cell_to_world(*start)
+    poses = []
+    for _ in range(max_uavs):
+        r = spec.uav_spread_m * math.sqrt(rng.uniform())
+        a = rng.uniform(-math.pi, math.pi)
+        poses.append(
+            (
+                float(sx) + r * math.cos(a),
+                float(sy) + r * math.sin(a),
+                float(rng.uniform(-math.pi, math.pi)),
+            )
+        )
+    truth = sample_ground_truth(terrain, route.cells, rng)
+    return TrialSetup(start, goal, tuple(poses), truth, route.cells)
+
+
+def run_trial_condition(spec: ExperimentSpec, condition: Condition, k: int) -> dict[str, Any]:
+    """Run condition ``condition`` on trial ``k``; returns one results row (plus the series)."""
+    return run_trial_full(spec, condition, k)[0]
+
+
+def run_trial_full(
+    spec: ExperimentSpec, condition: Condition, k: int
+) -> tuple[dict[str, Any], MissionController, Any, TrialSetup, TerrainMap]:
+    """:func:`run_trial_condition` that also returns the controller, the trial log, the trial
+    draw and the terrain (for pictures of a trial)."""
+    from sim.local import FleetParams, LocalFleet, run_trial
+
+    t_wall = time.perf_counter()
+    terrain = load_terrain(spec)
+    max_uavs = max(c.uavs for c in spec.conditions)
+    setup = setup_trial(spec, terrain, k, max_uavs)
+    uavs = 0 if condition.method in (Method.STATIC, Method.ORACLE) else condition.uavs
+    config = ControllerConfig(
+        start_cell=setup.start,
+        goal_cell=setup.goal,
+        n_uavs=uavs,
+        method=condition.method,
+        reward=RewardParams(kind=condition.reward, **dict(condition.reward_params)),
+        coordination=CoordinationParams(regime=condition.regime),
+        belief=spec.belief,
+        seed=int(np.random.default_rng([spec.seed, k, 1]).integers(2**62)),
+    )
+    if condition.replan_belief_change is not None:
+        config = replace(config, replan_belief_change=condition.replan_belief_change)
+    truth = setup.truth
+    known = truth.rate() if condition.method is Method.ORACLE else None
+    controller = MissionController(terrain, config, known_rate=known)
+    fleet_params = FleetParams(observed_rate=spec.observed_rate)
+    fleet = LocalFleet(
+        terrain.grid,
+        truth,
+        terrain.speed_fraction(),
+        terrain.grid.cell_to_world(*setup.start),
+        list(setup.uav_poses[:uavs]),
+        fleet_params,
+    )
+    h0 = controller.belief.entropy.copy()
+    log = run_trial(controller, fleet, max_time_s=spec.max_time_s)
+    rate = truth.rate()
+    m = trial_metrics(
+        grid=terrain.grid,
+        times_s=np.array(log.times_s),
+        ugv_xy=np.array(log.ugv_xy),
+        dt_s=fleet_params.dt_s,
+        true_rate=rate,
+        base_rate=truth.base_rate,
+        threats=truth.threats,
+        first_seen_s=log.first_seen_s,
+        seen_by=log.seen_by if uavs else None,
+        entropy_initial=h0,
+        entropy_final=np.asarray(controller.belief.entropy),
+        detections_s=log.detections_s,
+        beta_s=config.ugv.beta_s,
+        reached_goal=log.reached_goal,
+    )
+    # cumulative exposure every 10 s (Fig. 4)
+    xy = np.array(log.ugv_xy)
+    r, c = terrain.grid.world_to_cell(xy[:, 0], xy[:, 1], clip=True)
+    cum = np.cumsum(rate[r, c]) * fleet_params.dt_s
+    every = max(1, int(round(10.0 / fleet_params.dt_s)))
+    row: dict[str, Any] = {
+        "condition": condition.name,
+        "trial": k,
+        "method": condition.method.value,
+        "uavs": uavs,
+        "reward": condition.reward.value,
+        "regime": condition.regime.value,
+        **m.as_dict(),
+        "replans": log.replans,
+        "belief_replans": log.belief_replans,
+        "detected": len(log.detections_s),
+        "plan_cycles": log.plan_cycles,
+        "wall_s": time.perf_counter() - t_wall,
+        "cum_exposure": [float(v) for v in cum[every - 1 :: every]],
+    }
+    return row, controller, log, setup, terrain
+
+
+# ---- running many ---------------------------------------------------------------------------
