@@ -124,7 +124,7 @@ def bench_ingest(
         cmd = bench_mavlink_sim._worker_cmd(n_vehicles, port, warmup_s + duration_s + 2.0, sim_cpu)
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
-            fleet._wait(lambda: len(fleet.vehicles()) >= n_vehicles, 30.0, "ingest vehicles")
+            fleet.wait_for(lambda: len(fleet.vehicles()) >= n_vehicles, 30.0, "ingest vehicles")
             WallClock().sleep(warmup_s)
             vehicles = fleet.vehicles()
             probes = vehicles[:: max(1, len(vehicles) // 16)]  # lag sampled on ~16 of them

@@ -30,13 +30,14 @@ import threading
 from collections import deque
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import Future
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from types import MappingProxyType, ModuleType
 from typing import TYPE_CHECKING, Any, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.clock import Clock, WallClock
+from gcs.link.config import FleetConfig, VehicleSpec
 from gcs.link.endpoint import Endpoint, parse_endpoint
 from gcs.link.errors import (
     ConditionTimeout,
@@ -54,8 +55,7 @@ from gcs.link.events import (
 from gcs.link.framing import Codec, RxCounters, load_dialect
 from gcs.link.messages import PAYLOAD_TYPES, Heartbeat, InvalidMessage, MissionItem, decode
 from gcs.link.modes import Autopilot, VehicleKind
-from gcs.link.signing import SigningConfig, SigningCounters, SigningSession
-from gcs.link.timing import LinkTiming
+from gcs.link.signing import SigningCounters, SigningSession
 from gcs.link.transport import Peer, Received, Transport, open_transport
 from gcs.link.vehicle import Vehicle
 from gcs.wire.tunnel import Unwrapper
@@ -71,7 +71,6 @@ log = logging.getLogger(__name__)
 Message = Any
 FrameTap = Callable[[str, str, bytes, float], None]
 """``(link, "rx" | "tx", frame bytes, now_s)``: see the module docstring."""
-BACKENDS = ("pymavlink", "mavsdk")
 TICK_S = 0.005  # period of the I/O thread's timer work [s, wall]
 _NOT_VEHICLES = {
     mavlink.MAV_TYPE_GCS,
@@ -117,67 +116,6 @@ class VehicleLink(Protocol):
         takeoff_altitude_m: float | None = None,
         timeout_s: float = 60.0,
     ) -> UploadReport: ...
-
-
-@dataclass(frozen=True)
-class VehicleSpec:
-    """A vehicle the mission expects: its name, where it is, and which backend drives it.
-
-    ``sysid`` None takes whichever autopilot speaks first on ``endpoint``.
-    """
-
-    name: str
-    endpoint: str
-    sysid: int | None = None
-    compid: int = mavlink.MAV_COMP_ID_AUTOPILOT1
-    backend: str = "pymavlink"
-
-    def __post_init__(self) -> None:
-        parse_endpoint(self.endpoint)
-        if self.sysid is not None and not 1 <= self.sysid <= 255:
-            raise ValidationError(f"vehicle {self.name!r}: sysid must be 1..255, got {self.sysid}")
-        if self.backend not in BACKENDS:
-            raise ValidationError(
-                f"vehicle {self.name!r}: backend must be one of {BACKENDS}, got {self.backend!r}"
-            )
-
-
-@dataclass(frozen=True)
-class FleetConfig:
-    vehicles: tuple[VehicleSpec, ...] = ()
-    endpoints: tuple[str, ...] = ()  # more endpoints to listen on (vehicles named by sysid)
-    gcs_sysid: int = 255
-    gcs_compid: int = mavlink.MAV_COMP_ID_MISSIONPLANNER
-    timing: LinkTiming = field(default_factory=LinkTiming)
-    signing: SigningConfig | None = None
-    # MAV_CMD_SET_MESSAGE_INTERVAL requests made when a vehicle appears ({msg id: Hz}):
-    # what the GCS reads, asked for explicitly (ArduPilot Copter streams nothing but HEARTBEAT
-    # until asked; docs/ardupilot_sitl.md)
-    stream_rates_hz: Mapping[int, float] = field(
-        default_factory=lambda: MappingProxyType(
-            {
-                mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 10.0,
-                mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
-                mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
-                mavlink.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
-                mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
-                mavlink.MAVLINK_MSG_ID_ATTITUDE: 4.0,
-                mavlink.MAVLINK_MSG_ID_VFR_HUD: 1.0,
-            }
-        )
-    )
-    connect_timeout_s: float = 3.0
-
-    def __post_init__(self) -> None:
-        names = [v.name for v in self.vehicles]
-        dupes = sorted({n for n in names if names.count(n) > 1})
-        if dupes:
-            raise ValidationError(f"vehicle names must be unique: {dupes}")
-        keys = [(parse_endpoint(v.endpoint), v.sysid) for v in self.vehicles if v.sysid]
-        if len(keys) != len(set(keys)):
-            raise ValidationError("two vehicles share an endpoint and a sysid")
-        if not 1 <= self.gcs_sysid <= 255:
-            raise ValidationError(f"gcs_sysid must be 1..255, got {self.gcs_sysid}")
 
 
 @dataclass(frozen=True)
@@ -509,7 +447,7 @@ class MavlinkFleet:
             return all(s.name in self._vehicles for s in expected) or bool(self._collisions)
 
         try:
-            self._wait(ready, timeout_s, "vehicles")
+            self.wait_for(ready, timeout_s, "vehicles")
         except ConditionTimeout:
             missing = [s for s in expected if s.name not in self._vehicles]
             heard = ", ".join(f"{v.name}=sysid {v.sysid}" for v in self._vehicles.values())
@@ -526,7 +464,7 @@ class MavlinkFleet:
             other.wait_connected(timeout_s=timeout_s)
         return self.vehicles()
 
-    def _wait(self, predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
+    def wait_for(self, predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
         deadline = self.clock.now() + timeout_s
         with self._cond:
             while not predicate():
@@ -536,7 +474,7 @@ class MavlinkFleet:
                     raise ConditionTimeout(f"{what}: not within {timeout_s:g} s")
                 self._cond.wait(0.05)
 
-    def _sleep(self, seconds: float) -> None:
+    def sleep(self, seconds: float) -> None:
         """Wait ``seconds`` of mission time (the fleet's clock)."""
         deadline = self.clock.now() + seconds
         with self._cond:
@@ -545,10 +483,16 @@ class MavlinkFleet:
                     raise LinkError(f"the fleet's I/O thread failed: {self._failure!r}")
                 self._cond.wait(0.05)
 
-    # ------------------------------------------------------------------------------------
-    # hand-over to the I/O thread
+    @property
+    def lock(self) -> Any:
+        """The lock that guards the fleet's and its vehicles' state (the I/O thread holds it
+        while it works)."""
+        return self._lock
 
-    def _submit_io(
+    # ------------------------------------------------------------------------------------
+    # hand-over to the I/O thread (what a vehicle uses: gcs.link.services.FleetServices)
+
+    def submit_io(
         self,
         vehicle: Vehicle | None,
         fn: Callable[[float], list[Message]],
@@ -559,8 +503,8 @@ class MavlinkFleet:
         self._queue.append((vehicle, fn, future))
         self._wake()
 
-    def _send_message(self, vehicle: Vehicle, msg: Message) -> None:
-        self._submit_io(vehicle, lambda now_p: [msg])
+    def send_message(self, vehicle: Vehicle, msg: Message) -> None:
+        self.submit_io(vehicle, lambda now_p: [msg])
 
     def _wake(self) -> None:
         if self._wake_w is not None:
@@ -586,14 +530,14 @@ class MavlinkFleet:
                 self._tap_failed = True
                 log.exception("the frame tap failed (further failures are not logged)")
 
-    def _emit(self, event: LinkEvent) -> None:
+    def emit(self, event: LinkEvent) -> None:
         self._events.append(event)
         log.info("%s", event)
 
-    def _count_stray(self) -> None:
+    def count_stray(self) -> None:
         self._stray += 1
 
-    def _io_send(self, vehicle: Vehicle, msgs: list[Message]) -> None:
+    def io_send(self, vehicle: Vehicle, msgs: list[Message]) -> None:
         """Send to a vehicle from the I/O thread."""
         if not msgs:
             return
@@ -667,7 +611,7 @@ class MavlinkFleet:
                     log.exception("link operation failed")
                 continue
             if vehicle is not None:
-                self._io_send(vehicle, msgs)
+                self.io_send(vehicle, msgs)
 
     def _unwrapped(self, raws: list[Any]) -> list[Any]:
         """``raws`` with every TUNNEL of Outrider's payload type replaced by the payload
@@ -744,7 +688,7 @@ class MavlinkFleet:
                     err = SysidCollision(key[0], key[1], comp.where, second)
                     self._collisions.append(err)
                     name = comp.vehicle.name if comp.vehicle else f"sysid{key[0]}"
-                    self._emit(SysidCollisionEvent(name, now_m, key[0], key[1], comp.where, second))
+                    self.emit(SysidCollisionEvent(name, now_m, key[0], key[1], comp.where, second))
                     log.error("%s", err)
                 return None
             log.info("(%d, %d) moved from %s to %s (peer %s)", *key, comp.where, link.name, peer)
@@ -777,7 +721,7 @@ class MavlinkFleet:
             name = f"sysid{sysid}" if compid == 1 else f"sysid{sysid}.{compid}"
         v = Vehicle(self, name=name, sysid=sysid, compid=compid, heartbeat=hb, now_s=now_m)
         self._vehicles[name] = v
-        self._emit(VehicleAppeared(name, now_m, sysid, compid, v.autopilot, v.kind, link.name))
+        self.emit(VehicleAppeared(name, now_m, sysid, compid, v.autopilot, v.kind, link.name))
         return v
 
     def _tick(self, now_p: float, now_m: float) -> None:
@@ -791,7 +735,7 @@ class MavlinkFleet:
         for v in list(self._vehicles.values()):
             msgs = v._tick(now_p, now_m)
             if msgs:
-                self._io_send(v, msgs)
+                self.io_send(v, msgs)
         if self._signing is not None:
             if now_p >= self._next_signing_refresh_s:
                 self._next_signing_refresh_s = now_p + 1.0

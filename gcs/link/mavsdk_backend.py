@@ -18,11 +18,12 @@ import logging
 import math
 import threading
 from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.clock import Clock, WallClock
+from gcs.link.config import VehicleSpec
 from gcs.link.endpoint import parse_endpoint
 from gcs.link.errors import (
     CommandFailed,
@@ -37,9 +38,6 @@ from gcs.link.messages import MissionItem
 from gcs.link.modes import Autopilot, VehicleKind
 from gcs.link.stored import first_mismatch
 from gcs.link.timing import LinkTiming
-
-if TYPE_CHECKING:
-    from gcs.link.fleet import VehicleSpec
 
 __all__ = ["MavsdkVehicle"]
 

@@ -20,11 +20,11 @@ from collections import deque
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, ClassVar, TypeVar
+from typing import Any, ClassVar, TypeVar
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs.link import sequences
+import gcs.link.sequences as sequences
 from gcs.link.command import CommandResult, CommandTracker, PendingCommand
 from gcs.link.errors import (
     CommandFailed,
@@ -81,11 +81,9 @@ from gcs.link.modes import (
     kind_from_mav_type,
     mode_table,
 )
+from gcs.link.services import FleetServices
 from gcs.link.stored import first_mismatch
 from gcs.link.timing import RttEstimator
-
-if TYPE_CHECKING:
-    from gcs.link.fleet import MavlinkFleet
 
 __all__ = ["Vehicle"]
 
@@ -164,7 +162,7 @@ class Vehicle:
 
     def __init__(
         self,
-        fleet: MavlinkFleet,
+        fleet: FleetServices,
         *,
         name: str,
         sysid: int,
@@ -231,7 +229,7 @@ class Vehicle:
         if not self.link_up:
             self.link_up = True
             self.link_recoveries += 1
-            self._fleet._emit(
+            self._fleet.emit(
                 LinkRecoveredEvent(self.name, now_m, outage_s=now_m - self._lost_since)
             )
         handler = self._HANDLERS.get(type(value))
@@ -256,7 +254,7 @@ class Vehicle:
         last = self._t.time_boot_s
         if last is not None and time_boot_s + 1.0 < last:
             log.warning("%s rebooted (boot time %.1f s -> %.1f s)", self.name, last, time_boot_s)
-            self._fleet._emit(VehicleRebooted(self.name, now_m))
+            self._fleet.emit(VehicleRebooted(self.name, now_m))
             self._probe_pending = True
             self._t.capabilities = None
             self._mission_items = None
@@ -270,7 +268,7 @@ class Vehicle:
     def _on_statustext(self, st: StatusText, now_p: float, now_m: float) -> list[Message]:
         self._t.statustexts.append(st)
         self._statustext_count += 1
-        self._fleet._emit(StatusTextEvent(self.name, now_m, st.severity, st.text))
+        self._fleet.emit(StatusTextEvent(self.name, now_m, st.severity, st.text))
         return []
 
     def _on_reached(self, r: MissionItemReached, now_p: float, now_m: float) -> list[Message]:
@@ -279,7 +277,7 @@ class Vehicle:
         self._reached.append(index)
         self._reached_count += 1
         if index >= 0:
-            self._fleet._emit(MissionItemReachedEvent(self.name, now_m, index))
+            self._fleet.emit(MissionItemReachedEvent(self.name, now_m, index))
         return []
 
     def _on_command_ack(self, ack: CommandAck, now_p: float, now_m: float) -> list[Message]:
@@ -293,7 +291,7 @@ class Vehicle:
             return []  # another GCS's transfer
         if not self._ops or not self._ops[0].started:
             if isinstance(value, MissionRequest):
-                self._fleet._count_stray()
+                self._fleet.count_stray()
             return []
         op = self._ops[0]
         out = op.transfer.on_message(value, now_p)
@@ -348,7 +346,7 @@ class Vehicle:
             self.link_up = False
             self.link_losses += 1
             self._lost_since = self.last_heard_s
-            self._fleet._emit(LinkLostEvent(self.name, now_m, silent_s=now_m - self.last_heard_s))
+            self._fleet.emit(LinkLostEvent(self.name, now_m, silent_s=now_m - self.last_heard_s))
         if self.link_up and (
             self._probe_pending
             or (self._t.capabilities is None and self._probes < 3 and now_m >= self._next_probe_s)
@@ -428,7 +426,7 @@ class Vehicle:
 
         def legacy(result: CommandResult) -> None:
             if not result.accepted and self._t.capabilities is None:
-                self._fleet._io_send(
+                self._fleet.io_send(
                     self,
                     self._commands.submit(
                         self._pending(
@@ -486,7 +484,7 @@ class Vehicle:
 
     def state(self) -> VehicleState:
         """A snapshot of what was last heard."""
-        with self._fleet._lock:
+        with self._fleet.lock:
             t = self._t
             hb, pos, hud = t.heartbeat, t.position, t.hud
             mode = "UNKNOWN"
@@ -540,7 +538,7 @@ class Vehicle:
     def status_texts(self, since: int | None = None) -> list[StatusText]:
         """The STATUSTEXTs kept (the last 64), or those after :attr:`statustext_count` was
         ``since``."""
-        with self._fleet._lock:
+        with self._fleet.lock:
             texts = list(self._t.statustexts)
             if since is None:
                 return texts
@@ -548,7 +546,7 @@ class Vehicle:
 
     @property
     def statustext_count(self) -> int:
-        with self._fleet._lock:
+        with self._fleet.lock:
             return self._statustext_count
 
     def not_ready(self) -> list[str]:
@@ -588,7 +586,7 @@ class Vehicle:
     ) -> VehicleState:
         """Block until ``predicate(state())`` holds; ``timeout_s`` is mission time. Raise
         :class:`~gcs.link.errors.VehicleNotFound` (a TimeoutError) when it does not."""
-        self._fleet._wait(
+        self._fleet.wait_for(
             lambda: predicate(self.state()), timeout_s, f"{self.name}: {what or 'condition'}"
         )
         return self.state()
@@ -675,7 +673,7 @@ class Vehicle:
                     cancel = mavlink.MAVLink_mission_ack_message(
                         *self.target, mavlink.MAV_MISSION_OPERATION_CANCELLED, mission_type
                     )
-                    fleet._io_send(self, [cancel])
+                    fleet.io_send(self, [cancel])
                 return
             if tries["n"] > 1:
                 detail = f"{detail}; " if detail else ""
@@ -822,7 +820,7 @@ class Vehicle:
             return done
 
         self._check_link()
-        fleet._submit_io(self, start)
+        fleet.submit_io(self, start)
         return result
 
     def _ftp_worthwhile(self, mission_type: int) -> bool:
@@ -890,7 +888,7 @@ class Vehicle:
             return self._enqueue(_Op(dl, done), now_p)
 
         self._check_link()
-        self._fleet._submit_io(self, start)
+        self._fleet.submit_io(self, start)
         return _wait_future(result, self._transfer_budget_s(1000), f"{self.name}: mission download")
 
     def clear_mission(self, *, mission_type: int = MISSION) -> None:
@@ -909,19 +907,19 @@ class Vehicle:
             return self._enqueue(_Op(cl, done), now_p)
 
         self._check_link()
-        self._fleet._submit_io(self, start)
+        self._fleet.submit_io(self, start)
         _wait_future(result, self._transfer_budget_s(0), f"{self.name}: mission clear")
 
     @property
     def reached_count(self) -> int:
         """How many MISSION_ITEM_REACHED reports have arrived (see :meth:`reached_since`)."""
-        with self._fleet._lock:
+        with self._fleet.lock:
             return self._reached_count
 
     def reached_since(self, count: int) -> list[int]:
         """The items (caller's indices) reported reached since :attr:`reached_count` was
         ``count`` (the last 256 at most), oldest first."""
-        with self._fleet._lock:
+        with self._fleet.lock:
             grown = min(max(self._reached_count - count, 0), len(self._reached))
             return list(self._reached)[len(self._reached) - grown :]
 
@@ -970,7 +968,7 @@ class Vehicle:
         def start(now_p: float) -> list[Message]:
             return self._commands.submit(PendingCommand(command, build, result.set_result), now_p)
 
-        self._fleet._submit_io(self, start)
+        self._fleet.submit_io(self, start)
         return result
 
     def command(
@@ -1008,7 +1006,7 @@ class Vehicle:
             return self._tick_params(now_p)
 
         self._check_link()
-        self._fleet._submit_io(self, start, fut)
+        self._fleet.submit_io(self, start, fut)
         t = self._fleet.timing
         return _wait_future(fut, t.command_timeout_s * (t.command_retries + 2) * 4,
                             f"{self.name}: parameter {name}")  # fmt: skip
@@ -1050,7 +1048,7 @@ class Vehicle:
         res = self.command(mavlink.MAV_CMD_DO_SET_MODE, params, check=False)
         if res.result == mavlink.MAV_RESULT_UNSUPPORTED:
             custom = table.custom_mode(mode)
-            self._fleet._send_message(
+            self._fleet.send_message(
                 self,
                 mavlink.MAVLink_set_mode_message(
                     self.sysid, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom
@@ -1104,7 +1102,7 @@ class Vehicle:
         seq = index + self.home_shim
         res = self.command(mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, (float(seq), 0.0), check=False)
         if res.result == mavlink.MAV_RESULT_UNSUPPORTED:
-            self._fleet._send_message(
+            self._fleet.send_message(
                 self, mavlink.MAVLink_mission_set_current_message(self.sysid, self.compid, seq)
             )
             return res
@@ -1161,7 +1159,7 @@ class Vehicle:
             0,
         )
         self._check_link()
-        self._fleet._send_message(self, msg)
+        self._fleet.send_message(self, msg)
 
     # ------------------------------------------------------------------------------------
     # any thread: sequences
@@ -1223,7 +1221,7 @@ class Vehicle:
                     "%s: %s refused (%s); trying again in %g s",
                     self.name, _step_name(step), exc.result, backoff,
                 )  # fmt: skip
-            self._fleet._sleep(backoff)
+            self._fleet.sleep(backoff)
             backoff = min(2 * backoff, 8.0)
 
     def _run_step(self, step: sequences.Step, timeout_s: float) -> None:
@@ -1273,7 +1271,7 @@ class Vehicle:
         new = list(old[: current + 1]) + waypoints
         seen = self._reached_count
         report = self.upload_mission(new, verify=verify, current_index=current)
-        with self._fleet._lock:
+        with self._fleet.lock:
             grown = min(self._reached_count - seen, len(self._reached))
             passed = current in list(self._reached)[len(self._reached) - grown :]
         # the vehicle may have reached its target while the upload ran: then the next item
