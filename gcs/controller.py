@@ -37,6 +37,7 @@ from planners.coordination import (
     CoordinationParams,
     Coordinator,
     Regime,
+    RegionGraph,
     build_regions,
     effective_rewards,
     sampling_weights,
@@ -219,7 +220,7 @@ class MissionController:
         ]
         self.route: Route | None = None
         self.route_version = 0
-        self.regions = None
+        self.regions: RegionGraph | None = None
         self._wp_idx: list[int] = []
         self._wp_xy: list[tuple[float, float]] = []
         self._leg = 0
@@ -257,10 +258,6 @@ class MissionController:
         return self.belief.entropy, self.belief.lambda_risk
 
     # ---- helpers -------------------------------------------------------------------------------
-    def _cell_of(self, x: float, y: float) -> tuple[int, int]:
-        r, c = self.grid.world_to_cell(x, y, clip=True)
-        return int(r), int(c)
-
     def _ugv_leg(self, t: Telemetry) -> int:
         """Index of the waypoint (of the last route command) the UGV is driving to."""
         n = len(self._wp_idx)

@@ -129,10 +129,6 @@ class Footprint:
             return None
         return cls(*window)
 
-    @property
-    def n_cells(self) -> int:
-        return int(np.count_nonzero(self.mask))
-
 
 def bernoulli_entropy_bits(p: NDArray[np.float64]) -> NDArray[np.float64]:
     """h_b(p) = -p log2 p - (1 - p) log2 (1 - p), with h_b(0) = h_b(1) = 0."""

@@ -114,7 +114,6 @@ def run_scouting(config: ScoutConfig) -> ScoutResult:
     plans: list[Any] = [None] * config.uavs
     step_m = config.airspeed_m_s * config.period_s
     t = 0.0
-    planning_ms: list[float] = []
     total_reward = 0.0
     while t < config.duration_s - 1e-9:
         own = coordinator.update(t, regions, poses)
@@ -134,7 +133,6 @@ def run_scouting(config: ScoutConfig) -> ScoutResult:
                 flown_m=None if plans[i] is None else step_m,
             )
             plans[i] = plan
-            planning_ms.append(0.0)
             # fly one period along the plan and observe
             traj = plan.trajectory
             s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(traj[:, :2], axis=0).T))])
@@ -154,7 +152,7 @@ def run_scouting(config: ScoutConfig) -> ScoutResult:
             flown[i].append(path[1:])
         rmap.set_belief(belief.entropy, belief.lambda_risk)
         t += config.period_s
-    any_obs = observed.any(axis=0)
+    any_obs = np.asarray(observed.any(axis=0))
     multi = observed.sum(axis=0) > 1
     route_obs = any_obs[route.cells[:, 0], route.cells[:, 1]]
     stats = {

@@ -113,9 +113,3 @@ class CommandTracker:
                 q.on_done(CommandResult(command, None, q.attempts))
         for p in list(self._active.values()):
             self._complete(p, None, now)
-
-    @property
-    def next_deadline(self) -> float | None:
-        if not self._active:
-            return None
-        return min(p.deadline for p in self._active.values())

@@ -430,11 +430,6 @@ class MavlinkFleet:
                 total.add(link.counters)
         return total
 
-    @property
-    def stray_requests(self) -> int:
-        """Mission requests heard while no transfer was running (ignored)."""
-        return self._stray
-
     def wait_for_vehicles(self, *, timeout_s: float = 10.0) -> list[VehicleLink]:
         """Block until every vehicle of the config has been heard (mission time).
 

@@ -75,13 +75,6 @@ class SigningConfig:
         ts = p.with_name(p.name + ".timestamp") if timestamp_file is None else Path(timestamp_file)
         return cls(load_key_file(p), ts)
 
-    @classmethod
-    def from_passphrase(
-        cls, passphrase: str, *, timestamp_file: str | os.PathLike[str] | None = None
-    ) -> SigningConfig:
-        ts = Path(timestamp_file) if timestamp_file is not None else None
-        return cls(key_from_passphrase(passphrase), ts)
-
 
 @dataclass
 class SigningCounters:
