@@ -20,7 +20,7 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypedDict
 
 import numpy as np
 import scipy.ndimage
@@ -85,6 +85,13 @@ def parse_latlon(text: str) -> tuple[float, float]:
     return (lat, lon)
 
 
+class _WorldGenSize(TypedDict, total=False):
+    """The fields of ``WorldGenParams`` that :func:`load_world` may set."""
+
+    size_m: float
+    cell_size_m: float
+
+
 def load_world(
     *,
     seed: int | None = None,
@@ -117,7 +124,7 @@ def load_world(
         return fetch_osm(bbox=bbox, place=place, cell_size_m=cell_size_m)
     from planners.worldgen import WorldGenParams, generate_world
 
-    kw: dict[str, float] = {}
+    kw: _WorldGenSize = {}
     if cell_size_m != 10.0:
         kw["cell_size_m"] = cell_size_m
     if size_m is not None:
@@ -259,11 +266,11 @@ def mission_terrain(m: MissionFile) -> TerrainMap:
         else:
             terrain = load_world(bbox=w.bbox, place=w.place, cell_size_m=w.cell_size_m)
     except OutriderError as exc:
-        key = {"procedural": "world", "osm_file": "world.osm"}.get(w.kind, "world")
+        where = {"procedural": "world", "osm_file": "world.osm"}.get(w.kind, "world")
         if w.kind == "procedural":
             named = [k for k in ("size_m", "cell_size_m", "seed") if k in str(exc)]
-            key = f"world.{named[0]}" if named else key
-        raise m.fail(key, str(exc)) from None
+            where = f"world.{named[0]}" if named else where
+        raise m.fail(where, str(exc)) from None
     while len(_CACHE) >= _CACHE_SIZE:
         _CACHE.pop(next(iter(_CACHE)))
     _CACHE[key] = terrain

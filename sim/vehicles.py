@@ -201,8 +201,8 @@ def ugv_step(
             speed = 0.0
             break
         heading = math.atan2(target.y_m - y, target.x_m - x)
-        r, c = grid.world_to_cell(x, y, clip=True)
-        speed = params.v_max_m_s * float(speed_fraction[int(r), int(c)])
+        r0, c0 = grid.world_to_cell(x, y, clip=True)
+        speed = params.v_max_m_s * float(speed_fraction[int(r0), int(c0)])
         if speed <= 0.0:
             blocked = True
             speed = 0.0
@@ -213,9 +213,9 @@ def ugv_step(
         if not bool(grid.contains_world(nx, ny)):
             blocked = True
             break
-        nr, nc = grid.world_to_cell(nx, ny)
-        nr, nc = int(nr), int(nc)
-        r, c = int(r), int(c)
+        nr0, nc0 = grid.world_to_cell(nx, ny)
+        nr, nc = int(nr0), int(nc0)
+        r, c = int(r0), int(c0)
         # no entering an impassable cell; a step that changes row and column at once passes
         # through the cell whose boundary it crosses first
         bad = speed_fraction[nr, nc] <= 0.0

@@ -69,7 +69,7 @@ def _run_args(a: argparse.Namespace) -> int:
 
 def _read_ready(proc: subprocess.Popen[str], timeout_s: float) -> dict[str, Any]:
     """The JSON of the simulator's READY line (its other output goes to its log file)."""
-    box: dict[str, Any] = {}
+    box: dict[str, dict[str, Any]] = {}
 
     def reader() -> None:
         assert proc.stdout is not None

@@ -170,7 +170,7 @@ def run(config: RouteConfig) -> int:
     )
     prior_now = planner.evaluate(prior.cells, belief.lambda_risk)
     lat, lon = g.cell_to_latlon(wps[:, 0], wps[:, 1])
-    summary = {
+    summary: dict[str, Any] = {
         "world": terrain.source,
         "grid": {"rows": g.rows, "cols": g.cols, "cell_size_m": g.cell_size_m, "crs": g.crs},
         "start_cell": list(start),

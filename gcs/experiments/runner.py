@@ -93,9 +93,9 @@ def run_experiment(
     if dask_address is not None:
         from distributed import Client, as_completed
 
-        with Client(dask_address) as client:
+        with Client(dask_address) as client:  # type: ignore[no-untyped-call]
             futures = [client.submit(_job, spec, c, k, str(out), pure=False) for c, k in todo]
-            for _ in as_completed(futures):
+            for _ in as_completed(futures):  # type: ignore[no-untyped-call]
                 done += 1
                 if progress:
                     progress(done, len(todo))

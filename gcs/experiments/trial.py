@@ -126,16 +126,18 @@ def run_trial_full(
     known = truth.rate() if condition.method is Method.ORACLE else None
     controller = MissionController(terrain, config, known_rate=known)
     fleet_params = FleetParams(observed_rate=spec.observed_rate)
+    ugv_x, ugv_y = terrain.grid.cell_to_world(*setup.start)
     fleet = LocalFleet(
         terrain.grid,
         truth,
         terrain.speed_fraction(),
-        terrain.grid.cell_to_world(*setup.start),
+        (float(ugv_x), float(ugv_y)),
         list(setup.uav_poses[:uavs]),
         fleet_params,
     )
     h0 = controller.belief.entropy.copy()
     log = run_trial(controller, fleet, max_time_s=spec.max_time_s)
+    assert log.first_seen_s is not None  # run_trial always sets it
     rate = truth.rate()
     m = trial_metrics(
         grid=terrain.grid,

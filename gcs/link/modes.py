@@ -23,6 +23,7 @@ from typing import Final
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.link.errors import LinkError
+from gcs.wire.modes import px4_custom_mode, px4_main_sub
 
 __all__ = [
     "ARDUCOPTER_MODES",
@@ -214,18 +215,6 @@ PX4_MODES: Final = MappingProxyType(
         "TERMINATION": (PX4_MAIN_TERMINATION, 0),
     }
 )
-
-
-def px4_custom_mode(main_mode: int, sub_mode: int = 0) -> int:
-    """``custom_mode`` of the PX4 union for a main/sub mode pair."""
-    if not (0 <= main_mode <= 255 and 0 <= sub_mode <= 255):
-        raise ValueError(f"PX4 main/sub modes are bytes, got {main_mode}/{sub_mode}")
-    return (main_mode << 16) | (sub_mode << 24)
-
-
-def px4_main_sub(custom_mode: int) -> tuple[int, int]:
-    """(main_mode, sub_mode) of a PX4 ``custom_mode``."""
-    return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
 
 
 @dataclass(frozen=True)

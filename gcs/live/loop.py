@@ -161,8 +161,8 @@ class PayloadAssembler:
     def _observation(self, p: _Pending) -> Observation:
         self.counts["footprints"] += 1
         fp = p.fp
-        x, y = self.grid.latlon_to_world(fp.latitude_deg, fp.longitude_deg)
-        x, y = float(x), float(y)
+        x0, y0 = self.grid.latlon_to_world(fp.latitude_deg, fp.longitude_deg)
+        x, y = float(x0), float(y0)
         mu = None
         if fp.rate_chunks > 0 and len(p.chunks) >= fp.rate_chunks:
             mu = self._rates(p, x, y)
@@ -605,8 +605,8 @@ class LiveGcs:
     def _telemetry(self, i: int, st: VehicleState) -> Telemetry | None:
         if st.latitude_deg is None or st.longitude_deg is None:
             return None
-        x, y = self.grid.latlon_to_world(st.latitude_deg, st.longitude_deg)
-        x, y = float(x), float(y)
+        x0, y0 = self.grid.latlon_to_world(st.latitude_deg, st.longitude_deg)
+        x, y = float(x0), float(y0)
         if st.heading_deg is not None:
             self._yaw[i] = math.pi / 2 - math.radians(st.heading_deg)
         elif st.velocity_north_m_s is not None and st.velocity_east_m_s is not None:
@@ -833,9 +833,9 @@ class LiveGcs:
         last, self._est_last_s = self._est_last_s, now
         if last is None:
             return
-        r, c = self.grid.world_to_cell(ugv.x_m, ugv.y_m, clip=True)
+        r0, c0 = self.grid.world_to_cell(ugv.x_m, ugv.y_m, clip=True)
         b = self.controller.belief
-        r, c = int(r), int(c)
+        r, c = int(r0), int(c0)
         rate = float(b.k_tau[r, c] * math.exp(b.mu[r, c] + 0.5 * b.sigma[r, c] ** 2))
         self._est_exposure += rate * (now - last)
 

@@ -504,6 +504,7 @@ class Autopilot:
             if self.in_air and self.state.alt_m >= self._climb_to - 0.5:
                 self._climb_to = None
             else:
+                assert st.anchor is not None  # set with _climb_to, and on every new item
                 return Target(st.anchor[0], st.anchor[1], self._climb_to), True
         xy = self.item_xy(item) or st.anchor or (self.state.x_m, self.state.y_m)
         if cmd == mavlink.MAV_CMD_NAV_TAKEOFF:

@@ -13,6 +13,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import StrEnum
 
+from gcs.wire.modes import px4_custom_mode
+
 __all__ = [
     "Behaviour",
     "ModeEntry",
@@ -64,10 +66,6 @@ class ModeTable:
             # PX4 non-AUTO main modes ignore the sub mode
             e = self.by_number.get(custom_mode & 0x00FF0000)
         return e
-
-
-def px4_custom_mode(main: int, sub: int = 0) -> int:
-    return (main & 0xFF) << 16 | (sub & 0xFF) << 24
 
 
 B = Behaviour

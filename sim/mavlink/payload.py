@@ -137,8 +137,8 @@ class SensorPayload:
         r = self.p.footprint_radius_m
         # the disc is centred on the point as reported (degE7), so a receiver that turns the
         # reported lat/lon back into grid coordinates gets the very same window and mask
-        lat, lon = g.world_to_latlon(x_m, y_m)
-        lat, lon = round(float(lat) * 1e7) * 1e-7, round(float(lon) * 1e7) * 1e-7
+        lat0, lon0 = g.world_to_latlon(x_m, y_m)
+        lat, lon = round(float(lat0) * 1e7) * 1e-7, round(float(lon0) * 1e7) * 1e-7
         cx, cy = g.latlon_to_world(lat, lon)
         fp = Footprint.disc(g, float(cx), float(cy), r)
         mean = math.nan
