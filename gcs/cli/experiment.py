@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import os
 import sys
-import time
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from gcs.clock import WallClock
 from gcs.experiments.runner import __doc__ as DESCRIPTION
 from gcs.experiments.runner import run_experiment
 from gcs.experiments.spec import load_experiment
@@ -67,7 +67,7 @@ def _main(a: Any) -> int:
         bar.n = done
         bar.refresh()
 
-    t0 = time.perf_counter()
+    wall = WallClock()
     result = run_experiment(
         spec, out, workers=a.workers, dask_address=a.dask, progress=progress, plots=not a.no_plots
     )
@@ -75,6 +75,6 @@ def _main(a: Any) -> int:
     print((out / "table.md").read_text())
     print(
         f"{result.ran} trial runs done, {result.reused} reused from {out}/trials, "
-        f"{time.perf_counter() - t0:.0f} s; results: {out}/results.csv, {out}/table.md"
+        f"{wall.now():.0f} s; results: {out}/results.csv, {out}/table.md"
     )
     return 0

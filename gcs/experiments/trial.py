@@ -4,13 +4,13 @@ in the lockstep fleet, its metrics."""
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 import scipy.ndimage
 
+from gcs.clock import WallClock
 from gcs.controller import ControllerConfig, Method, MissionController
 from gcs.experiments.spec import Condition, ExperimentSpec
 from planners.belief import ExposureBelief
@@ -105,7 +105,7 @@ def run_trial_full(
     draw and the terrain (for pictures of a trial)."""
     from sim.local import FleetParams, LocalFleet, run_trial
 
-    t_wall = time.perf_counter()
+    wall = WallClock()
     terrain = load_terrain(spec)
     max_uavs = max(c.uavs for c in spec.conditions)
     setup = setup_trial(spec, terrain, k, max_uavs)
@@ -172,7 +172,7 @@ def run_trial_full(
         "belief_replans": log.belief_replans,
         "detected": len(log.detections_s),
         "plan_cycles": log.plan_cycles,
-        "wall_s": time.perf_counter() - t_wall,
+        "wall_s": wall.now(),
         "cum_exposure": [float(v) for v in cum[every - 1 :: every]],
     }
     return row, controller, log, setup, terrain

@@ -11,6 +11,7 @@ from collections.abc import Iterator
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
+from gcs.clock import WallClock
 from gcs.link import EndpointError, FleetConfig, MavlinkFleet, SysidCollision, VehicleSpec
 from gcs.link.framing import Codec
 from gcs.link.timing import LinkTiming
@@ -36,8 +37,8 @@ def _free_port() -> int:
 
 
 def _poll(predicate, timeout_s: float = 3.0) -> bool:  # type: ignore[no-untyped-def]
-    deadline = time.perf_counter() + timeout_s
-    while time.perf_counter() < deadline:
+    clock = WallClock()
+    while clock.now() < timeout_s:
         if predicate():
             return True
         time.sleep(0.01)

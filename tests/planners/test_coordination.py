@@ -676,16 +676,16 @@ def test_params_are_validated(kwargs: dict[str, object], match: str) -> None:
 
 
 def _timing_report() -> None:
-    import time
+    from gcs.clock import WallClock
 
     def median_ms(fn: object, repeat: int) -> float:
         assert callable(fn)
         fn()
         times = []
         for _ in range(repeat):
-            t0 = time.perf_counter()
+            clock = WallClock()
             fn()
-            times.append(time.perf_counter() - t0)
+            times.append(clock.now())
         return 1e3 * float(np.median(times))
 
     grid = make_grid()

@@ -7,7 +7,6 @@ import gzip
 import os
 import re
 import tempfile
-import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -24,6 +23,7 @@ from scipy import ndimage
 from shapely.geometry import GeometryCollection, LineString, Point, box
 
 import planners.osm as osm
+from gcs.clock import WallClock
 from planners.errors import TerrainFileError, ValidationError
 from planners.grid import Grid
 from planners.osm import (
@@ -727,9 +727,9 @@ class Loaded:
 def _load_real(name: str, bbox: tuple[float, float, float, float] | None) -> Loaded:
     path = _real(name)
     seen: list[str] = []
-    t0 = time.perf_counter()
+    clock = WallClock()
     tm = load_osm_file(path, bbox=bbox, on_warning=seen.append)
-    seconds = time.perf_counter() - t0
+    seconds = clock.now()
     shares = ", ".join(f"{c.key} {v:.5f}" for c, v in tm.shares().items())
     print(f"\n{name} {tm.grid.rows}x{tm.grid.cols} cells in {seconds:.1f} s: {shares}")
     return Loaded(tm, seconds, seen)
