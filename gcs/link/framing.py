@@ -24,18 +24,13 @@ from typing import Any, cast
 from pymavlink.dialects.v20 import common as common_dialect
 
 from gcs.link.signing import SigningSession
+from gcs.wire.frame import HEADER_V1, HEADER_V2, IFLAG_SIGNED, SIGNATURE_LEN, STX_V1, STX_V2
 from gcs.wire.signing import check_signature as wire_check_signature
 
 __all__ = ["Codec", "RxCounters", "load_dialect"]
 
 log = logging.getLogger(__name__)
 
-STX_V1 = 0xFE
-STX_V2 = 0xFD
-HEADER_V1 = 6
-HEADER_V2 = 10
-SIGNATURE_LEN = 13
-IFLAG_SIGNED = 0x01
 MAX_BUFFER = 1 << 16  # a stream that never frames is cut here (counted as garbage)
 
 

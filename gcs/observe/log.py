@@ -114,6 +114,7 @@ from numpy.typing import NDArray
 
 from gcs.clock import WallClock
 from gcs.records import RECORD_VERSION
+from gcs.wire.frame import HEADER_V2, IFLAG_SIGNED, SIGNATURE_LEN, STX_V2
 from planners.errors import OutriderError, ValidationError
 from planners.grid import Grid
 
@@ -150,10 +151,6 @@ _TOPIC = re.compile(r"^(/[A-Za-z0-9_.:\-]+)+$")
 _LINK_UNSAFE = re.compile(r"[^A-Za-z0-9_.:\-]")
 _NO_META: Mapping[str, str] = MappingProxyType({})
 
-STX_V2 = 0xFD
-HEADER_V2 = 10
-SIGNATURE_LEN = 13
-IFLAG_SIGNED = 0x01
 
 
 class LogFileError(OutriderError, ValueError):

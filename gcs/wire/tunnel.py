@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from gcs.wire.dialect import outrider as mavlink
+from gcs.wire.frame import STX_V2
 
 __all__ = ["MAX_FRAGMENT", "PAYLOAD_TYPE", "TunnelCounters", "Unwrapper", "Wrapper"]
 
@@ -179,7 +180,7 @@ class Unwrapper:
         cls = mavlink.mavlink_map.get(msgid)
         if cls is None or len(data) > cls.unpacker.size:
             return None
-        header = bytes([0xFD, len(data), 0, 0, seq & 0xFF, key[0], key[1]]) + msgid.to_bytes(
+        header = bytes([STX_V2, len(data), 0, 0, seq & 0xFF, key[0], key[1]]) + msgid.to_bytes(
             3, "little"
         )
         crc = mavlink.x25crc(bytearray(header[1:] + data + bytes([cls.crc_extra])))

@@ -56,6 +56,7 @@ from typing import Any
 import numpy as np
 
 from gcs.wire.dialect import outrider as mavlink
+from gcs.wire.frame import IFLAG_SIGNED, STX_V2
 from gcs.wire.signing import (
     ACCEPT_UNSIGNED,
     MAVLINK_EPOCH_UNIX_S,
@@ -923,7 +924,7 @@ class MavlinkChannel:
             reason = str(getattr(m, "reason", ""))
             if reason.startswith("Invalid signature"):
                 data = bytes(m.data)
-                signed = len(data) > 2 and data[0] == 0xFD and bool(data[2] & 0x01)
+                signed = len(data) > 2 and data[0] == STX_V2 and bool(data[2] & IFLAG_SIGNED)
                 self.counters["rx_bad_signature" if signed else "rx_unsigned_rejected"] += 1
                 return False
             for prefix, key in _BAD_REASONS:
