@@ -188,9 +188,9 @@ def bench_ingest_capacity(*, n_vehicles: int = 20, seconds_of_traffic: float = 5
     """Messages per second the GCS frames, decodes and dispatches on one thread."""
     from pymavlink.dialects.v20 import common as mavlink
 
-    from gcs.link.endpoint import parse_endpoint
     from gcs.link.fleet import _Link
     from gcs.link.transport import Received, UdpIn
+    from gcs.wire.endpoint import parse_endpoint
 
     fleet = MavlinkFleet(FleetConfig(stream_rates_hz={}))
     link_frames: list[bytes] = []

@@ -5,7 +5,6 @@ Start with :class:`MavlinkFleet` (``with MavlinkFleet(FleetConfig(...)) as fleet
 ``fleet.wait_for_vehicles()`` and the :class:`Vehicle` methods.
 """
 
-from gcs.link.endpoint import Endpoint, parse_endpoint
 from gcs.link.errors import (
     CommandFailed,
     ConditionTimeout,
@@ -32,6 +31,7 @@ from gcs.link.modes import Autopilot, Role, VehicleKind, mode_table
 from gcs.link.signing import SigningConfig
 from gcs.link.timing import LinkTiming
 from gcs.link.vehicle import Vehicle
+from gcs.wire.endpoint import Endpoint, parse_endpoint
 
 __all__ = [
     "Autopilot",

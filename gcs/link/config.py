@@ -9,9 +9,9 @@ from types import MappingProxyType
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs.link.endpoint import parse_endpoint
 from gcs.link.signing import SigningConfig
 from gcs.link.timing import LinkTiming
+from gcs.wire.endpoint import parse_endpoint
 from planners.errors import ValidationError
 
 __all__ = ["BACKENDS", "FleetConfig", "VehicleSpec"]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from gcs.wire.endpoint import EndpointError  # an endpoint malformed, or not to be opened
 from gcs.wire.signing import SigningKeyError  # a signing key (file or passphrase) is unusable
 from planners.errors import OutriderError
 
@@ -20,15 +21,6 @@ __all__ = [
 
 class LinkError(OutriderError):
     """Base class of the link layer's errors."""
-
-
-class EndpointError(LinkError, ConnectionError):
-    """An endpoint string is malformed, or the endpoint cannot be opened or reached."""
-
-    def __init__(self, endpoint: str, problem: str) -> None:
-        self.endpoint = endpoint
-        self.problem = problem
-        super().__init__(f"{endpoint}: {problem}")
 
 
 class VehicleNotFound(LinkError, TimeoutError):

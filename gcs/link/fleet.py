@@ -38,7 +38,6 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.clock import Clock, WallClock
 from gcs.link.config import FleetConfig, VehicleSpec
-from gcs.link.endpoint import Endpoint, parse_endpoint
 from gcs.link.errors import (
     ConditionTimeout,
     LinkError,
@@ -58,6 +57,7 @@ from gcs.link.modes import Autopilot, VehicleKind
 from gcs.link.signing import SigningCounters, SigningSession
 from gcs.link.transport import Peer, Received, Transport, open_transport
 from gcs.link.vehicle import Vehicle
+from gcs.wire.endpoint import Endpoint, parse_endpoint
 from gcs.wire.tunnel import Unwrapper
 from planners.errors import ValidationError
 

@@ -24,7 +24,6 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.clock import Clock, WallClock
 from gcs.link.config import VehicleSpec
-from gcs.link.endpoint import parse_endpoint
 from gcs.link.errors import (
     CommandFailed,
     ConditionTimeout,
@@ -38,6 +37,7 @@ from gcs.link.messages import MissionItem
 from gcs.link.modes import Autopilot, VehicleKind
 from gcs.link.stored import first_mismatch
 from gcs.link.timing import LinkTiming
+from gcs.wire.endpoint import parse_endpoint
 
 __all__ = ["MavsdkVehicle"]
 

@@ -19,8 +19,8 @@ import tty
 from collections.abc import Hashable
 from dataclasses import dataclass, field
 
-from gcs.link.endpoint import Endpoint, Scheme
 from gcs.link.errors import EndpointError
+from gcs.wire.endpoint import Endpoint, Scheme
 
 __all__ = ["Peer", "Transport", "open_transport"]
 

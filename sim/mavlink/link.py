@@ -47,7 +47,6 @@ import collections
 import errno
 import logging
 import math
-import re
 import socket
 import threading
 from dataclasses import dataclass, field, replace
@@ -56,6 +55,8 @@ from typing import Any
 import numpy as np
 
 from gcs.wire.dialect import outrider as mavlink
+from gcs.wire.endpoint import EndpointError, Scheme
+from gcs.wire.endpoint import parse_endpoint as wire_endpoint
 from gcs.wire.frame import IFLAG_SIGNED, STX_V2
 from gcs.wire.signing import (
     ACCEPT_UNSIGNED,
@@ -101,7 +102,6 @@ class LinkError(ValidationError):
 
 
 # ---- endpoints -----------------------------------------------------------------------------
-_ENDPOINT = re.compile(r"^(?P<kind>[a-z]+):(?P<host>[^:]*):(?P<port>\d+)$")
 
 
 @dataclass(frozen=True)
@@ -116,30 +116,32 @@ class EndpointSpec:
 
 
 def parse_endpoint(text: str, *, role: str = "vehicle") -> EndpointSpec:
-    """Parse ``KIND:HOST:PORT``.
+    """Read an endpoint in the GCS's grammar (:func:`gcs.wire.endpoint.parse_endpoint`:
+    ``SCHEME:HOST:PORT`` or ``SCHEME://HOST:PORT``, aliases included) as the simulator serves it.
 
     ``role="vehicle"`` reads it from the vehicle's side, like ArduPilot SITL: ``tcp:`` (or
     ``tcpin:``) listens, ``udpout:`` sends to a GCS, ``udpin:`` listens on UDP.
     ``role="client"`` reads it as pymavlink's mavutil does: ``tcp:`` connects, ``tcpin:``
-    listens, ``udpout:``/``udpin:`` as above.
+    listens, ``udpout:``/``udpin:`` as above. A serial port is not simulated.
     """
-    m = _ENDPOINT.match(text.strip())
-    if not m:
-        raise LinkError(f"endpoint {text!r}: expected KIND:HOST:PORT, e.g. tcp:127.0.0.1:5760")
-    kind, host, port = m["kind"], m["host"] or "127.0.0.1", int(m["port"])
-    if port > 65535:
-        raise LinkError(f"endpoint {text!r}: port must be 0..65535")
-    if kind == "tcp":
-        kind = "tcp-listen" if role == "vehicle" else "tcp-connect"
-    elif kind in ("tcpin",):
-        kind = "tcp-listen"
-    elif kind == "udp":
-        kind = "udpin"
-    elif kind not in ("udpin", "udpout"):
-        raise LinkError(f"endpoint {text!r}: kind must be tcp, tcpin, udpin or udpout")
-    if kind in ("udpout", "tcp-connect") and port == 0:
+    try:
+        ep = wire_endpoint(text, any_port_zero=True)
+    except EndpointError as exc:
+        raise LinkError(f"endpoint {text!r}: {exc.problem}") from None
+    if ep.scheme is Scheme.SERIAL:
+        raise LinkError(
+            f"endpoint {text!r}: the simulator serves tcp, tcpin, udpin or udpout, not a "
+            "serial port"
+        )
+    kind = {
+        Scheme.TCP: "tcp-listen" if role == "vehicle" else "tcp-connect",
+        Scheme.TCPIN: "tcp-listen",
+        Scheme.UDPIN: "udpin",
+        Scheme.UDPOUT: "udpout",
+    }[ep.scheme]
+    if kind in ("udpout", "tcp-connect") and ep.port == 0:
         raise LinkError(f"endpoint {text!r}: a destination needs a port")
-    return EndpointSpec(kind, host, port)
+    return EndpointSpec(kind, ep.host, ep.port)
 
 
 # ---- transports ----------------------------------------------------------------------------

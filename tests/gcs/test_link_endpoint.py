@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from gcs.link.endpoint import Endpoint, Scheme, parse_endpoint
 from gcs.link.errors import EndpointError
+from gcs.wire.endpoint import Endpoint, Scheme, parse_endpoint
 
 
 @pytest.mark.parametrize(
@@ -52,3 +52,22 @@ def test_round_trip_and_mavsdk_urls() -> None:
     assert parse_endpoint("tcp:127.0.0.1:5760").mavsdk_url() == "tcpout://127.0.0.1:5760"
     assert parse_endpoint("udpin:0.0.0.0:14540").mavsdk_url() == "udpin://0.0.0.0:14540"
     assert parse_endpoint("serial:/dev/ttyUSB0").mavsdk_url() == "serial:///dev/ttyUSB0:57600"
+
+
+def test_the_simulator_reads_endpoints_in_the_same_grammar() -> None:
+    """One grammar for both sides (gcs/wire/endpoint.py): the simulator takes the scheme://
+    spelling and the aliases too, reads them from the vehicle's side, and says it does not
+    simulate a serial port."""
+    from sim.mavlink.link import LinkError as SimLinkError
+    from sim.mavlink.link import parse_endpoint as sim_endpoint
+
+    assert sim_endpoint("udpout://127.0.0.1:14550").kind == "udpout"
+    assert sim_endpoint("tcp:127.0.0.1:0").kind == "tcp-listen"  # listens, ephemeral port
+    assert sim_endpoint("tcp:127.0.0.1:5760", role="client").kind == "tcp-connect"
+    assert sim_endpoint("udp:0.0.0.0:14550").kind == "udpin"
+    with pytest.raises(SimLinkError, match="not a serial port"):
+        sim_endpoint("serial:/dev/ttyUSB0:57600")
+    with pytest.raises(SimLinkError, match="unknown scheme 'http'"):
+        sim_endpoint("http://127.0.0.1:80")
+    with pytest.raises(SimLinkError, match="a destination needs a port"):
+        sim_endpoint("udpout:127.0.0.1:0")

@@ -1,4 +1,5 @@
-"""Endpoint strings (as in mission files and ``--gcs``): parse them into one value type.
+"""Endpoint strings (as in mission files, ``--gcs`` and ``outrider sim``): one grammar for the GCS
+and the simulator, parsed into one value type.
 
 Accepted forms (the MAVProxy/ArduPilot spelling; the MAVSDK ``scheme://`` spelling too)::
 
@@ -16,11 +17,20 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import StrEnum
 
-from gcs.link.errors import EndpointError
+from planners.errors import ValidationError
 
-__all__ = ["Endpoint", "Scheme", "parse_endpoint"]
+__all__ = ["Endpoint", "EndpointError", "Scheme", "parse_endpoint"]
 
 DEFAULT_BAUD = 57600
+
+
+class EndpointError(ValidationError, ConnectionError):
+    """An endpoint string is malformed, or the endpoint cannot be opened or reached."""
+
+    def __init__(self, endpoint: str, problem: str) -> None:
+        self.endpoint = endpoint
+        self.problem = problem
+        super().__init__(f"{endpoint}: {problem}")
 
 _ALIASES = {
     "udpin": "udpin",
@@ -83,8 +93,11 @@ def _port(text: str, spec: str, *, allow_zero: bool) -> int:
     return port
 
 
-def parse_endpoint(spec: str) -> Endpoint:
-    """Parse an endpoint string; raise :class:`EndpointError` naming the string on bad input."""
+def parse_endpoint(spec: str, *, any_port_zero: bool = False) -> Endpoint:
+    """Parse an endpoint string; raise :class:`EndpointError` naming the string on bad input.
+
+    Port 0 (an ephemeral port) is for the listening schemes (``udpin``, ``tcpin``);
+    ``any_port_zero`` allows it for every socket scheme (the simulator listens on ``tcp:``)."""
     if not isinstance(spec, str) or not spec.strip():
         raise EndpointError(repr(spec), "an endpoint must be a non-empty string like tcp:HOST:PORT")
     text = spec.strip()
@@ -120,5 +133,7 @@ def parse_endpoint(spec: str) -> Endpoint:
     if not sep or not host:
         raise EndpointError(spec, f"expected {scheme}:HOST:PORT")
     host = host.strip("[]")
-    port = _port(port_text, spec, allow_zero=scheme in (Scheme.UDPIN, Scheme.TCPIN))
+    port = _port(
+        port_text, spec, allow_zero=any_port_zero or scheme in (Scheme.UDPIN, Scheme.TCPIN)
+    )
     return Endpoint(scheme, host=host, port=port)
