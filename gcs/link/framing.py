@@ -19,11 +19,10 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass, fields
 from types import ModuleType
-from typing import Any, cast
-
-from pymavlink.dialects.v20 import common as common_dialect
+from typing import Any
 
 from gcs.link.signing import SigningSession
+from gcs.wire.dialect import outrider as outrider_dialect
 from gcs.wire.frame import HEADER_V1, HEADER_V2, IFLAG_SIGNED, SIGNATURE_LEN, STX_V1, STX_V2
 from gcs.wire.signing import check_signature as wire_check_signature
 
@@ -35,14 +34,9 @@ MAX_BUFFER = 1 << 16  # a stream that never frames is cut here (counted as garba
 
 
 def load_dialect() -> ModuleType:
-    """The project's MAVLink dialect (common.xml plus Outrider's payload messages) when it is
-    built, else pymavlink's common dialect."""
-    import importlib
-
-    try:
-        return importlib.import_module("gcs.wire.dialect.outrider")
-    except ImportError:
-        return cast(ModuleType, common_dialect)
+    """The project's MAVLink dialect: common.xml plus Outrider's payload messages
+    (:mod:`gcs.wire.dialect`)."""
+    return outrider_dialect
 
 
 @dataclass
