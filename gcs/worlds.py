@@ -92,6 +92,10 @@ class _WorldGenSize(TypedDict, total=False):
     cell_size_m: float
 
 
+_CACHE: dict[tuple[Any, ...], TerrainMap] = {}
+_CACHE_SIZE = 4
+
+
 def load_world(
     *,
     seed: int | None = None,
@@ -102,7 +106,8 @@ def load_world(
     size_m: float | None = None,
     on_warning: Any = None,
 ) -> TerrainMap:
-    """The terrain of a mission.
+    """The terrain of a mission: the one terrain loader of the GCS, the simulator and the
+    experiments.
 
     * nothing or ``seed`` (+ ``size_m``): the procedural default world (offline, deterministic
       by seed; 5 km unless ``size_m``);
@@ -111,7 +116,41 @@ def load_world(
     * ``bbox`` or ``place`` alone: downloaded from OpenStreetMap (needs the network).
 
     ``on_warning`` receives the OSM reader's data warnings (default: ``warnings.warn``).
+    Cached: the last few maps are kept in memory (an OSM file by path, size and modification
+    time, so an edited file is read again); treat the map as read-only.
     """
+    stamp: tuple[Any, ...] = ()
+    if osm_file is not None:
+        try:
+            st = os.stat(osm_file)
+        except OSError as exc:
+            raise ValidationError(f"{osm_file}: {exc.strerror or exc}") from None
+        stamp = (st.st_mtime_ns, st.st_size)
+    key = (seed, None if osm_file is None else str(osm_file), stamp, bbox, place, cell_size_m,
+           size_m)  # fmt: skip
+    hit = _CACHE.get(key)
+    if hit is not None:
+        return hit
+    terrain = _load_world(
+        seed=seed, osm_file=osm_file, bbox=bbox, place=place, cell_size_m=cell_size_m,
+        size_m=size_m, on_warning=on_warning,
+    )  # fmt: skip
+    while len(_CACHE) >= _CACHE_SIZE:
+        _CACHE.pop(next(iter(_CACHE)))
+    _CACHE[key] = terrain
+    return terrain
+
+
+def _load_world(
+    *,
+    seed: int | None,
+    osm_file: str | Path | None,
+    bbox: tuple[float, float, float, float] | None,
+    place: str | None,
+    cell_size_m: float,
+    size_m: float | None,
+    on_warning: Any,
+) -> TerrainMap:
     if osm_file is not None:
         if place is not None:
             raise ValidationError("give an OSM file or a place name, not both")
@@ -229,29 +268,9 @@ class MissionWorld:
         return home if home is not None else self.default_home_latlon(index)
 
 
-_CACHE: dict[tuple[Any, ...], TerrainMap] = {}
-_CACHE_SIZE = 4
-
-
-def _cache_key(m: MissionFile) -> tuple[Any, ...]:
-    w = m.world
-    stamp: tuple[Any, ...] = ()
-    if w.osm is not None:
-        st = os.stat(w.osm)
-        stamp = (st.st_mtime_ns, st.st_size)
-    return (w.kind, w.seed, w.size_m, w.cell_size_m, w.osm, stamp, w.bbox, w.place)
-
-
 def mission_terrain(m: MissionFile) -> TerrainMap:
-    """The terrain of ``m``'s ``[world]`` (cached: the last few are kept in memory; treat the
-    map as read-only). Errors name the file and ``world``."""
-    try:
-        key = _cache_key(m)
-    except OSError as exc:
-        raise m.fail("world.osm", f"{m.world.osm}: {exc.strerror or exc}") from None
-    hit = _CACHE.get(key)
-    if hit is not None:
-        return hit
+    """The terrain of ``m``'s ``[world]`` (:func:`load_world`, cached; treat the map as
+    read-only). Errors name the file and ``world``."""
     w = m.world
     try:
         if w.kind == "procedural":
@@ -271,9 +290,6 @@ def mission_terrain(m: MissionFile) -> TerrainMap:
             named = [k for k in ("size_m", "cell_size_m", "seed") if k in str(exc)]
             where = f"world.{named[0]}" if named else where
         raise m.fail(where, str(exc)) from None
-    while len(_CACHE) >= _CACHE_SIZE:
-        _CACHE.pop(next(iter(_CACHE)))
-    _CACHE[key] = terrain
     return terrain
 
 

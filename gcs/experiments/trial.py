@@ -13,6 +13,7 @@ import scipy.ndimage
 from gcs.clock import WallClock
 from gcs.controller import ControllerConfig, Method, MissionController
 from gcs.experiments.spec import Condition, ExperimentSpec
+from gcs.worlds import load_world
 from planners.belief import ExposureBelief
 from planners.coordination import CoordinationParams
 from planners.errors import ValidationError
@@ -21,23 +22,12 @@ from planners.reward import RewardParams
 from planners.terrain import TerrainClass, TerrainMap
 from planners.ugv import NoPath, UgvPlanner
 
-_TERRAIN_CACHE: dict[tuple[Any, ...], TerrainMap] = {}
-
 
 def load_terrain(spec: ExperimentSpec) -> TerrainMap:
-    key = (spec.world_seed, spec.world_size_m, spec.osm, spec.bbox)
-    if key not in _TERRAIN_CACHE:
-        if spec.osm is not None:
-            from planners.osm import load_osm_file
-
-            _TERRAIN_CACHE[key] = load_osm_file(spec.osm, bbox=spec.bbox)
-        else:
-            from planners.worldgen import WorldGenParams, generate_world
-
-            _TERRAIN_CACHE[key] = generate_world(
-                seed=spec.world_seed, params=WorldGenParams(size_m=spec.world_size_m)
-            )
-    return _TERRAIN_CACHE[key]
+    """The experiment's world (:func:`gcs.worlds.load_world`, cached)."""
+    if spec.osm is not None:
+        return load_world(osm_file=spec.osm, bbox=spec.bbox)
+    return load_world(seed=spec.world_seed, size_m=spec.world_size_m)
 
 
 @dataclass(frozen=True, eq=False)
