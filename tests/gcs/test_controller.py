@@ -9,20 +9,11 @@ import numpy as np
 import pytest
 
 from gcs.controller import ControllerConfig, Method, MissionController, Observation, Telemetry
-from gcs.experiments.spec import Condition, ExperimentSpec
+from gcs.experiments.spec import Condition
 from gcs.experiments.trial import load_terrain, run_trial_full, setup_trial
 from planners.coordination import Regime
 from planners.errors import ValidationError
-
-SMALL = ExperimentSpec(
-    name="small",
-    conditions=(Condition("Soft", uavs=2, regime=Regime.SOFT),),
-    trials=2,
-    seed=3,
-    world_size_m=2000.0,
-    start_goal_m=(900.0, 1300.0),
-    uav_spread_m=300.0,
-)
+from tests.support.small import SMALL
 
 
 @pytest.mark.slow

@@ -11,7 +11,7 @@ from gcs.controller import ControllerConfig, MissionController, Observation, Tel
 from gcs.records import decode_input, encode_input, encode_output, first_difference
 from planners.belief import Footprint, Threat
 from planners.errors import ValidationError
-from tests.gcs import link_sim
+from tests.support import link_sim
 
 
 def _inputs() -> tuple[float, list[Telemetry], list[Observation]]:

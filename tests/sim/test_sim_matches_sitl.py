@@ -4,7 +4,7 @@ Where they disagree the simulator is wrong (it is a model of the autopilot). Eac
 ``sim`` (the bundled simulator's ArduPilot, over TCP as ``outrider sim`` serves it) and on
 ``sitl`` (ArduPilot SITL from ``$OUTRIDER_SITL_DIR`` or ../shared/sitl; skipped with the reason
 where the binaries are not found), with the same plain pymavlink ground station
-(tests/sim/plain_gcs.py). What they check is what the GCS depends on:
+(tests/support/plain_gcs.py). What they check is what the GCS depends on:
 
 * uploads are refused while the autopilot starts (UNSUPPORTED before its first HEARTBEAT,
   then NO_SPACE, "Only 0 items are supported", until its mission storage is up) and accepted
@@ -37,8 +37,7 @@ from gcs.wire.tunnel import PAYLOAD_TYPE, Wrapper
 from sim.mavlink.simulator import SimConfig, Simulator
 from sim.mavlink.vehicle import VehicleSpec
 from sim.sitl import SITL_DIR_ENV, SitlInstance, find_sitl_dir
-from tests.sim.mavlink_support import EPOCH, small_world
-from tests.sim.plain_gcs import (
+from tests.support.plain_gcs import (
     BOOT_TIMEOUT_S,
     HOME,
     LAT7,
@@ -50,6 +49,7 @@ from tests.sim.plain_gcs import (
     Item,
     home_item,
 )
+from tests.support.sim_lockstep import EPOCH, small_world
 
 pytestmark = pytest.mark.slow
 

@@ -60,7 +60,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as apm
 from pymavlink.dialects.v20 import common as mav_common
 
-from tests.sim.plain_gcs import (
+from tests.support.plain_gcs import (
     BOOT_TIMEOUT_S,
     CHANGE_SPEED,
     GLOBAL_INT,

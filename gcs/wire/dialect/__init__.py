@@ -1,7 +1,7 @@
 """Outrider's MAVLink dialect: ``outrider.xml`` (common.xml plus the payload's messages).
 
 ``outrider.py`` beside this file is the Python module pymavlink's mavgen generates from it; it
-is committed, and ``tests/sim/test_mavlink_dialect.py`` regenerates it and checks the two are
+is committed, and ``tests/gcs/wire/test_dialect.py`` regenerates it and checks the two are
 identical. After editing the XML, regenerate with::
 
     python -m gcs.wire.dialect

@@ -22,7 +22,7 @@ from gcs.link import (
 )
 from gcs.link.events import VehicleRebooted
 from gcs.link.messages import Footprint
-from tests.gcs.link_sim import SimVehicle, fleet_for, line_mission, poll, running_sim
+from tests.support.link_sim import SimVehicle, fleet_for, line_mission, poll, running_sim
 
 KINDS = {"ugv": VehicleKind.ROVER, "fixed_wing": VehicleKind.PLANE,
          "multicopter": VehicleKind.COPTER}  # fmt: skip

@@ -17,7 +17,7 @@ from sim.mavlink.link import (
     signing_timestamp,
 )
 from sim.mavlink.vehicle import VehicleSpec
-from tests.sim.mavlink_support import EPOCH, LockstepGcs, collect, make_sim, of_type, run_until
+from tests.support.sim_lockstep import EPOCH, LockstepGcs, collect, make_sim, of_type, run_until
 
 KEY = bytes(range(32))
 OTHER = bytes(range(1, 33))

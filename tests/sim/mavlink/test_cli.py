@@ -127,7 +127,7 @@ def test_payload_only_command_reports_into_the_vehicles_link(tmp_path: Path, mon
     from gcs.wire.tunnel import Unwrapper
     from sim.mavlink.simulator import SimConfig, Simulator
     from sim.mavlink.vehicle import VehicleSpec
-    from tests.sim.mavlink_support import small_world
+    from tests.support.sim_lockstep import small_world
 
     mission = tmp_path / "m.toml"
     mission.write_text(MISSION)  # the same world as small_world(): seed 1, 1.5 km, truth 0

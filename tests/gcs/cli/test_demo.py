@@ -45,7 +45,7 @@ type = "fixed_wing"
 sysid = 3
 """
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 
 
 def _outrider(*args: str, timeout: float = 300.0) -> subprocess.CompletedProcess[str]:

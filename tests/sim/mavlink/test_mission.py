@@ -10,7 +10,7 @@ import pytest
 
 from gcs.wire.dialect import outrider as M
 from sim.mavlink.vehicle import VehicleSpec
-from tests.sim.mavlink_support import (
+from tests.support.sim_lockstep import (
     LockstepGcs,
     collect,
     download,

@@ -29,10 +29,10 @@ from gcs.observe.log import (
 )
 from planners.errors import OutriderError
 from planners.grid import Grid
-from tests.gcs.link_sim import SimVehicle, fleet_for, poll, running_sim
-from tests.gcs.mission_log_helpers import EPOCH_S, build_small, write_lockstep_log
+from tests.support.link_sim import SimVehicle, fleet_for, poll, running_sim
+from tests.support.mission_log import EPOCH_S, build_small, write_lockstep_log
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 GRID = Grid(4, 6, 10.0, "EPSG:32632", 650_000.0, 5_480_000.0)
 KEY = bytes(range(32))
 

@@ -16,7 +16,7 @@ from gcs.link import CommandFailed, MissionItem, MissionTransferFailed
 from gcs.link.errors import ConditionTimeout
 from gcs.link.events import MissionItemReachedEvent
 from gcs.link.stored import first_mismatch
-from tests.gcs.link_sim import (
+from tests.support.link_sim import (
     SimVehicle,
     fleet_for,
     line_mission,

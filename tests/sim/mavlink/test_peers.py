@@ -24,7 +24,7 @@ from sim.mavlink.link import FaultInjector, MavlinkChannel, open_transport
 from sim.mavlink.payload import PayloadOnly
 from sim.mavlink.simulator import SimConfig, Simulator
 from sim.mavlink.vehicle import VehicleSpec
-from tests.sim.mavlink_support import small_world
+from tests.support.sim_lockstep import small_world
 
 
 @pytest.fixture(autouse=True)

@@ -12,7 +12,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from gcs.clock import UnixClock, WallClock
 from gcs.link import CommandFailed, FleetConfig, LinkTiming, MavlinkFleet, VehicleSpec
 from gcs.link.signing import SigningConfig, signing_timestamp, write_key_file
-from tests.gcs.link_sim import SimVehicle, fleet_for, line_mission, poll, running_sim
+from tests.support.link_sim import SimVehicle, fleet_for, line_mission, poll, running_sim
 
 KEY = bytes.fromhex("6f7574726964657220736967" + "00" * 20)
 WRONG = bytes(range(32))

@@ -8,7 +8,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.link import Autopilot, VehicleKind
 from gcs.link.stored import first_mismatch
-from tests.gcs.link_sim import SimVehicle, fleet_for, line_mission, road_mission, running_sim
+from tests.support.link_sim import SimVehicle, fleet_for, line_mission, road_mission, running_sim
 
 BACKENDS = ["pymavlink", "mavsdk"]
 

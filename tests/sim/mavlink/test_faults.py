@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from gcs.wire.dialect import outrider as M
 from planners.errors import ValidationError
 from sim.mavlink.vehicle import VehicleSpec
-from tests.sim.mavlink_support import (
+from tests.support.sim_lockstep import (
     LockstepGcs,
     ask_for_streams,
     collect,

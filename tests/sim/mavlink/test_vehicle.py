@@ -13,7 +13,7 @@ import pytest
 from gcs.wire.dialect import outrider as M
 from sim.mavlink.modes import px4_custom_mode
 from sim.mavlink.vehicle import VehicleSpec
-from tests.sim.mavlink_support import (
+from tests.support.sim_lockstep import (
     EPOCH,
     LockstepGcs,
     ask_for_streams,

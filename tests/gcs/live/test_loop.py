@@ -30,7 +30,7 @@ from planners.belief import Footprint
 from sim.mavlink.payload import SensorParams, SensorPayload
 from sim.mavlink.simulator import SimConfig, Simulator, SimWorld
 from sim.mavlink.vehicle import VehicleSpec as SimSpec
-from tests.gcs import link_sim
+from tests.support import link_sim
 
 NAMES = [("ugv", "ugv"), ("uav1", "fixed_wing"), ("uav2", "fixed_wing"), ("uav3", "fixed_wing")]
 

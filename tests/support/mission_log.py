@@ -22,7 +22,7 @@ from gcs.experiments.trial import load_terrain, setup_trial
 from gcs.observe.log import MissionLog, compass_heading_rad, feature_collection, geojson_line
 from gcs.records import encode_input, encode_output
 from sim.local import FleetParams, LocalFleet
-from tests.gcs.test_controller import SMALL
+from tests.support.small import SMALL
 
 EPOCH_S = 1_750_000_000.0
 

@@ -15,7 +15,7 @@ import pytest
 from gcs.cli.replay import add_parser
 from gcs.observe.log import MissionLog, read_log
 from gcs.observe.replay import summarize, verify
-from tests.gcs.mission_log_helpers import EPOCH_S, Written, build_small, write_lockstep_log
+from tests.support.mission_log import EPOCH_S, Written, build_small, write_lockstep_log
 
 
 @pytest.fixture(scope="module")

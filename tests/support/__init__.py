@@ -1,0 +1,1 @@
+"""Helpers the tests share (lockstep simulators, a plain pymavlink GCS, mission logs)."""
