@@ -1,8 +1,8 @@
 """The GCS's link layer against real ArduPilot SITL (Rover, Plane, Copter) from
 ../shared/sitl or $OUTRIDER_SITL_DIR; skipped, with the reason, where the binaries are not.
 
-The same scenarios run against the bundled simulator in test_link_mission.py; here the peer is
-the autopilot itself, so what is checked is what the simulator only models: the read-back of
+The same scenarios run against the bundled simulator in tests/gcs/link/test_mission.py; here the
+peer is the autopilot itself, so what is checked is what the simulator only models: the read-back of
 every item the GCS sends compared with what ArduPilot stores (gcs/link/stored.py), the
 simulator's own storage of the same items equal to ArduPilot's, a start from a cold boot (SITL
 started, the GCS connected at once), and link statistics that count ArduPilot's own messages.

@@ -1,7 +1,7 @@
 """The GCS mission-protocol state machines on a manual clock against a scripted vehicle.
 
 These are unit tests of the state machines (deterministic, no sockets); the same code against
-the real simulator over real sockets is in test_link_mission.py.
+the real simulator over real sockets is in tests/gcs/link/test_mission.py.
 """
 
 from __future__ import annotations
