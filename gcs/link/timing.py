@@ -26,7 +26,11 @@ class LinkTiming:
     mission_retries: int = 5  # spec: retries (max)
     mission_attempts: int = 3  # whole uploads (with read-back) tried before giving up
     adaptive_item_timeout: bool = True  # item timeouts follow the measured RTT, capped as above
-    min_timeout_s: float = 0.02
+    # the adaptive item timeout's floor: ArduPilot answers once per loop (20 ms at Rover's 50 Hz)
+    # and about 60 ms late after each GCS HEARTBEAT; a timer below that re-sends for nothing, and
+    # each needless re-send makes the vehicle answer twice (a storm of them doubled a 100-item
+    # transfer's time on SITL)
+    min_timeout_s: float = 0.06
     command_timeout_s: float = 1.0
     command_retries: int = 5
     command_progress_timeout_s: float = 5.0  # after MAV_RESULT_IN_PROGRESS
