@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import replace
 from typing import Any
 
@@ -293,19 +295,26 @@ def test_waiting_for_a_vehicle_that_never_gets_ready_says_what_is_missing() -> N
             v.wait_ready(timeout_s=10.0)
 
 
-def test_a_route_update_to_a_driving_rover_restarts_its_command_once() -> None:
-    """The scenario of tests/gcs/test_sitl_gcs.py on the bundled simulator, which behaves as
-    ArduPilot did there: a Rover in AUTO restarts its command once per item the mission
-    protocol writes, and once per MAVLink FTP mission.dat, which the GCS uses for it."""
+@contextmanager
+def rover_driving_auto() -> Iterator[tuple[Any, Any, Any, list[MissionItem]]]:
+    """A simulated ArduPilot Rover flown by the GCS, armed in AUTO on a 12-item road mission:
+    (simulator, GCS vehicle, simulated vehicle, the mission)."""
     with (
         running_sim(SimVehicle("ugv", "ardupilot", 1), speedup=20.0) as sim,
         fleet_for(sim, names=["ugv"]) as fleet,
     ):
         v = fleet.vehicle("ugv")
-        sv = sim.vehicles[0]
         road = road_mission(12, every=3)
         v.fly_mission(road)
         v.wait_until(lambda s: s.mode == "AUTO" and s.armed, timeout_s=30.0)
+        yield sim, v, sim.vehicles[0], road
+
+
+def test_a_route_update_to_a_driving_rover_restarts_its_command_once() -> None:
+    """The scenario of tests/gcs/test_sitl_gcs.py on the bundled simulator, which behaves as
+    ArduPilot did there: a Rover in AUTO restarts its command once per item the mission
+    protocol writes, and once per MAVLink FTP mission.dat, which the GCS uses for it."""
+    with rover_driving_auto() as (_sim, v, sv, road):
         before = sv.counters["mission_restarts"]
         assert before == 0  # the start's upload ran before AUTO
         writes = v.ftp_writes
@@ -328,15 +337,7 @@ def test_a_mission_file_the_rover_does_not_take_goes_by_the_mission_protocol_onc
     """ArduPilot ACKs the close of a mission.dat it could not take and keeps its list (checked
     on SITL, docs/ardupilot_sitl.md): the GCS's read-back sees the old list and the mission
     protocol goes instead, which says why (NO_SPACE); the next update is a file again."""
-    with (
-        running_sim(SimVehicle("ugv", "ardupilot", 1), speedup=20.0) as sim,
-        fleet_for(sim, names=["ugv"]) as fleet,
-    ):
-        v = fleet.vehicle("ugv")
-        sv = sim.vehicles[0]
-        road = road_mission(12, every=3)
-        v.fly_mission(road)
-        v.wait_until(lambda s: s.mode == "AUTO" and s.armed, timeout_s=30.0)
+    with rover_driving_auto() as (sim, v, sv, road):
         sim.call(lambda: sv.missions.capacity.__setitem__(0, len(road) + 2))
         longer = road + road[-3:]  # more than the vehicle now holds
         writes = v.ftp_writes
