@@ -9,8 +9,10 @@ that is more than :data:`SNAP_MAX_M` away). Without them the UGV starts on the r
 nearest the point 10 % from the world's west and south edges and drives to the road cell
 nearest the north-east counterpart (:func:`default_start_goal`); a goal given alone is paired
 with the automatic start, and the automatic end is taken from the given end's connected
-passable area. Default homes: the UGV's is its start, UAV ``k`` (file index) 60 m further east
-per index (:meth:`MissionWorld.default_home_xy`).
+passable area. Experiment trials draw their pair at random instead (:func:`random_start_goal`:
+road cells of the largest connected passable area, a given distance apart). Default homes: the
+UGV's is its start, UAV ``k`` (file index) 60 m further east per index
+(:meth:`MissionWorld.default_home_xy`).
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ __all__ = [
     "mission_world",
     "parse_bbox",
     "parse_latlon",
+    "random_start_goal",
 ]
 
 log = logging.getLogger(__name__)
@@ -213,6 +216,28 @@ def default_start_goal(
         start, goal = _pick(terrain, _START_FRAC, main), _pick(terrain, _GOAL_FRAC, main)
         assert start is not None and goal is not None
     return start, goal
+
+
+def random_start_goal(
+    terrain: TerrainMap,
+    rng: np.random.Generator,
+    distance_m: tuple[float, float],
+    table: TerrainTable | None = None,
+) -> tuple[tuple[int, int], tuple[int, int]]:
+    """A random UGV start and goal (an experiment trial's draw): two road cells of the largest
+    connected passable area (any of its cells when it has no road) whose centres lie
+    ``distance_m = (low, high)`` metres apart, drawn from ``rng`` by rejection (up to 10,000
+    pairs; :class:`ValidationError` when none fits)."""
+    main = _largest(_component_labels(terrain.passable(table)))
+    road = main & (terrain.classes == TerrainClass.ROAD)
+    rr, cc = np.nonzero(road if road.any() else main)
+    lo, hi = distance_m
+    for _ in range(10_000):
+        i, j = rng.integers(len(rr), size=2)
+        d = math.hypot(rr[i] - rr[j], cc[i] - cc[j]) * terrain.grid.cell_size_m
+        if lo <= d <= hi:
+            return (int(rr[i]), int(cc[i])), (int(rr[j]), int(cc[j]))
+    raise ValidationError(f"no start/goal pair {lo:.0f}-{hi:.0f} m apart in this world")
 
 
 def _snap(

@@ -15,12 +15,13 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.patches import Circle
 
+from gcs.files import atomic_output
+
 
 def _save(fig: Any, path: Path) -> None:
-    tmp = path.with_name(path.name + ".part")
-    fig.savefig(tmp, dpi=110, format="png")
+    with atomic_output(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
-    tmp.replace(path)
 
 
 def plot_cumulative_exposure(spec: Any, rows: list[dict[str, Any]], path: Path) -> None:

@@ -15,6 +15,7 @@ import numpy as np
 
 from gcs.controller import Method
 from gcs.experiments.spec import PAPER_TABLES, ExperimentSpec
+from gcs.files import atomic_output
 from planners.metrics import cvar
 
 # the per-trial metrics summarised for every condition (planners/metrics.py)
@@ -47,10 +48,8 @@ class ExperimentResult:
 
 
 def _write_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".part")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
+    with atomic_output(path) as tmp:
+        tmp.write_text(text, encoding="utf-8")
 
 
 def _ci95(values: Iterable[float]) -> tuple[float, float]:

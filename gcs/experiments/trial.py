@@ -8,18 +8,17 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
-import scipy.ndimage
 
 from gcs.clock import WallClock
 from gcs.controller import ControllerConfig, Method, MissionController
 from gcs.experiments.spec import Condition, ExperimentSpec
-from gcs.worlds import load_world
+from gcs.worlds import load_world, random_start_goal
 from planners.belief import ExposureBelief
 from planners.coordination import CoordinationParams
 from planners.errors import ValidationError
 from planners.metrics import trial_metrics
 from planners.reward import RewardParams
-from planners.terrain import TerrainClass, TerrainMap
+from planners.terrain import TerrainMap
 from planners.ugv import NoPath, UgvPlanner
 
 
@@ -45,22 +44,7 @@ def setup_trial(spec: ExperimentSpec, terrain: TerrainMap, k: int, max_uavs: int
 
     rng = np.random.default_rng([spec.seed, k])
     g = terrain.grid
-    passable = terrain.passable()
-    labels, _ = scipy.ndimage.label(passable, structure=np.ones((3, 3), dtype=bool))
-    sizes = np.bincount(labels.ravel())
-    sizes[0] = 0
-    comp = labels == int(np.argmax(sizes))
-    road = comp & (terrain.classes == TerrainClass.ROAD)
-    rr, cc = np.nonzero(road if road.any() else comp)
-    lo, hi = spec.start_goal_m
-    for _ in range(10_000):
-        i, j = rng.integers(len(rr), size=2)
-        d = math.hypot(rr[i] - rr[j], cc[i] - cc[j]) * g.cell_size_m
-        if lo <= d <= hi:
-            break
-    else:
-        raise ValidationError(f"no start/goal pair {lo:.0f}-{hi:.0f} m apart in this world")
-    start, goal = (int(rr[i]), int(cc[i])), (int(rr[j]), int(cc[j]))
+    start, goal = random_start_goal(terrain, rng, spec.start_goal_m)
     belief = ExposureBelief.from_terrain(terrain)
     route = UgvPlanner(terrain.speed_fraction(), g.cell_size_m).plan(
         start, goal, belief.lambda_risk

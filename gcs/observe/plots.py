@@ -14,6 +14,7 @@ from matplotlib.colors import ListedColormap, LogNorm
 from matplotlib.patches import Circle, Patch
 from numpy.typing import NDArray
 
+from gcs.files import atomic_output
 from planners.belief import Threat
 from planners.grid import Grid
 from planners.terrain import TerrainClass, TerrainMap
@@ -119,8 +120,7 @@ def plot_route_map(
         fig.suptitle(title)
     if terrain.attribution:
         fig.text(0.99, 0.005, terrain.attribution, ha="right", va="bottom", fontsize=7)
-    tmp = out.with_name(out.name + ".part")
-    fig.savefig(tmp, dpi=110, format=out.suffix.lstrip(".") or "png")
+    with atomic_output(out) as tmp:
+        fig.savefig(tmp, dpi=110, format=out.suffix.lstrip(".") or "png")
     plt.close(fig)
-    tmp.replace(out)
     return out

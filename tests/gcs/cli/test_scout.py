@@ -1,5 +1,5 @@
-"""``outrider scout``: the planners run end to end for 1..6 UAVs, deterministically, and hard
-region masking cuts redundant sensing."""
+"""``outrider scout``: the mission controller and the lockstep fleet scout for 1..6 UAVs,
+deterministically, and hard region masking cuts redundant sensing."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from gcs.cli.main import main
-from gcs.cli.scout import ScoutConfig, run_scouting
+from gcs.experiments.scouting import ScoutConfig, run_scouting
 from planners.coordination import Regime
 from planners.errors import ValidationError
 
@@ -18,18 +18,20 @@ from planners.errors import ValidationError
 @pytest.mark.slow
 def test_hard_masking_cuts_redundancy_and_runs_are_repeatable() -> None:
     runs = {
-        r: run_scouting(ScoutConfig(uavs=3, regime=r, duration_s=150.0, samples=80, out=None))
+        r: run_scouting(ScoutConfig(uavs=3, regime=r, duration_s=150.0, samples=80))
         for r in (Regime.NONE, Regime.HARD)
     }
     none, hard = runs[Regime.NONE].stats, runs[Regime.HARD].stats
     assert hard["redundant_share"] < 0.5 * none["redundant_share"]
     again = run_scouting(
-        ScoutConfig(uavs=3, regime=Regime.HARD, duration_s=150.0, samples=80, out=None)
+        ScoutConfig(uavs=3, regime=Regime.HARD, duration_s=150.0, samples=80)
     )
     assert again.stats == hard
     np.testing.assert_array_equal(again.observed_by, runs[Regime.HARD].observed_by)
-    # hard masking: each UAV flew inside what it owned at the end, mostly
     assert all(s > 0 for s in hard["per_uav_observed_km2"])
+    # the UGV drove its route meanwhile, and the team covered most of what lies ahead of it
+    assert hard["ugv_driven_m"] > 500 and hard["route_covered_share"] > 0.5
+    assert hard["cycles"] >= 3 * int(150 / 5) - 3  # every UAV replanned every period
 
 
 @pytest.mark.parametrize("uavs", [1, 6])
