@@ -39,12 +39,14 @@ __all__ = [
     "SNAP_MAX_M",
     "UAV_SPACING_M",
     "MissionWorld",
+    "StartGoalError",
     "default_start_goal",
     "load_world",
     "mission_terrain",
     "mission_world",
     "parse_bbox",
     "parse_latlon",
+    "pick_start_goal",
     "random_start_goal",
 ]
 
@@ -318,6 +320,69 @@ def mission_terrain(m: MissionFile) -> TerrainMap:
     return terrain
 
 
+class StartGoalError(ValidationError):
+    """A UGV start or goal that does not fit the world; ``key`` names it (``ugv.start``,
+    ``ugv.goal``, or ``world`` for the automatic pair)."""
+
+    def __init__(self, key: str, problem: str) -> None:
+        super().__init__(f"{key}: {problem}")
+        self.key, self.problem = key, problem
+
+
+def pick_start_goal(
+    terrain: TerrainMap,
+    start: tuple[float, float] | None = None,
+    goal: tuple[float, float] | None = None,
+    table: TerrainTable | None = None,
+) -> tuple[tuple[int, int], tuple[int, int]]:
+    """The UGV's start and goal cells from a given ``(lat, lon)`` start and/or goal (see the
+    module docstring): each snaps to the nearest passable cell centre within
+    :data:`SNAP_MAX_M`; a missing end is the automatic one, taken from the given end's
+    connected area; neither given: :func:`default_start_goal`. Raises
+    :class:`StartGoalError` naming the end that does not fit."""
+    passable = terrain.passable(table)
+    if not passable.any():
+        raise StartGoalError("world", f"{terrain.source}: no passable cell (the UGV cannot drive)")
+    if start is None and goal is None:
+        try:
+            return default_start_goal(terrain, table)
+        except ValidationError as exc:
+            raise StartGoalError("world", str(exc)) from None
+    labels = _component_labels(passable)
+    given: dict[str, tuple[int, int]] = {}
+    for key, latlon in (("ugv.start", start), ("ugv.goal", goal)):
+        if latlon is None:
+            continue
+        cell, d = _snap(terrain, latlon, passable)
+        if d > SNAP_MAX_M:
+            inside = bool(terrain.grid.contains_world(*terrain.grid.latlon_to_world(*latlon)))
+            where = "" if inside else f", outside the world {_fmt_bbox(terrain)}"
+            raise StartGoalError(
+                key,
+                f"[{latlon[0]:g}, {latlon[1]:g}] is {d:.0f} m from the nearest passable cell "
+                f"(at most {SNAP_MAX_M:.0f} m){where}",
+            )
+        given[key] = cell
+    if "ugv.start" in given and "ugv.goal" in given:
+        a, b = given["ugv.start"], given["ugv.goal"]
+        if a == b:
+            raise StartGoalError("ugv.goal", f"snaps to the start's cell {a}")
+        if labels[a] != labels[b]:
+            raise StartGoalError(
+                "ugv.goal",
+                "cannot be reached from ugv.start (they lie in different connected areas of "
+                "passable terrain)",
+            )
+        return a, b
+    key, cell = next(iter(given.items()))
+    area = labels == labels[cell]
+    frac = _GOAL_FRAC if key == "ugv.start" else _START_FRAC
+    other = _pick(terrain, frac, area & ~_one(area.shape, cell))
+    if other is None:
+        raise StartGoalError(key, f"cell {cell} is not connected to any other passable cell")
+    return (cell, other) if key == "ugv.start" else (other, cell)
+
+
 def mission_world(m: MissionFile) -> MissionWorld:
     """The world of a mission file: terrain, UGV start and goal (see the module docstring).
 
@@ -327,48 +392,10 @@ def mission_world(m: MissionFile) -> MissionWorld:
     """
     terrain = mission_terrain(m)
     table = m.terrain_table
-    passable = terrain.passable(table)
-    if not passable.any():
-        raise m.fail("world", f"{terrain.source}: no passable cell (the UGV cannot drive)")
-    if m.ugv_start is None and m.ugv_goal is None:
-        try:
-            start, goal = default_start_goal(terrain, table)
-        except ValidationError as exc:
-            raise m.fail("world", str(exc)) from None
-        return MissionWorld(terrain, start, goal, m.world.describe(), table)
-    labels = _component_labels(passable)
-    given: dict[str, tuple[int, int]] = {}
-    for key, latlon in (("ugv.start", m.ugv_start), ("ugv.goal", m.ugv_goal)):
-        if latlon is None:
-            continue
-        cell, d = _snap(terrain, latlon, passable)
-        if d > SNAP_MAX_M:
-            inside = bool(terrain.grid.contains_world(*terrain.grid.latlon_to_world(*latlon)))
-            where = "" if inside else f", outside the world {_fmt_bbox(terrain)}"
-            raise m.fail(
-                key,
-                f"[{latlon[0]:g}, {latlon[1]:g}] is {d:.0f} m from the nearest passable cell "
-                f"(at most {SNAP_MAX_M:.0f} m){where}",
-            )
-        given[key] = cell
-    if "ugv.start" in given and "ugv.goal" in given:
-        start, goal = given["ugv.start"], given["ugv.goal"]
-        if start == goal:
-            raise m.fail("ugv.goal", f"snaps to the start's cell {start}")
-        if labels[start] != labels[goal]:
-            raise m.fail(
-                "ugv.goal",
-                "cannot be reached from ugv.start (they lie in different connected areas of "
-                "passable terrain)",
-            )
-    else:
-        key, cell = next(iter(given.items()))
-        area = labels == labels[cell]
-        frac = _GOAL_FRAC if key == "ugv.start" else _START_FRAC
-        other = _pick(terrain, frac, area & ~_one(area.shape, cell))
-        if other is None:
-            raise m.fail(key, f"cell {cell} is not connected to any other passable cell")
-        start, goal = (cell, other) if key == "ugv.start" else (other, cell)
+    try:
+        start, goal = pick_start_goal(terrain, m.ugv_start, m.ugv_goal, table)
+    except StartGoalError as exc:
+        raise m.fail(exc.key, exc.problem) from None
     return MissionWorld(terrain, start, goal, m.world.describe(), table)
 
 

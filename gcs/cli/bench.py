@@ -4,8 +4,12 @@ reference in the same run)."""
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
+from dataclasses import dataclass
 from typing import Any
+
+from gcs.cli import options
 
 BENCHMARKS = {
     "ugv": ("benchmarks.bench_ugv", "UGV routing vs scipy Dijkstra, belief updates (issue 2)"),
@@ -26,16 +30,10 @@ BENCHMARKS = {
 }
 
 
-def _bench(args: argparse.Namespace) -> int:
-    import importlib
-
-    module = importlib.import_module(BENCHMARKS[args.name][0])
-    result = module.run(progress=not args.json)
-    if args.json:
-        print(json.dumps(result))
-    else:
-        print(json.dumps(result, indent=2))
-    return 0
+@dataclass(frozen=True)
+class BenchConfig:
+    name: str
+    as_json: bool = False
 
 
 def add_parser(sub: Any) -> None:
@@ -47,7 +45,19 @@ def add_parser(sub: Any) -> None:
     p.add_argument(
         "name",
         choices=sorted(BENCHMARKS),
-        help="; ".join(f"{k}: {v[1]}" for k, v in BENCHMARKS.items()),
+        # argparse %-formats help texts: "20% loss" must reach it as "20%% loss"
+        help="; ".join(f"{k}: {v[1]}" for k, v in BENCHMARKS.items()).replace("%", "%%"),
     )
-    p.add_argument("--json", action="store_true", help="print one JSON object only")
-    p.set_defaults(func=_bench)
+    options.add_json(p)
+    options.set_run(p, config_from_args, run)
+
+
+def config_from_args(a: argparse.Namespace) -> BenchConfig:
+    return BenchConfig(name=a.name, as_json=a.json)
+
+
+def run(config: BenchConfig) -> int:
+    module = importlib.import_module(BENCHMARKS[config.name][0])
+    result = module.run(progress=not config.as_json)
+    print(json.dumps(result) if config.as_json else json.dumps(result, indent=2))
+    return 0

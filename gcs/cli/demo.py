@@ -15,12 +15,27 @@ import json
 import subprocess
 import sys
 import threading
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
-from planners.errors import OutriderError, ValidationError
+from gcs.cli import options
+from gcs.cli.gcs import GcsCmdConfig, default_out, fly
+from planners.errors import OutriderError
 
 DEFAULT_SPEEDUP = 20.0
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    mission: Path
+    speedup: float = DEFAULT_SPEEDUP
+    out: Path | None = None
+    view: bool = False
+    rrd: bool = True
+    max_time_s: float | None = None
+    status: bool = True
+    as_json: bool = False
 
 
 def add_parser(sub: Any) -> None:
@@ -30,37 +45,42 @@ def add_parser(sub: Any) -> None:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--mission", type=Path, default=None, help="mission file (default: default)")
-    p.add_argument(
-        "--speedup",
-        type=float,
-        default=DEFAULT_SPEEDUP,
-        help=f"simulated seconds per wall second (default {DEFAULT_SPEEDUP:g})",
-    )
-    p.add_argument("--out", type=Path, help="output folder (default runs/demo-<UTC time>)")
-    p.add_argument("--view", action="store_true", help="spawn the Rerun viewer too")
+    options.add_mission(p)
+    options.add_speedup(p, default=DEFAULT_SPEEDUP)
+    options.add_out_folder(p, default="runs/demo-<UTC time>")
+    options.add_view(p)
     p.add_argument("--no-rrd", action="store_true", help="do not record view.rrd")
-    p.add_argument("--max-time", type=float, help="abort after this many mission seconds")
-    p.add_argument("--quiet", action="store_true", help="no status lines")
-    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    p.set_defaults(func=_run_args)
+    options.add_max_time(p)
+    options.add_quiet(p)
+    options.add_json(p)
+    options.set_run(p, config_from_args, run)
 
 
-def _run_args(a: argparse.Namespace) -> int:
-    from missions import mission_path
-
-    if not (a.speedup > 0):
-        raise ValidationError(f"--speedup must be > 0, got {a.speedup}")
-    summary = run_demo(
-        a.mission or mission_path("default"),
+def config_from_args(a: argparse.Namespace) -> DemoConfig:
+    return DemoConfig(
+        mission=options.default_mission(a.mission),
         speedup=a.speedup,
         out=a.out,
         view=a.view,
         rrd=not a.no_rrd,
         max_time_s=a.max_time,
         status=not a.quiet,
+        as_json=a.json,
     )
-    if a.json:
+
+
+def run(config: DemoConfig) -> int:
+    """Fly the demo and print its summary; 0 when the UGV reached its goal, 3 when aborted."""
+    summary = run_demo(
+        config.mission,
+        speedup=config.speedup,
+        out=config.out,
+        view=config.view,
+        rrd=config.rrd,
+        max_time_s=config.max_time_s,
+        status=config.status,
+    )
+    if config.as_json:
         print(json.dumps(summary))
     else:
         print_summary(summary, sys.stdout)
@@ -102,7 +122,6 @@ def run_demo(
     status_stream: TextIO | None = None,
     ready_timeout_s: float = 120.0,
 ) -> dict[str, Any]:
-    from gcs.cli.gcs import GcsCmdConfig, default_out, fly
     from gcs.mission import load_mission
     from sim.truth_log import exposure_between, read_truth_log
 

@@ -20,15 +20,21 @@ seconds of silence, at least one wall second).
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
 import logging
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from gcs.cli import options
+from gcs.clock import UnixClock, WallClock
+from gcs.signals import stop_on_signals
 from planners.errors import ValidationError
 
 log = logging.getLogger(__name__)
+
+BACKENDS = ("mavsdk", "pymavlink")
 
 
 @dataclass(frozen=True)
@@ -46,6 +52,14 @@ class GcsCmdConfig:
     log_frames: bool = True
 
 
+def _backend(text: str) -> tuple[str, str]:
+    """``--backend VEHICLE=mavsdk``: (vehicle name, backend)."""
+    name, _, kind = text.partition("=")
+    if not name or kind not in BACKENDS:
+        raise argparse.ArgumentTypeError(f"expected VEHICLE=mavsdk, got {text!r}")
+    return name, kind
+
+
 def add_parser(sub: Any) -> None:
     p = sub.add_parser(
         "gcs",
@@ -53,61 +67,49 @@ def add_parser(sub: Any) -> None:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--mission", type=Path, default=None, help="mission file (default: default)")
+    options.add_mission(p)
     p.add_argument(
         "--endpoints",
         help="comma-separated GCS-side endpoints, one per vehicle in file order "
         "(e.g. the ports `outrider sim --base-port 0` reports)",
     )
-    p.add_argument("--out", type=Path, help="output folder (default runs/gcs-<UTC time>)")
-    p.add_argument(
-        "--speedup", type=float, default=1.0, help="the vehicles' clock rate (a sim's --speedup)"
-    )
-    p.add_argument("--view", action="store_true", help="spawn the Rerun viewer")
-    p.add_argument("--rrd", type=Path, help="record the Rerun view to this file")
-    p.add_argument("--max-time", type=float, help="abort after this many mission seconds")
+    options.add_out_folder(p, default="runs/gcs-<UTC time>")
+    options.add_speedup(p, default=1.0, note="the vehicles' clock: a simulator's --speedup")
+    options.add_view(p)
+    options.add_rrd(p)
+    options.add_max_time(p)
     p.add_argument(
         "--backend",
+        type=_backend,
         action="append",
         default=[],
         metavar="VEHICLE=mavsdk",
         help="drive this vehicle through MAVSDK (repeatable)",
     )
     p.add_argument(
-        "--connect-timeout", type=float, default=30.0, help="wait this long for the vehicles [s]"
+        "--connect-timeout",
+        type=options.positive_float,
+        default=30.0,
+        help="wait this long for the vehicles [s] (default 30)",
     )
-    p.add_argument("--quiet", action="store_true", help="no status lines")
+    options.add_quiet(p)
     p.add_argument("--no-frames", action="store_true", help="do not log raw MAVLink frames")
-    p.set_defaults(func=lambda a: run(config_from_args(a)))
-
-
-def _default_mission() -> Path:
-    from missions import mission_path
-
-    return mission_path("default")
+    options.set_run(p, config_from_args, run)
 
 
 def config_from_args(a: argparse.Namespace) -> GcsCmdConfig:
-    backends = []
-    for b in a.backend:
-        name, _, kind = b.partition("=")
-        if not name or kind not in ("mavsdk", "pymavlink"):
-            raise ValidationError(f"--backend {b!r}: expected VEHICLE=mavsdk")
-        backends.append((name, kind))
     eps = None
     if a.endpoints:
         eps = tuple(e.strip() for e in a.endpoints.split(",") if e.strip())
-    if not (a.speedup > 0):
-        raise ValidationError(f"--speedup must be > 0, got {a.speedup}")
     return GcsCmdConfig(
-        mission=a.mission or _default_mission(),
+        mission=options.default_mission(a.mission),
         endpoints=eps,
         out=a.out,
         speedup=a.speedup,
         view=a.view,
         rrd=a.rrd,
         max_time_s=a.max_time,
-        backends=tuple(backends),
+        backends=tuple(a.backend),
         connect_timeout_s=a.connect_timeout,
         status=not a.quiet,
         log_frames=not a.no_frames,
@@ -115,10 +117,6 @@ def config_from_args(a: argparse.Namespace) -> GcsCmdConfig:
 
 
 def default_out(prefix: str = "gcs") -> Path:
-    import datetime
-
-    from gcs.clock import UnixClock
-
     stamp = datetime.datetime.fromtimestamp(UnixClock().now(), tz=datetime.UTC)
     return Path("runs") / f"{prefix}-{stamp:%Y%m%d-%H%M%S}"
 
@@ -131,12 +129,11 @@ def run(cfg: GcsCmdConfig, *, stream: Any = None) -> int:
 
 def fly(cfg: GcsCmdConfig, *, stream: Any = None) -> dict[str, Any]:
     """``outrider gcs`` as a function: returns the summary (also written to summary.json)."""
-    from gcs.clock import UnixClock, WallClock
     from gcs.link import LinkTiming, MavlinkFleet
     from gcs.live.fleet_config import fleet_config
     from gcs.live.loop import GcsOptions, LiveGcs, StatusBoard
     from gcs.mission import build_controller, controller_vehicles, load_mission
-    from gcs.signals import stop_on_signals
+    from gcs.observe.log import MissionLog
 
     mission = load_mission(cfg.mission)  # validated before anything starts
     text = Path(cfg.mission).read_text(encoding="utf-8")
@@ -154,8 +151,6 @@ def fly(cfg: GcsCmdConfig, *, stream: Any = None) -> dict[str, Any]:
         signing=_signing(mission),
         timing=LinkTiming(link_loss_s=max(3.0, cfg.speedup)),
     )
-    from gcs.observe.log import MissionLog
-
     vehicles = [(v.name, v.type) for v in order]
     gcs: LiveGcs | None = None
 

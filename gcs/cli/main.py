@@ -1,4 +1,8 @@
-"""The ``outrider`` command line: one entry point, one subcommand per job."""
+"""The ``outrider`` command line: one entry point, one subcommand per job.
+
+Import policy: subcommand modules import their heavy dependencies inside ``run()``, so that
+``outrider --help`` (which builds every subcommand's parser) stays fast.
+"""
 
 from __future__ import annotations
 
@@ -7,6 +11,7 @@ import logging
 import sys
 from collections.abc import Sequence
 
+from gcs.cli import bench, demo, experiment, gcs, replay, route, scout, sim, sitl
 from planners.errors import OutriderError
 
 
@@ -19,9 +24,6 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-
-    from gcs.cli import bench, demo, experiment, gcs, replay, route, scout, sim, sitl
-
     demo.add_parser(sub)
     gcs.add_parser(sub)
     replay.add_parser(sub)

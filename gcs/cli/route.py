@@ -10,20 +10,20 @@ import argparse
 import json
 import logging
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
+from gcs.cli import options
 
-from gcs.worlds import load_world, parse_bbox, parse_latlon
-from planners.belief import ExposureBelief, Threat
-from planners.errors import ValidationError
-from planners.terrain import TerrainClass, TerrainMap
-from planners.ugv import NoPath, Route, UgvParams, UgvPlanner, route_waypoints
+if TYPE_CHECKING:
+    from planners.belief import Threat
+    from planners.terrain import TerrainMap
+    from planners.ugv import Route
 
 log = logging.getLogger(__name__)
+
+DEFAULT_OUT = Path("runs/route.png")
 
 
 @dataclass(frozen=True)
@@ -36,21 +36,20 @@ class RouteConfig:
     goal: tuple[float, float] | None = None
     threats: int = 3
     threat_seed: int = 0
-    out: Path = Path("runs/route.png")
+    out: Path = DEFAULT_OUT
     as_json: bool = False
 
 
-def _arg(parse: Callable[[str], Any]) -> Callable[[str], Any]:
-    """An argparse ``type=`` that shows our validation message instead of argparse's own."""
+def _bbox(text: str) -> tuple[float, float, float, float]:
+    from gcs.worlds import parse_bbox  # heavy (the terrain loaders): only when --bbox is given
 
-    def wrapped(text: str) -> Any:
-        try:
-            return parse(text)
-        except ValidationError as exc:
-            raise argparse.ArgumentTypeError(str(exc)) from None
+    return parse_bbox(text)
 
-    wrapped.__name__ = parse.__name__
-    return wrapped
+
+def _latlon(text: str) -> tuple[float, float]:
+    from gcs.worlds import parse_latlon  # heavy: only when --start/--goal is given
+
+    return parse_latlon(text)
 
 
 def add_parser(sub: Any) -> None:
@@ -60,67 +59,64 @@ def add_parser(sub: Any) -> None:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--seed", type=int, default=0, help="procedural world seed (default 0)")
+    options.add_seed(p)
     p.add_argument(
-        "--osm", type=Path, metavar="FILE", help="OSM extract (.osm/.osm.bz2/.osm.gz/.osm.pbf)"
+        "--osm",
+        type=options.existing_file,
+        metavar="FILE",
+        help="OSM extract (.osm/.osm.bz2/.osm.gz/.osm.pbf)",
     )
     p.add_argument(
-        "--bbox", type=_arg(parse_bbox), metavar="S,W,N,E", help="area to crop/download [deg]"
+        "--bbox", type=options.checked(_bbox), metavar="S,W,N,E", help="area to crop/download [deg]"
     )
     p.add_argument("--place", help="place name to download from OpenStreetMap (network)")
     p.add_argument(
-        "--start", type=_arg(parse_latlon), metavar="LAT,LON", help="UGV start (default: SW road)"
+        "--start",
+        type=options.checked(_latlon),
+        metavar="LAT,LON",
+        help="UGV start, snapped to the nearest passable cell (default: the road nearest the "
+        "point 10%% in from the south-west corner)",
     )
     p.add_argument(
-        "--goal", type=_arg(parse_latlon), metavar="LAT,LON", help="UGV goal (default: NE road)"
+        "--goal",
+        type=options.checked(_latlon),
+        metavar="LAT,LON",
+        help="UGV goal (default: the north-east counterpart of the start)",
     )
-    p.add_argument("--threats", type=int, default=3, help="threat zones placed on the prior route")
-    p.add_argument("--threat-seed", type=int, default=0)
-    p.add_argument("--out", type=Path, default=Path("runs/route.png"), help="picture to write")
-    p.add_argument("--json", action="store_true", help="print the summary as JSON")
-    p.set_defaults(
-        func=lambda a: run(
-            RouteConfig(
-                seed=a.seed,
-                osm_file=a.osm,
-                bbox=a.bbox,
-                place=a.place,
-                start=a.start,
-                goal=a.goal,
-                threats=a.threats,
-                threat_seed=a.threat_seed,
-                out=a.out,
-                as_json=a.json,
-            )
-        )
+    p.add_argument(
+        "--threats",
+        type=options.non_negative_int,
+        default=3,
+        help="threat zones placed on the prior route (default 3)",
     )
+    p.add_argument(
+        "--threat-seed", type=int, default=0, help="seed of the threat zones (default 0)"
+    )
+    options.add_out_picture(p, default=DEFAULT_OUT)
+    options.add_json(p)
+    options.set_run(p, config_from_args, run)
 
 
-def _endpoint(
-    terrain: TerrainMap,
-    latlon: tuple[float, float] | None,
-    default_frac: tuple[float, float],
-    passable: np.ndarray,
-    name: str,
-) -> tuple[int, int]:
-    g = terrain.grid
-    if latlon is not None:
-        x, y = g.latlon_to_world(latlon[0], latlon[1])
-        if not bool(g.contains_world(x, y)):
-            raise SystemExit(f"error: {name} {latlon} is outside the world {g.bbox_latlon()}")
-        r, c = g.world_to_cell(x, y)
-        row, col = float(r), float(c)
-        cell = terrain.nearest_cell(row, col, passable)
-    else:
-        row, col = default_frac[0] * g.rows, default_frac[1] * g.cols
-        cell = terrain.nearest_cell(row, col, passable & (terrain.classes == TerrainClass.ROAD))
-        cell = cell or terrain.nearest_cell(row, col, passable)
-    if cell is None:
-        raise SystemExit(f"error: the world has no passable cell for the {name}")
-    return cell
+def config_from_args(a: argparse.Namespace) -> RouteConfig:
+    return RouteConfig(
+        seed=a.seed,
+        osm_file=a.osm,
+        bbox=a.bbox,
+        place=a.place,
+        start=a.start,
+        goal=a.goal,
+        threats=a.threats,
+        threat_seed=a.threat_seed,
+        out=a.out,
+        as_json=a.json,
+    )
 
 
 def _threats_on(route: Route, terrain: TerrainMap, n: int, seed: int) -> list[Threat]:
+    import numpy as np
+
+    from planners.belief import Threat
+
     rng = np.random.default_rng(seed)
     g = terrain.grid
     threats = []
@@ -143,6 +139,10 @@ def _threats_on(route: Route, terrain: TerrainMap, n: int, seed: int) -> list[Th
 
 def run(config: RouteConfig) -> int:
     from gcs.observe.plots import plot_route_map
+    from gcs.worlds import StartGoalError, load_world, pick_start_goal
+    from planners.belief import ExposureBelief
+    from planners.errors import ValidationError
+    from planners.ugv import NoPath, Route, UgvParams, UgvPlanner, route_waypoints
 
     terrain = load_world(
         seed=config.seed, osm_file=config.osm_file, bbox=config.bbox, place=config.place
@@ -150,9 +150,11 @@ def run(config: RouteConfig) -> int:
     g = terrain.grid
     params = UgvParams()
     belief = ExposureBelief.from_terrain(terrain)
-    passable = terrain.passable()
-    start = _endpoint(terrain, config.start, (0.9, 0.1), passable, "start")
-    goal = _endpoint(terrain, config.goal, (0.1, 0.9), passable, "goal")
+    try:
+        start, goal = pick_start_goal(terrain, config.start, config.goal)
+    except StartGoalError as exc:
+        flag = {"ugv.start": "--start", "ugv.goal": "--goal"}.get(exc.key, "the world")
+        raise ValidationError(f"{flag}: {exc.problem}") from None
     planner = UgvPlanner(
         terrain.speed_fraction(), g.cell_size_m, params, lambda_floor=belief.lambda_risk_floor()
     )

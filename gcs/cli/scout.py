@@ -11,7 +11,14 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+from gcs.cli import options
+
+if TYPE_CHECKING:
+    from gcs.experiments.scouting import ScoutConfig
+
+DEFAULT_OUT = Path("runs/scout.png")
 
 
 def add_parser(sub: Any) -> None:
@@ -21,26 +28,30 @@ def add_parser(sub: Any) -> None:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--seed", type=int, default=0, help="procedural world seed")
-    p.add_argument("--uavs", type=int, default=3, help="number of UAVs (1..16)")
+    options.add_seed(p)
+    p.add_argument("--uavs", type=options.positive_int, default=3, help="number of UAVs (1..16)")
     p.add_argument(
         "--regime", default="soft", help="coordination: none | sampling_bias | soft | hard"
     )
     p.add_argument(
         "--reward", default="gated", help="gated | weighted_entropy | additive | multiplicative"
     )
-    p.add_argument("--duration", type=float, default=120.0, help="mission seconds to simulate")
-    p.add_argument("--samples", type=int, default=150, help="tree samples per planning cycle")
-    p.add_argument("--plan-seed", type=int, default=0, help="seed of the UAV planners")
+    options.add_duration(p, default=120.0)
     p.add_argument(
-        "--out", type=Path, default=Path("runs/scout.png"), help="the picture (PNG) to write"
+        "--samples",
+        type=options.positive_int,
+        default=150,
+        help="tree samples per planning cycle (default 150)",
     )
-    p.add_argument("--json", action="store_true", help="print the figures as JSON")
-    p.set_defaults(func=_main)
+    p.add_argument("--plan-seed", type=int, default=0, help="seed of the UAV planners (default 0)")
+    options.add_out_picture(p, default=DEFAULT_OUT)
+    options.add_json(p)
+    options.set_run(p, config_from_args, run)
 
 
-def _main(a: argparse.Namespace) -> int:
-    from gcs.experiments.scouting import ScoutConfig, plot_scouting, run_scouting
+def config_from_args(a: argparse.Namespace) -> tuple[ScoutConfig, Path, bool]:
+    """The scouting run, the picture to write and whether to print JSON."""
+    from gcs.experiments.scouting import ScoutConfig
     from planners.coordination import Regime
     from planners.reward import RewardKind
 
@@ -53,13 +64,18 @@ def _main(a: argparse.Namespace) -> int:
         samples=a.samples,
         plan_seed=a.plan_seed,
     )
+    return config, a.out, a.json
+
+
+def run(job: tuple[ScoutConfig, Path, bool]) -> int:
+    from gcs.experiments.scouting import plot_scouting, run_scouting
+
+    config, out, as_json = job
     result = run_scouting(config)
-    out: Path | None = a.out
-    if out is not None:
-        plot_scouting(result, out)
-        result.stats["picture"] = str(out)
+    plot_scouting(result, out)
     s = result.stats
-    if a.json:
+    s["picture"] = str(out)
+    if as_json:
         print(json.dumps(s, indent=2))
         return 0
     print(
@@ -71,6 +87,5 @@ def _main(a: argparse.Namespace) -> int:
         f" route covered {100 * s['route_covered_share']:.0f}%, entropy reduced "
         f"{100 * s['entropy_reduction_share']:.1f}%"
     )
-    if out is not None:
-        print(f"picture {out}")
+    print(f"picture {out}")
     return 0

@@ -22,13 +22,17 @@ GLOBAL_POSITION_INT and reports what it sees of the simulated world into the sam
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import logging
 import sys
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from gcs.cli import options
+from gcs.clock import WallClock
 from gcs.signals import stop_on_signals
 from planners.errors import ValidationError
 
@@ -58,12 +62,6 @@ class SimCmdConfig:
     exit_on_stdin_eof: bool = False
 
 
-def _default_mission() -> Path:
-    from missions import mission_path
-
-    return mission_path("default")
-
-
 def add_parser(sub: Any) -> None:
     p = sub.add_parser(
         "sim",
@@ -71,37 +69,43 @@ def add_parser(sub: Any) -> None:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--mission", type=Path, default=None, help="mission file (default: default)")
-    p.add_argument("--speedup", type=float, help="simulated seconds per wall second")
-    p.add_argument("--rate-hz", type=float, help="simulation ticks per simulated second")
+    options.add_mission(p)
+    options.add_speedup(p)
+    p.add_argument(
+        "--rate-hz",
+        type=options.positive_float,
+        help="simulation ticks per simulated second (default: the mission's [sim] rate_hz)",
+    )
     p.add_argument(
         "--autopilot", choices=("ardupilot", "px4"), help="imitate this flight stack (all vehicles)"
     )
     p.add_argument(
         "--base-port",
-        type=int,
+        type=options.port,
         help="TCP ports base+10i instead of the mission's endpoints (0: ephemeral ports)",
     )
+    options.add_duration(p, note="payload-only: wall seconds")
+    options.add_signing(p)
     p.add_argument(
-        "--duration", type=float, help="stop after this many simulated (payload-only: wall) seconds"
+        "--loss", type=options.fraction, default=0.0, help="fault: frame loss each way (0..1)"
     )
-    key = p.add_mutually_exclusive_group()
-    key.add_argument("--signing-key-file", type=Path, help="MAVLink 2 signing key (64 hex digits)")
-    key.add_argument("--signing-passphrase", help="MAVLink 2 signing key from a passphrase")
     p.add_argument(
-        "--signing-timestamp-file",
-        type=Path,
-        help="last signing timestamp (default: <keyfile>.timestamp with a key file)",
+        "--delay-ms",
+        type=options.non_negative_float,
+        default=0.0,
+        help="fault: one-way delay [sim ms]",
     )
-    p.add_argument("--loss", type=float, default=0.0, help="fault: frame loss each way (0..1)")
-    p.add_argument("--delay-ms", type=float, default=0.0, help="fault: one-way delay [sim ms]")
-    p.add_argument("--duplicate", type=float, default=0.0, help="fault: duplication (0..1)")
+    p.add_argument(
+        "--duplicate", type=options.fraction, default=0.0, help="fault: duplication (0..1)"
+    )
     p.add_argument("--fault-seed", type=int, default=0, help="seed of the fault injectors")
     p.add_argument(
         "--payload-only", action="store_true", help="only the sensor, attached to --attach"
     )
     p.add_argument("--attach", metavar="ENDPOINT", help="the external vehicle (mavutil spelling)")
-    p.add_argument("--sysid", type=int, help="payload-only: the vehicle to follow (default: first)")
+    p.add_argument(
+        "--sysid", type=options.sysid, help="payload-only: the vehicle to follow (default: first)"
+    )
     p.add_argument(
         "--payload-encoding",
         choices=("tunnel", "direct"),
@@ -120,30 +124,30 @@ def add_parser(sub: Any) -> None:
         type=Path,
         help="write the UGV's true exposure and path to this JSON file (sim.truth_log)",
     )
-    p.set_defaults(
-        func=lambda a: run(
-            SimCmdConfig(
-                mission=a.mission or _default_mission(),
-                speedup=a.speedup,
-                rate_hz=a.rate_hz,
-                autopilot=a.autopilot,
-                base_port=a.base_port,
-                duration_s=a.duration,
-                signing_key_file=a.signing_key_file,
-                signing_passphrase=a.signing_passphrase,
-                signing_timestamp_file=a.signing_timestamp_file,
-                loss=a.loss,
-                delay_ms=a.delay_ms,
-                duplicate=a.duplicate,
-                fault_seed=a.fault_seed,
-                payload_only=a.payload_only,
-                attach=a.attach,
-                sysid=a.sysid,
-                payload_encoding=a.payload_encoding,
-                truth_log=a.truth_log,
-                exit_on_stdin_eof=a.exit_on_stdin_eof,
-            )
-        )
+    options.set_run(p, config_from_args, run)
+
+
+def config_from_args(a: argparse.Namespace) -> SimCmdConfig:
+    return SimCmdConfig(
+        mission=options.default_mission(a.mission),
+        speedup=a.speedup,
+        rate_hz=a.rate_hz,
+        autopilot=a.autopilot,
+        base_port=a.base_port,
+        duration_s=a.duration,
+        signing_key_file=a.signing_key_file,
+        signing_passphrase=a.signing_passphrase,
+        signing_timestamp_file=a.signing_timestamp_file,
+        loss=a.loss,
+        delay_ms=a.delay_ms,
+        duplicate=a.duplicate,
+        fault_seed=a.fault_seed,
+        payload_only=a.payload_only,
+        attach=a.attach,
+        sysid=a.sysid,
+        payload_encoding=a.payload_encoding,
+        truth_log=a.truth_log,
+        exit_on_stdin_eof=a.exit_on_stdin_eof,
     )
 
 
@@ -274,7 +278,6 @@ def run(cfg: SimCmdConfig) -> int:
 
 def _stop_on_eof(stop: Any) -> None:
     """Call ``stop`` when standard input reaches its end (the parent went away)."""
-    import threading
 
     def wait() -> None:
         try:
@@ -289,11 +292,8 @@ def _stop_on_eof(stop: Any) -> None:
 
 
 def run_payload_only(cfg: SimCmdConfig) -> int:
-    import collections
-
     import numpy as np
 
-    from gcs.clock import WallClock
     from gcs.mission import load_mission
     from sim.mavlink.link import FaultInjector, MavlinkChannel, open_transport
     from sim.mavlink.payload import PayloadOnly, SensorParams

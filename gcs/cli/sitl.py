@@ -7,10 +7,23 @@ import argparse
 import json
 import sys
 import threading
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from gcs.cli import options
+from gcs.signals import stop_on_signals
 from sim import sitl
+
+
+@dataclass(frozen=True)
+class SitlCmdConfig:
+    mission: Path
+    speedup: float | None = None  # None: the mission's [sim] speedup
+    workdir: Path | None = None  # None: temporary folders
+    wipe: bool = False
+    sitl_dir: Path | None = None  # None: $OUTRIDER_SITL_DIR, ...
+    start_timeout_s: float = 60.0
 
 
 def add_parser(sub: Any) -> None:
@@ -20,10 +33,8 @@ def add_parser(sub: Any) -> None:
         description=sitl.__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--mission", type=Path, required=True, help="mission file")
-    p.add_argument(
-        "--speedup", type=float, help="SITL speedup (default: the mission's [sim] speedup)"
-    )
+    options.add_mission(p, required=True)
+    options.add_speedup(p, note="SITL's --speedup")
     p.add_argument(
         "--workdir",
         type=Path,
@@ -31,31 +42,43 @@ def add_parser(sub: Any) -> None:
     )
     p.add_argument("--wipe", action="store_true", help="start from fresh eeproms (-w)")
     p.add_argument(
-        "--sitl-dir", type=Path, help=f"the binaries (default: ${sitl.SITL_DIR_ENV}, ...)"
+        "--sitl-dir",
+        type=options.existing_dir,
+        help=f"the binaries (default: ${sitl.SITL_DIR_ENV}, ...)",
     )
     p.add_argument(
         "--start-timeout",
-        type=float,
+        type=options.positive_float,
         default=60.0,
         help="seconds each instance may take to listen (default 60)",
     )
-    p.set_defaults(func=run)
+    options.set_run(p, config_from_args, run)
 
 
-def run(args: argparse.Namespace) -> int:
+def config_from_args(a: argparse.Namespace) -> SitlCmdConfig:
+    return SitlCmdConfig(
+        mission=a.mission,
+        speedup=a.speedup,
+        workdir=a.workdir,
+        wipe=a.wipe,
+        sitl_dir=a.sitl_dir,
+        start_timeout_s=a.start_timeout,
+    )
+
+
+def run(config: SitlCmdConfig) -> int:
     """``outrider sitl``: start, print, wait for Ctrl-C / SIGTERM, stop."""
     from gcs.mission import load_mission
-    from gcs.signals import stop_on_signals
 
-    m = load_mission(args.mission)
+    m = load_mission(config.mission)
     others = [v.name for v in m.vehicles if v.autopilot != "ardupilot"]
     fleet = sitl.SitlFleet.from_mission(
         m,
-        speedup=args.speedup,
-        workdir=args.workdir,
-        wipe=args.wipe,
-        sitl_dir=args.sitl_dir,
-        start_timeout_s=args.start_timeout,
+        speedup=config.speedup,
+        workdir=config.workdir,
+        wipe=config.wipe,
+        sitl_dir=config.sitl_dir,
+        start_timeout_s=config.start_timeout_s,
     )
     stop = threading.Event()
     with stop_on_signals(lambda _name: stop.set()), fleet:

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from gcs.controller import ControllerConfig, Method, MissionController
 from gcs.files import atomic_output
@@ -149,8 +150,8 @@ def run_scouting(config: ScoutConfig) -> ScoutResult:
     if log.initial_route is None:
         raise ValidationError(f"{terrain.source}: no UGV route from {start} to {goal}")
     route = log.initial_route
-    observed = np.asarray(log.seen_by > 0)
-    any_obs = observed.any(axis=0)
+    observed: NDArray[np.bool_] = np.asarray(log.seen_by) > 0
+    any_obs: NDArray[np.bool_] = np.asarray(observed.any(axis=0))
     multi = observed.sum(axis=0) > 1
     route_obs = any_obs[route[:, 0], route[:, 1]]
     own = controller.coordinator.ownership

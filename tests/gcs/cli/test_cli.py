@@ -71,6 +71,9 @@ def test_bad_osm_file_is_a_clear_error(tmp_path: Path, capsys: pytest.CaptureFix
     assert not (tmp_path / "x.png").exists()
 
 
-def test_start_outside_the_world(tmp_path: Path) -> None:
-    with pytest.raises(SystemExit, match="outside the world"):
-        main(["route", "--start", "10.0,10.0", "--out", str(tmp_path / "x.png")])
+def test_start_outside_the_world(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The same snapping and errors as a mission file's [ugv] start (gcs.worlds)."""
+    assert main(["route", "--start", "10.0,10.0", "--out", str(tmp_path / "x.png")]) == 2
+    err = capsys.readouterr().err
+    assert "--start: [10, 10] is" in err and "outside the world" in err
+    assert not (tmp_path / "x.png").exists()
