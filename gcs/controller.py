@@ -210,7 +210,9 @@ class MissionController:
         self.ugv_planner = UgvPlanner(speed, self.grid.cell_size_m, config.ugv, lambda_floor=floor)
         self._known_rate = None if known_rate is None else np.asarray(known_rate, dtype=float)
         reward_params = config.reward
-        self.rewards = RewardMap(self.grid, reward_params)
+        self.rewards = RewardMap(
+            self.grid, reward_params, passable=terrain.passable(config.terrain_table)
+        )
         self.coordinator = Coordinator(config.coordination)
         rng = np.random.default_rng(config.seed)
         seeds = rng.integers(0, 2**63, size=max(self.n_uavs, 1))

@@ -6,7 +6,10 @@ Layers (all of the grid's shape):
   ``x`` to the current UGV route (a Euclidean distance transform) [PARAMETERS.md];
 * coverage entropy ``H(x, t)`` in [0, 1] from the belief;
 * normalised exposure ``lambda_bar = clip(lambda_risk / q_99(lambda_risk), 0, 1)``, ``q_99`` the
-  99th percentile of lambda_risk over the grid.
+  99th percentile of lambda_risk over the passable cells; impassable cells (buildings, water:
+  no UGV is ever exposed there) get no exposure term, lambda_bar = 0 (PARAMETERS.md;
+  ``lambda_over_passable = False``: over the whole grid, as the first experiments did, when
+  the building prior set the scale and drew the exposure-weighted rewards to villages).
 
 The gated reward of the paper (Eq. 7-10), term by term:
 
@@ -88,7 +91,10 @@ class RewardParams:
     kappa, theta_sigma : slope and threshold of the exposure sigmoid gate.
     gamma_0, sigma_g : base and exposure-gated gain on the normalised importance.
     w_lambda : w_lambda, weight of the direct exposure term.
-    lambda_quantile : quantile of lambda_risk over the grid that normalises it (0.99).
+    lambda_quantile : quantile of lambda_risk that normalises it (0.99).
+    lambda_over_passable : take that quantile over the passable cells and give impassable
+        cells lambda_bar = 0 (when :class:`RewardMap` is told which cells are passable);
+        False: over every cell of the grid.
     additive_weights : (a_p, a_h, a_lambda) of the additive ablation.
     renormalise_rel_tol : window updates keep the exposure normaliser while it moved by at
         most this fraction; beyond, the whole grid is recomputed. 0 = always exact.
@@ -108,8 +114,12 @@ class RewardParams:
     lambda_quantile: float = 0.99
     additive_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
     renormalise_rel_tol: float = 0.02
+    lambda_over_passable: bool = True
 
     def __post_init__(self) -> None:
+        if not isinstance(self.lambda_over_passable, bool):
+            v = self.lambda_over_passable
+            raise ValidationError(f"reward.lambda_over_passable must be true or false, got {v!r}")
         if not isinstance(self.kind, RewardKind):
             raise ValidationError(f"reward.kind must be a RewardKind, got {self.kind!r}")
         numbers = {
@@ -195,15 +205,28 @@ def grid_quantile(values: FloatArray, q: float) -> float:
 
 
 def normalised_exposure(
-    lambda_risk: FloatArray, quantile: float = 0.99, *, scale: float | None = None
+    lambda_risk: FloatArray,
+    quantile: float = 0.99,
+    *,
+    scale: float | None = None,
+    cells: NDArray[np.bool_] | None = None,
 ) -> tuple[FloatArray, float]:
     """lambda_bar = clip(lambda_risk / q, 0, 1) with q the ``quantile`` of lambda_risk over the
-    grid (or the given ``scale``). Returns (lambda_bar, q)."""
+    grid, or over ``cells`` (a mask: elsewhere lambda_bar = 0), or the given ``scale``.
+    Returns (lambda_bar, q)."""
     lam = np.asarray(lambda_risk, dtype=np.float64)
-    q = grid_quantile(lam, quantile) if scale is None else float(scale)
+    if scale is not None:
+        q = float(scale)
+    elif cells is None:
+        q = grid_quantile(lam, quantile)
+    else:
+        q = grid_quantile(lam[cells], quantile) if cells.any() else 0.0
     if not q > 0:
         return np.zeros_like(lam), q
-    return np.clip(lam / q, 0.0, 1.0), q
+    out = np.clip(lam / q, 0.0, 1.0)
+    if cells is not None:
+        out[~cells] = 0.0
+    return out, q
 
 
 def _sigmoid(z: FloatArray) -> FloatArray:
@@ -263,9 +286,25 @@ class RewardMap:
     ``version`` increases with every change, so planners can cache on it.
     """
 
-    def __init__(self, grid: Grid, params: RewardParams | None = None) -> None:
+    def __init__(
+        self,
+        grid: Grid,
+        params: RewardParams | None = None,
+        *,
+        passable: NDArray[np.bool_] | None = None,
+    ) -> None:
+        """``passable``: the cells a UGV can drive (with ``params.lambda_over_passable``, the
+        exposure normaliser is taken over them and the others get no exposure term)."""
         self.grid = grid
         self.params = params or RewardParams()
+        if passable is not None and np.shape(passable) != grid.shape:
+            raise ValidationError("the passable mask does not match the reward grid")
+        self._cells: NDArray[np.bool_] | None = (
+            np.asarray(passable, dtype=bool).copy()
+            if passable is not None and self.params.lambda_over_passable
+            else None
+        )
+        self._cells_flat = None if self._cells is None else np.flatnonzero(self._cells)
         self._P = np.zeros(grid.shape)
         self._H = np.ones(grid.shape)
         self._lam_bar = np.zeros(grid.shape)
@@ -322,18 +361,37 @@ class RewardMap:
         for rs, cs in wins:
             self._H[rs, cs] = entropy[rs, cs]
             self._lam[rs, cs] = lambda_risk[rs, cs]
-        q = grid_quantile(self._lam, p.lambda_quantile)
+        q = self._quantile()
         if self._scale <= 0 or abs(q - self._scale) > p.renormalise_rel_tol * self._scale:
             self._recompute_all(q)
             return
         for rs, cs in wins:
-            self._lam_bar[rs, cs], _ = normalised_exposure(self._lam[rs, cs], scale=self._scale)
+            sub = None if self._cells is None else self._cells[rs, cs]
+            if sub is None:
+                self._lam_bar[rs, cs], _ = normalised_exposure(self._lam[rs, cs], scale=self._scale)
+            else:
+                self._lam_bar[rs, cs] = np.where(
+                    sub, np.clip(self._lam[rs, cs] / self._scale, 0.0, 1.0), 0.0
+                )
             self._R[rs, cs] = reward(self._P[rs, cs], self._H[rs, cs], self._lam_bar[rs, cs], p)
         self.version += 1
 
+    def _quantile(self) -> float:
+        """The exposure normaliser of the current layers (over the passable cells, or all)."""
+        q = self.params.lambda_quantile
+        if self._cells_flat is None:
+            return grid_quantile(self._lam, q)
+        if self._cells_flat.size == 0:
+            return 0.0
+        return grid_quantile(self._lam.ravel()[self._cells_flat], q)
+
     def _recompute_all(self, q: float | None = None) -> None:
         p = self.params
-        self._lam_bar, self._scale = normalised_exposure(self._lam, p.lambda_quantile, scale=q)
+        if q is None:
+            q = self._quantile()
+        self._lam_bar, self._scale = normalised_exposure(
+            self._lam, p.lambda_quantile, scale=q, cells=self._cells
+        )
         self._R = reward(self._P, self._H, self._lam_bar, p)
         self.version += 1
         self.full_recomputes += 1

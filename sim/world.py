@@ -8,11 +8,15 @@ PARAMETERS.md ("World and vehicles"):
 * ``n_threats`` (10) threat zones, radius uniform in ``radius_m`` (150-350 m), multiplier
   log-uniform in ``multiplier`` (4-12), flat inside with a ``soft_edge_m`` (50 m) linear edge
   centred on the radius; the true rate is ``lambda_base`` times the largest threat factor;
-* at least ``min_on_route`` (3) zones intersect the initial UGV route. Sampled by rejection:
-  all ``n_threats`` centres are drawn uniformly over the grid, and the draw is kept only if at
-  least ``min_on_route`` zones cover a cell of the route (so the accepted zones keep the
-  uniform placement, conditioned on the event); at most ``max_draws`` draws, else an error;
-* detection is noise-free: a footprint detects a zone when it covers the zone's centre.
+* at least ``min_on_route`` (3) zones intersect the initial UGV route -- each of the routes
+  given, when the methods compared start on different routes -- and (``clear_m``) none
+  reaches within ``clear_m`` of the given points (the UGV's start and goal). Sampled by
+  rejection: all ``n_threats`` centres are drawn uniformly over the grid, and the draw is
+  kept only if it meets both conditions (so the accepted zones keep the uniform placement,
+  conditioned on the event); at most ``max_draws`` draws, else an error;
+* detection is noise-free: a footprint detects a zone when it overlaps any part of it
+  (``detection = "overlap"``: the footprint disc meets the zone's disc, PARAMETERS.md), or,
+  as the first experiments ran, only when it covers the zone's centre (``"centre"``).
 
 Everything comes from one ``numpy.random.Generator``: a trial is a pure function of its seed.
 """
@@ -20,6 +24,7 @@ Everything comes from one ``numpy.random.Generator``: a trial is a pure function
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,7 +36,9 @@ from planners.errors import ValidationError
 from planners.grid import Grid
 from planners.terrain import TerrainMap, TerrainTable
 
-__all__ = ["GroundTruth", "WorldParams", "sample_ground_truth", "smooth_field"]
+__all__ = ["DETECTION_MODES", "GroundTruth", "WorldParams", "sample_ground_truth", "smooth_field"]
+
+DETECTION_MODES = ("overlap", "centre")
 
 FloatArray = NDArray[np.float64]
 
@@ -48,8 +55,17 @@ class WorldParams:
     multiplier: tuple[float, float] = (4.0, 12.0)
     soft_edge_m: float = 50.0
     max_draws: int = 10_000
+    detection: str = "overlap"
+    clear_m: float = 0.0  # margin between a zone's edge and a kept-clear point [m]
 
     def __post_init__(self) -> None:
+        if self.detection not in DETECTION_MODES:
+            raise ValidationError(
+                f"world.detection must be one of {', '.join(DETECTION_MODES)}, "
+                f"got {self.detection!r}"
+            )
+        if not (math.isfinite(self.clear_m) and self.clear_m >= 0):
+            raise ValidationError(f"world.clear_m must be >= 0, got {self.clear_m}")
         if not (self.n_threats >= 0 and 0 <= self.min_on_route <= self.n_threats):
             raise ValidationError("world: need 0 <= min_on_route <= n_threats")
         lo, hi = self.radius_m
@@ -81,6 +97,11 @@ class GroundTruth:
     base_log_rate: FloatArray  # mu_ln + eps, ln(1/s)
     threats: tuple[Threat, ...]
     soft_edge_m: float
+    detection: str = "overlap"
+
+    def reach_m(self, t: Threat) -> float:
+        """How far from its centre zone ``t`` raises the rate (its radius and half the edge)."""
+        return t.radius_m + self.soft_edge_m / 2
 
     @property
     def base_rate(self) -> FloatArray:
@@ -112,8 +133,15 @@ class GroundTruth:
         return self.base_rate * self.threat_factor()
 
     def detect(self, x_m: float, y_m: float, radius_m: float) -> list[Threat]:
-        """Threat zones whose centre a footprint of ``radius_m`` at ``(x_m, y_m)`` covers."""
-        return [t for t in self.threats if math.hypot(t.x_m - x_m, t.y_m - y_m) <= radius_m]
+        """Threat zones a footprint of ``radius_m`` at ``(x_m, y_m)`` detects: those it
+        overlaps (``detection = "overlap"``) or whose centre it covers (``"centre"``)."""
+        if self.detection == "centre":
+            return [t for t in self.threats if math.hypot(t.x_m - x_m, t.y_m - y_m) <= radius_m]
+        return [
+            t
+            for t in self.threats
+            if math.hypot(t.x_m - x_m, t.y_m - y_m) <= radius_m + self.reach_m(t)
+        ]
 
     def zones_on(self, cells: NDArray[np.intp]) -> list[Threat]:
         """Threat zones that cover at least one of ``cells`` (a route)."""
@@ -123,18 +151,30 @@ class GroundTruth:
 
 def sample_ground_truth(
     terrain: TerrainMap,
-    route_cells: NDArray[np.intp],
+    route_cells: NDArray[np.intp] | Sequence[NDArray[np.intp]],
     rng: np.random.Generator,
     params: WorldParams | None = None,
     table: TerrainTable | None = None,
+    *,
+    keep_clear_xy: Sequence[tuple[float, float]] = (),
 ) -> GroundTruth:
-    """Draw one trial's ground truth (see the module docstring for the distribution)."""
+    """Draw one trial's ground truth (see the module docstring for the distribution).
+
+    ``route_cells``: the initial UGV route, ``(n, 2)`` cells, or a sequence of routes (one per
+    method compared that starts on its own route), each of which must cross ``min_on_route``
+    zones. ``keep_clear_xy``: world points no zone may reach (within ``params.clear_m``)."""
     p = params or WorldParams()
     g = terrain.grid
     z = smooth_field(g.shape, p.corr_length_m / g.cell_size_m, rng)
     base = terrain.prior_log_mean(p.mu0, table) + terrain.prior_log_sigma(table) * z
-    cells = np.asarray(route_cells, dtype=np.intp)
-    rx, ry = g.cell_to_world(cells[:, 0], cells[:, 1])
+    routes = (
+        [np.asarray(route_cells, dtype=np.intp)]
+        if isinstance(route_cells, np.ndarray)
+        else [np.asarray(r, dtype=np.intp) for r in route_cells]
+    )
+    on_xy = [g.cell_to_world(r[:, 0], r[:, 1]) for r in routes]
+    cells = routes[0]
+    clear = np.array(keep_clear_xy, dtype=float).reshape(-1, 2)
     x0, y0, x1, y1 = g.bounds_xy
     for _ in range(p.max_draws):
         cx = rng.uniform(x0, x1, p.n_threats)
@@ -143,17 +183,26 @@ def sample_ground_truth(
         mult = np.exp(
             rng.uniform(math.log(p.multiplier[0]), math.log(p.multiplier[1]), p.n_threats)
         )
-        on = 0
-        for i in range(p.n_threats):
-            d2 = (rx - cx[i]) ** 2 + (ry - cy[i]) ** 2
-            on += bool(np.any(d2 <= rad[i] ** 2))
-        if on >= p.min_on_route:
+        if len(clear) and p.n_threats:
+            d = np.hypot(clear[:, None, 0] - cx[None, :], clear[:, None, 1] - cy[None, :])
+            if np.any(d <= rad[None, :] + p.soft_edge_m / 2 + p.clear_m):
+                continue
+        ok = True
+        for rx, ry in on_xy:
+            on = 0
+            for i in range(p.n_threats):
+                d2 = (rx - cx[i]) ** 2 + (ry - cy[i]) ** 2
+                on += bool(np.any(d2 <= rad[i] ** 2))
+            ok = ok and on >= p.min_on_route
+        if ok:
             threats = tuple(
                 Threat(i, float(cx[i]), float(cy[i]), float(rad[i]), float(mult[i]))
                 for i in range(p.n_threats)
             )
-            return GroundTruth(g, base, threats, p.soft_edge_m)
+            return GroundTruth(g, base, threats, p.soft_edge_m, p.detection)
     raise ValidationError(
-        f"could not place {p.min_on_route} of {p.n_threats} threat zones on the route in "
-        f"{p.max_draws} draws (route of {len(cells)} cells)"
+        f"could not place {p.min_on_route} of {p.n_threats} threat zones on "
+        f"{'the route' if len(routes) == 1 else f'each of {len(routes)} routes'}"
+        f"{' clear of the start and goal' if len(clear) else ''} in {p.max_draws} draws "
+        f"(route of {len(cells)} cells)"
     )

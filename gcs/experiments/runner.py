@@ -18,7 +18,23 @@ An experiment is a TOML file (``missions/experiments/*.toml``)::
     start_goal_m = [2000.0, 3000.0]   # straight-line UGV start-goal distance range [m]; the
                                       # default gives the static baseline T ~350 s, the
                                       # paper's (PARAMETERS.md: missions of ~300-400 s)
-    uav_spread_m = 600.0              # UAVs start uniformly within this of the UGV start
+    uav_spread_m = 600.0              # setup uav_start = "near_ugv": UAVs start uniformly
+                                      # within this of the UGV start
+
+    [experiment.setup]           # optional: how trials are drawn and sensed (SetupParams)
+    preset = "paper"             # paper (PARAMETERS.md "Experiment setup", the default) or
+                                 # v1 (the first experiments' setup, docs/results); any
+                                 # field below overrides the preset's
+    detection = "overlap"        # overlap: a footprint detects a zone it overlaps; centre
+    uav_start = "uniform"        # uniform over the domain | near_ugv
+    lambda_over_passable = true  # reward exposure normaliser over passable cells only
+    threats_on = "compared"      # >= min_on_route zones on every compared method's initial
+                                 # route | exposure: on the exposure-aware prior route only
+    threats_clear_of_ends = true # no zone reaches the UGV's start or goal
+    threat_radius_m = [150.0, 350.0]
+    threat_multiplier = [4.0, 12.0]
+    n_threats = 10
+    min_on_route = 3
 
     [experiment.belief]          # optional: BeliefParams fields (planners/belief.py)
     kappa_mu = 0.05
@@ -38,8 +54,10 @@ An experiment is a TOML file (``missions/experiments/*.toml``)::
 
 Each trial draws, from ``numpy.random.default_rng([seed, k])``: the UGV start and goal (road
 cells of the largest passable component, their distance in ``start_goal_m``), the UAV initial
-poses, and the ground truth (:func:`sim.world.sample_ground_truth`, at least 3 threat zones on
-the UGV's initial route on the prior). Every condition of trial k sees that same draw.
+poses, and the ground truth (:func:`sim.world.sample_ground_truth`: at least ``min_on_route``
+threat zones on the UGV's initial route on the prior, and with ``threats_on = "compared"`` on
+the time-optimal route the terrain-semantic method starts on too). Every condition of trial k
+sees that same draw.
 
 A run writes into its output folder: ``trials/<condition>__<k>.json`` per finished trial (so an
 interrupted run resumes where it stopped), ``results.csv`` (one row per trial and condition),
@@ -48,13 +66,14 @@ interrupted run resumes where it stopped), ``results.csv`` (one row per trial an
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from gcs.experiments.report import ExperimentResult, _write_atomic, write_results
-from gcs.experiments.spec import Condition, ExperimentSpec
+from gcs.experiments.spec import V1_SETUP, Condition, ExperimentSpec
 from gcs.experiments.trial import run_trial_condition
 from planners.errors import ValidationError
 
@@ -144,6 +163,8 @@ def _check_same_experiment(spec: ExperimentSpec, out: Path) -> None:
     now = json.loads(json.dumps(_spec_dict(spec)))  # the same JSON types as the stored one
     if not isinstance(stored, dict):
         raise ValidationError(f"{where}: not an experiment description; use --fresh")
+    if "setup" not in stored:  # written before [experiment.setup] existed: the v1 setup ran
+        stored["setup"] = json.loads(json.dumps(dataclasses.asdict(V1_SETUP)))
 
     def same(a: Any, b: Any) -> bool:  # keys an older file lacks hold their default (None/{})
         if isinstance(a, dict) and isinstance(b, dict):
@@ -169,10 +190,10 @@ def _check_same_experiment(spec: ExperimentSpec, out: Path) -> None:
 
 
 def _spec_dict(spec: ExperimentSpec) -> dict[str, Any]:
-    import dataclasses
 
-    d = {k: v for k, v in spec.__dict__.items() if k not in ("conditions", "belief")}
+    d = {k: v for k, v in spec.__dict__.items() if k not in ("conditions", "belief", "setup")}
     d["belief"] = dataclasses.asdict(spec.belief)
+    d["setup"] = dataclasses.asdict(spec.setup)
     d["conditions"] = [
         {
             "name": c.name,

@@ -14,6 +14,8 @@ from planners.belief import BeliefParams
 from planners.coordination import Regime
 from planners.errors import ValidationError
 from planners.reward import RewardKind, RewardParams
+from sim.local import OBSERVED_RATES
+from sim.world import DETECTION_MODES, WorldParams
 
 
 @dataclass(frozen=True)
@@ -29,6 +31,71 @@ class Condition:
     @property
     def slug(self) -> str:
         return re.sub(r"[^a-z0-9]+", "-", self.name.lower()).strip("-")
+
+
+UAV_STARTS = ("uniform", "near_ugv")
+THREATS_ON = ("compared", "exposure")
+
+
+@dataclass(frozen=True)
+class SetupParams:
+    """How trials are drawn and sensed (``[experiment.setup]``; PARAMETERS.md, "Experiment
+    setup"). The defaults are the team's decisions of 2026-12-16; ``preset = "v1"`` is the
+    setup the first experiments ran (docs/results/v1-setup), :data:`V1_SETUP`.
+
+    detection : ``overlap`` (a footprint detects a zone it overlaps) or ``centre`` (only one
+        covering the zone's centre).
+    uav_start : ``uniform`` (position uniform over the domain, heading uniform) or ``near_ugv``
+        (uniform in a disc of ``[experiment.trial] uav_spread_m`` around the UGV's start).
+    lambda_over_passable : the reward's exposure normaliser over the passable cells (else the
+        whole grid).
+    threats_on : ``compared``: at least ``min_on_route`` zones cross the initial route of every
+        method compared (the exposure-aware prior route, and the time-optimal route the
+        terrain-semantic method starts on); ``exposure``: the exposure-aware prior route only.
+    threats_clear_of_ends : no zone reaches the UGV's start or goal.
+    threat_radius_m, threat_multiplier : the ranges zones are drawn from (radius uniform,
+        multiplier log-uniform).
+    n_threats, min_on_route : zones per trial, and how many must cross each initial route.
+    """
+
+    detection: str = "overlap"
+    uav_start: str = "uniform"
+    lambda_over_passable: bool = True
+    threats_on: str = "compared"
+    threats_clear_of_ends: bool = True
+    threat_radius_m: tuple[float, float] = (150.0, 350.0)
+    threat_multiplier: tuple[float, float] = (4.0, 12.0)
+    n_threats: int = 10
+    min_on_route: int = 3
+
+    def __post_init__(self) -> None:
+        for name, allowed in (
+            ("detection", DETECTION_MODES),
+            ("uav_start", UAV_STARTS),
+            ("threats_on", THREATS_ON),
+        ):
+            if getattr(self, name) not in allowed:
+                raise ValidationError(
+                    f"{name} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}"
+                )
+        WorldParams(  # validates the threat ranges and counts
+            n_threats=self.n_threats,
+            min_on_route=self.min_on_route,
+            radius_m=self.threat_radius_m,
+            multiplier=self.threat_multiplier,
+        )
+
+
+V1_SETUP = SetupParams(
+    detection="centre",
+    uav_start="near_ugv",
+    lambda_over_passable=False,
+    threats_on="exposure",
+    threats_clear_of_ends=False,
+)
+"""The setup of the first experiments (before PARAMETERS.md's "Experiment setup")."""
+
+SETUP_PRESETS = {"paper": SetupParams(), "v1": V1_SETUP}
 
 
 @dataclass(frozen=True)
@@ -48,6 +115,7 @@ class ExperimentSpec:
     source: str = ""
     belief: BeliefParams = field(default_factory=BeliefParams)
     observed_rate: str = "base"
+    setup: SetupParams = field(default_factory=SetupParams)
 
 
 # ---- loading --------------------------------------------------------------------------------
@@ -89,7 +157,10 @@ def _parse(data: dict[str, Any], source: str) -> ExperimentSpec:
     exp = data.get("experiment")
     if not isinstance(exp, dict):
         raise ValidationError("missing [experiment] table")
-    known = {"name", "trials", "seed", "table", "max_time_s", "world", "trial", "belief", "sensing"}
+    known = {
+        "name", "trials", "seed", "table", "max_time_s", "world", "trial", "belief", "sensing",
+        "setup",
+    }  # fmt: skip
     extra = sorted(set(exp) - known)
     if extra:
         raise ValidationError(f"experiment: unknown key(s) {', '.join(extra)}")
@@ -125,13 +196,12 @@ def _parse(data: dict[str, Any], source: str) -> ExperimentSpec:
             "experiment.trial.start_goal_m: expected [low, high] with 0 < low <= high"
         )
     belief = _belief(_get(exp, "belief", dict, "experiment", {}))
+    setup = _setup(_get(exp, "setup", dict, "experiment", {}))
     sensing = _get(exp, "sensing", dict, "experiment", {})
     extra = sorted(set(sensing) - {"observed_rate"})
     if extra:
         raise ValidationError(f"experiment.sensing: unknown key(s) {', '.join(extra)}")
     observed = _get(sensing, "observed_rate", str, "experiment.sensing", "base")
-    from sim.local import OBSERVED_RATES
-
     if observed not in OBSERVED_RATES:
         raise ValidationError(
             f"experiment.sensing.observed_rate: must be one of {', '.join(OBSERVED_RATES)}, "
@@ -196,6 +266,7 @@ def _parse(data: dict[str, Any], source: str) -> ExperimentSpec:
         source=source,
         belief=belief,
         observed_rate=observed,
+        setup=setup,
     )
 
 
@@ -246,8 +317,61 @@ def _overrides(
 
 def _reward_params(t: dict[str, Any], where: str) -> tuple[tuple[str, Any], ...]:
     """``reward_params = { delta_f = 0.3, ... }``: RewardParams fields but ``kind``."""
-    values = _overrides(RewardParams, t, f"{where}.reward_params", exclude=frozenset({"kind"}))
+    values = _overrides(
+        RewardParams,
+        t,
+        f"{where}.reward_params",
+        exclude=frozenset({"kind", "lambda_over_passable"}),  # [experiment.setup]
+    )
     return tuple(values.items())
+
+
+def _setup(t: dict[str, Any]) -> SetupParams:
+    """``[experiment.setup]``: ``preset`` (``paper``, the default, or ``v1``) and any field of
+    :class:`SetupParams` over it, validated; errors name the key."""
+    import dataclasses
+
+    where = "experiment.setup"
+    preset = _get(t, "preset", str, where, "paper")
+    if preset not in SETUP_PRESETS:
+        raise ValidationError(
+            f"{where}.preset: must be one of {', '.join(SETUP_PRESETS)}, got {preset!r}"
+        )
+    base = SETUP_PRESETS[preset]
+    fields = {f.name: f for f in dataclasses.fields(SetupParams)}
+    extra = sorted(set(t) - set(fields) - {"preset"})
+    if extra:
+        raise ValidationError(
+            f"{where}: unknown key(s) {', '.join(extra)} (known: preset, {', '.join(fields)})"
+        )
+    out: dict[str, Any] = {}
+    for k, v in t.items():
+        if k == "preset":
+            continue
+        default = getattr(base, k)
+        if isinstance(default, bool):
+            if not isinstance(v, bool):
+                raise ValidationError(f"{where}.{k}: expected true or false, got {v!r}")
+            out[k] = v
+        elif isinstance(default, str):
+            if not isinstance(v, str):
+                raise ValidationError(f"{where}.{k}: expected a string, got {v!r}")
+            out[k] = v
+        elif isinstance(default, tuple):
+            ok = isinstance(v, list) and len(v) == 2
+            if not ok or not all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) for x in v
+            ):
+                raise ValidationError(f"{where}.{k}: expected [low, high], got {v!r}")
+            out[k] = (float(v[0]), float(v[1]))
+        else:
+            if not isinstance(v, int) or isinstance(v, bool):
+                raise ValidationError(f"{where}.{k}: expected an integer, got {v!r}")
+            out[k] = v
+    try:
+        return dataclasses.replace(base, **out)
+    except ValidationError as exc:
+        raise ValidationError(f"{where}: {exc}") from None
 
 
 def _belief(t: dict[str, Any]) -> BeliefParams:

@@ -20,6 +20,8 @@ from planners.metrics import trial_metrics
 from planners.reward import RewardParams
 from planners.terrain import TerrainMap
 from planners.ugv import NoPath, UgvPlanner
+from sim.local import FleetParams, LocalFleet, run_trial
+from sim.world import WorldParams, sample_ground_truth
 
 
 def load_terrain(spec: ExperimentSpec) -> TerrainMap:
@@ -39,31 +41,51 @@ class TrialSetup:
 
 
 def setup_trial(spec: ExperimentSpec, terrain: TerrainMap, k: int, max_uavs: int) -> TrialSetup:
-    """The draw of trial ``k`` (same for every condition of the experiment)."""
-    from sim.world import sample_ground_truth
-
+    """The draw of trial ``k`` (same for every condition of the experiment), under the spec's
+    setup (:class:`~gcs.experiments.spec.SetupParams`)."""
+    setup = spec.setup
     rng = np.random.default_rng([spec.seed, k])
     g = terrain.grid
     start, goal = random_start_goal(terrain, rng, spec.start_goal_m)
     belief = ExposureBelief.from_terrain(terrain)
-    route = UgvPlanner(terrain.speed_fraction(), g.cell_size_m).plan(
-        start, goal, belief.lambda_risk
-    )
+    planner = UgvPlanner(terrain.speed_fraction(), g.cell_size_m)
+    route = planner.plan(start, goal, belief.lambda_risk)
     if isinstance(route, NoPath):  # cannot happen within one component; be explicit anyway
         raise ValidationError(f"trial {k}: {route.reason}")
     sx, sy = g.cell_to_world(*start)
     poses = []
+    x0, y0, x1, y1 = g.bounds_xy
     for _ in range(max_uavs):
-        r = spec.uav_spread_m * math.sqrt(rng.uniform())
-        a = rng.uniform(-math.pi, math.pi)
-        poses.append(
-            (
-                float(sx) + r * math.cos(a),
-                float(sy) + r * math.sin(a),
-                float(rng.uniform(-math.pi, math.pi)),
-            )
-        )
-    truth = sample_ground_truth(terrain, route.cells, rng)
+        if setup.uav_start == "uniform":
+            x, y = float(rng.uniform(x0, x1)), float(rng.uniform(y0, y1))
+        else:
+            r = spec.uav_spread_m * math.sqrt(rng.uniform())
+            a = rng.uniform(-math.pi, math.pi)
+            x, y = float(sx) + r * math.cos(a), float(sy) + r * math.sin(a)
+        poses.append((x, y, float(rng.uniform(-math.pi, math.pi))))
+    routes = [route.cells]
+    if setup.threats_on == "compared" and any(c.method is Method.SEMANTIC for c in spec.conditions):
+        # the terrain-semantic method starts on the time-optimal route (no exposure model)
+        fastest = planner.plan(start, goal, np.zeros(g.shape))
+        assert not isinstance(fastest, NoPath)  # the same cells as the route above
+        if not np.array_equal(fastest.cells, route.cells):
+            routes.append(fastest.cells)
+    gx, gy = g.cell_to_world(*goal)
+    truth = sample_ground_truth(
+        terrain,
+        routes,
+        rng,
+        WorldParams(
+            n_threats=setup.n_threats,
+            min_on_route=setup.min_on_route,
+            radius_m=setup.threat_radius_m,
+            multiplier=setup.threat_multiplier,
+            detection=setup.detection,
+        ),
+        keep_clear_xy=((float(sx), float(sy)), (float(gx), float(gy)))
+        if setup.threats_clear_of_ends
+        else (),
+    )
     return TrialSetup(start, goal, tuple(poses), truth, route.cells)
 
 
@@ -77,7 +99,6 @@ def run_trial_full(
 ) -> tuple[dict[str, Any], MissionController, Any, TrialSetup, TerrainMap]:
     """:func:`run_trial_condition` that also returns the controller, the trial log, the trial
     draw and the terrain (for pictures of a trial)."""
-    from sim.local import FleetParams, LocalFleet, run_trial
 
     wall = WallClock()
     terrain = load_terrain(spec)
@@ -89,7 +110,11 @@ def run_trial_full(
         goal_cell=setup.goal,
         n_uavs=uavs,
         method=condition.method,
-        reward=RewardParams(kind=condition.reward, **dict(condition.reward_params)),
+        reward=RewardParams(
+            kind=condition.reward,
+            lambda_over_passable=spec.setup.lambda_over_passable,
+            **dict(condition.reward_params),
+        ),
         coordination=CoordinationParams(regime=condition.regime),
         belief=spec.belief,
         seed=int(np.random.default_rng([spec.seed, k, 1]).integers(2**62)),

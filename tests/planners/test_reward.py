@@ -182,3 +182,37 @@ def test_invalid_params() -> None:
         RewardParams(eta_p=0.0)
     with pytest.raises(ValidationError, match="additive_weights"):
         RewardParams(additive_weights=(1.0, -1.0, 1.0))
+
+
+def test_the_exposure_normaliser_is_taken_over_passable_cells() -> None:
+    """PARAMETERS.md: lambda_bar = lambda_risk / its 99th percentile over the passable cells;
+    impassable cells get no exposure term (a village's building prior no longer sets the
+    scale nor draws exposure-weighted rewards onto roofs)."""
+    H, lam = layers(5)
+    passable = np.ones(GRID.shape, dtype=bool)
+    passable[10:30, 20:45] = False  # a "village"
+    lam[10:30, 20:45] *= 50.0  # with a much higher prior
+    over = RewardMap(GRID, passable=passable)
+    grid = RewardMap(GRID, RewardParams(lambda_over_passable=False), passable=passable)
+    for m in (over, grid):
+        m.set_route(ROUTE)
+        m.set_belief(H, lam)
+    q = np.quantile(lam[passable], 0.99)
+    np.testing.assert_allclose(over.exposure[passable], np.clip(lam[passable] / q, 0, 1))
+    assert not over.exposure[~passable].any()
+    assert grid.exposure[~passable].mean() > 0.3  # the whole-grid normaliser: roofs glow
+    assert over.exposure[passable].mean() > 3 * grid.exposure[passable].mean()
+    # window updates keep the rule, and agree with a full recompute
+    exact = RewardMap(GRID, RewardParams(renormalise_rel_tol=0.0), passable=passable)
+    exact.set_route(ROUTE)
+    exact.set_belief(H, lam)
+    win = (slice(5, 25), slice(15, 35))
+    lam[win] *= 1.5
+    exact.set_belief(H, lam, window=win)
+    ref = RewardMap(GRID, passable=passable)
+    ref.set_route(ROUTE)
+    ref.set_belief(H, lam)
+    np.testing.assert_allclose(exact.values, ref.values, rtol=1e-12)
+    assert not exact.exposure[~passable].any()
+    with pytest.raises(ValidationError, match="passable mask"):
+        RewardMap(GRID, passable=np.ones((3, 3), dtype=bool))

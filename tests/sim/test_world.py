@@ -53,12 +53,53 @@ def test_exposure_field(setup: tuple) -> None:
     np.testing.assert_allclose(truth.rate(), truth.base_rate * k)
 
 
-def test_detection_is_noise_free_on_the_centre(setup: tuple) -> None:
+def test_detection_on_overlap_and_on_the_centre(setup: tuple) -> None:
+    """PARAMETERS.md: a footprint detects a zone it overlaps (any part of it: the radius and
+    half the soft edge, where the rate is raised); the first setup's rule, on the centre only,
+    stays selectable."""
     terrain, route = setup
     truth = sample_ground_truth(terrain, route.cells, np.random.default_rng(2))
+    assert truth.detection == "overlap"
     t = truth.threats[4]
+    reach = t.radius_m + 25.0  # soft edge 50 m
     assert t in truth.detect(t.x_m + 150.0, t.y_m, 200.0)
-    assert t not in truth.detect(t.x_m + 250.0, t.y_m, 200.0)
+    assert t in truth.detect(t.x_m + 250.0, t.y_m, 200.0)  # over the body, not the centre
+    assert t in truth.detect(t.x_m, t.y_m - (reach + 199.0), 200.0)
+    assert t not in truth.detect(t.x_m, t.y_m - (reach + 201.0), 200.0)
+    centre = sample_ground_truth(
+        terrain, route.cells, np.random.default_rng(2), WorldParams(detection="centre")
+    )
+    assert centre.threats == truth.threats  # the rule does not change the draw
+    assert t in centre.detect(t.x_m + 150.0, t.y_m, 200.0)
+    assert t not in centre.detect(t.x_m + 250.0, t.y_m, 200.0)
+    with pytest.raises(ValidationError, match="detection"):
+        WorldParams(detection="nadir")
+
+
+def test_zones_cross_every_route_and_keep_clear_of_the_ends(setup: tuple) -> None:
+    terrain, route = setup
+    g = terrain.grid
+    fastest = UgvPlanner(terrain.speed_fraction(), 10.0).plan(
+        (280, 20), (20, 280), np.zeros(g.shape)
+    )
+    assert isinstance(fastest, Route)
+    ends = [tuple(float(v) for v in g.cell_to_world(*c)) for c in ((280, 20), (20, 280))]
+    for seed in range(4):
+        truth = sample_ground_truth(
+            terrain,
+            [route.cells, fastest.cells],
+            np.random.default_rng(seed),
+            WorldParams(clear_m=30.0),
+            keep_clear_xy=ends,
+        )
+        assert len(truth.zones_on(route.cells)) >= 3
+        assert len(truth.zones_on(fastest.cells)) >= 3
+        for t in truth.threats:
+            for x, y in ends:
+                assert np.hypot(t.x_m - x, t.y_m - y) > truth.reach_m(t) + 30.0
+        k = truth.threat_factor()
+        for c in ((280, 20), (20, 280)):
+            assert k[c] == 1.0  # the UGV starts and ends outside every zone
 
 
 def test_smooth_field_correlation() -> None:

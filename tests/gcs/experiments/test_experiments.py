@@ -13,11 +13,18 @@ import pytest
 from gcs.controller import Method
 from gcs.experiments.report import METRIC_KEYS, paired_difference, summarise, table_markdown
 from gcs.experiments.runner import run_experiment
-from gcs.experiments.spec import Condition, ExperimentSpec, load_experiment
+from gcs.experiments.spec import (
+    V1_SETUP,
+    Condition,
+    ExperimentSpec,
+    SetupParams,
+    load_experiment,
+)
 from gcs.experiments.trial import load_terrain, run_trial_full, setup_trial
 from missions import experiment_names, experiment_path
 from planners.coordination import Regime
 from planners.errors import ValidationError
+from planners.ugv import Route, UgvPlanner
 
 TINY = ExperimentSpec(
     name="tiny",
@@ -58,6 +65,56 @@ def test_shipped_experiment_files_load() -> None:
     for name in experiment_names():
         spec = load_experiment(experiment_path(name))
         assert spec.trials == (30 if name == "reward_tuning" else 100) and spec.conditions
+        if "paper" not in name:  # they made docs/results: the first setup, stated in the file
+            assert spec.setup == V1_SETUP
+
+
+def test_the_setup_table_and_its_presets(tmp_path: Path) -> None:
+    f = tmp_path / "e.toml"
+    f.write_text("[experiment]\nname = 'x'\n[[condition]]\nname = 'a'\n")
+    assert load_experiment(f).setup == SetupParams()  # the paper setup by default
+    f.write_text(
+        "[experiment]\nname = 'x'\n[experiment.setup]\npreset = 'v1'\ndetection = 'overlap'\n"
+        "threat_radius_m = [100, 200]\n[[condition]]\nname = 'a'\n"
+    )
+    setup = load_experiment(f).setup
+    assert setup == replace(V1_SETUP, detection="overlap", threat_radius_m=(100.0, 200.0))
+
+
+def test_the_paper_setup_draws_trials_as_parameters_md_says() -> None:
+    """UAVs uniform over the domain; zones clear of the start and goal and crossing the
+    initial route of each method compared; detection on overlap."""
+    spec = replace(
+        TINY,
+        conditions=(Condition("Semantic", method=Method.SEMANTIC), Condition("Exposure")),
+        trials=3,
+        uav_spread_m=200.0,
+    )
+    terrain = load_terrain(spec)
+    g = terrain.grid
+    x0, y0, x1, y1 = g.bounds_xy
+    far = 0
+    for k in range(3):
+        s = setup_trial(spec, terrain, k, 6)
+        assert s.truth.detection == "overlap"
+        sx, sy = g.cell_to_world(*s.start)
+        for x, y, yaw in s.uav_poses:
+            assert x0 <= x <= x1 and y0 <= y <= y1 and -np.pi <= yaw <= np.pi
+            far += np.hypot(x - sx, y - sy) > 200.0
+        k_factor = s.truth.threat_factor()
+        assert k_factor[s.start] == 1.0 and k_factor[s.goal] == 1.0
+        assert len(s.truth.zones_on(s.initial_route)) >= 3
+        fastest = UgvPlanner(terrain.speed_fraction(), g.cell_size_m).plan(
+            s.start, s.goal, np.zeros(g.shape)
+        )
+        assert isinstance(fastest, Route) and len(s.truth.zones_on(fastest.cells)) >= 3
+    assert far > 6  # of 18: not all beside the UGV
+    v1 = replace(spec, setup=V1_SETUP)
+    for k in range(3):
+        s = setup_trial(v1, terrain, k, 6)
+        sx, sy = g.cell_to_world(*s.start)
+        assert all(np.hypot(x - sx, y - sy) <= 200.0 + 1e-9 for x, y, _ in s.uav_poses)
+        assert s.truth.detection == "centre"
 
 
 @pytest.mark.parametrize(
@@ -100,6 +157,30 @@ def test_shipped_experiment_files_load() -> None:
             "[experiment]\nname = 'x'\n[experiment.sensing]\nobserved_rate = 'x'\n"
             "[[condition]]\nname='a'\n",
             r"experiment\.sensing\.observed_rate: must be one of base, true",
+        ),
+        (
+            "[experiment]\nname = 'x'\n[experiment.setup]\npreset = 'v2'\n"
+            "[[condition]]\nname='a'\n",
+            r"experiment\.setup\.preset: must be one of paper, v1",
+        ),
+        (
+            "[experiment]\nname = 'x'\n[experiment.setup]\ndetection = 'nadir'\n"
+            "[[condition]]\nname='a'\n",
+            r"experiment\.setup: detection must be one of overlap, centre",
+        ),
+        (
+            "[experiment]\nname = 'x'\n[experiment.setup]\nthreat_radius_m = [300, 100]\n"
+            "[[condition]]\nname='a'\n",
+            r"experiment\.setup: .*radius_m",
+        ),
+        (
+            "[experiment]\nname = 'x'\n[experiment.setup]\nthreats_clear_of_ends = 1\n"
+            "[[condition]]\nname='a'\n",
+            r"experiment\.setup\.threats_clear_of_ends: expected true or false",
+        ),
+        (
+            "[experiment]\nname = 'x'\n[experiment.setup]\nzones = 3\n[[condition]]\nname='a'\n",
+            r"experiment\.setup: unknown key\(s\) zones",
         ),
     ],
 )
