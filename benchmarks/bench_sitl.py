@@ -7,7 +7,11 @@ uploader on the same real autopilot, and how long a cold start to AUTO takes.
   GCS's time over the plain uploader's (target <= 1.0). The plain uploader is what a ground
   station script written from the spec does: send its GCS HEARTBEAT at 1 Hz (the heartbeat
   protocol; ArduPilot's GCS failsafe counts on it), answer each request, re-send after the
-  spec's timeouts (1.5 s, 250 ms per item), read back item by item.
+  spec's timeouts (1.5 s, 250 ms per item), read back item by item. The GCS reads back from
+  ArduPilot with 5 item requests outstanding (``LinkTiming.download_window``; ArduPilot
+  answers each on its own, so 5 are answered in one of its loops); ``*_window1`` is the GCS
+  asking one at a time like the plain script (what it does with PX4), for the protocol
+  machinery's own overhead.
 * ``upload_100_s_pymavlink_no_heartbeat`` (and its ratio): the same script sending no
   heartbeat, which no ground station may do, reported because ArduPilot answers the mission
   request after each GCS heartbeat about 40 ms (two loop periods) late: 100 items plus their
@@ -238,10 +242,14 @@ def plain_pymavlink_upload(
         conn.close()
 
 
-def gcs_upload(endpoint: str, items: list[Any]) -> float:
+def gcs_upload(endpoint: str, items: list[Any], *, download_window: int | None = None) -> float:
     from gcs.link import FleetConfig, MavlinkFleet, VehicleSpec
+    from gcs.link.timing import LinkTiming
 
-    cfg = FleetConfig(vehicles=(VehicleSpec("rover", endpoint, sysid=1),))
+    timing = LinkTiming()
+    if download_window is not None:
+        timing = LinkTiming(download_window=download_window)
+    cfg = FleetConfig(vehicles=(VehicleSpec("rover", endpoint, sysid=1),), timing=timing)
     with MavlinkFleet(cfg) as fleet:
         fleet.wait_for_vehicles(timeout_s=30.0)
         v = fleet.vehicle("rover")
@@ -260,16 +268,21 @@ def _silent_uploader(endpoint: str, items: list[Any]) -> float:
     return plain_pymavlink_upload(endpoint, items, heartbeat_hz=0.0)
 
 
+def _gcs_one_by_one(endpoint: str, items: list[Any]) -> float:
+    return gcs_upload(endpoint, items, download_window=1)
+
+
 def _compare(
     endpoint: str, repeats: int, progress: bool, label: str, *, silent: bool = False
 ) -> dict[str, Any]:
     items = _items(100)
-    gcs, plain, quiet = [], [], []  # type: ignore[var-annotated]
-    fails = {"gcs": 0, "pymavlink": 0, "no_heartbeat": 0}
+    gcs, plain, quiet, single = [], [], [], []  # type: ignore[var-annotated]
+    fails = {"gcs": 0, "pymavlink": 0, "no_heartbeat": 0, "gcs_window1": 0}
     for k in range(repeats):
         runs: list[tuple[str, Callable[[str, list[Any]], float], list[float]]] = [
             ("gcs", gcs_upload, gcs),
             ("pymavlink", plain_pymavlink_upload, plain),
+            ("gcs_window1", _gcs_one_by_one, single),
         ]
         if silent:
             runs.append(("no_heartbeat", _silent_uploader, quiet))
@@ -283,11 +296,16 @@ def _compare(
                 WallClock().sleep(10.0)  # the vehicle abandons a broken upload after 8 s
         if progress:
             extra = f", without heartbeat {quiet[-1:]}" if silent else ""
-            print(f"  {label} #{k}: gcs {gcs[-1:]}, pymavlink {plain[-1:]}{extra}")
+            print(
+                f"  {label} #{k}: gcs {gcs[-1:]}, gcs one request at a time {single[-1:]}, "
+                f"pymavlink {plain[-1:]}{extra}"
+            )
     g = statistics.median(gcs) if gcs else math.nan
     p = statistics.median(plain) if plain else math.nan
     q = statistics.median(quiet) if quiet else math.nan
+    w1 = statistics.median(single) if single else math.nan
     return {"gcs_s": g, "pymavlink_s": p, "ratio": g / p, "gcs_failures": fails["gcs"],
+            "gcs_window1_s": w1, "gcs_window1_failures": fails["gcs_window1"],
             "pymavlink_failures": fails["pymavlink"], "no_heartbeat_s": q,
             "no_heartbeat_failures": fails["no_heartbeat"]}  # fmt: skip
 
@@ -330,6 +348,9 @@ def run(*, progress: bool = True, repeats: int = 5) -> dict[str, Any]:
             out[f"{key}_ratio_vs_pymavlink"] = r["ratio"]
             out[f"{key}_failures_gcs"] = r["gcs_failures"]
             out[f"{key}_failures_pymavlink"] = r["pymavlink_failures"]
+            out[f"{key}_s_gcs_window1"] = r["gcs_window1_s"]
+            out[f"{key}_ratio_vs_pymavlink_window1"] = r["gcs_window1_s"] / r["pymavlink_s"]
+            out[f"{key}_failures_gcs_window1"] = r["gcs_window1_failures"]
             if loss:
                 out[f"{key}_frames_dropped"] = proxy.dropped
             else:

@@ -16,7 +16,10 @@ Per https://mavlink.io/en/services/mission.html:
   silence the spec's retries amount to (the default timeout x (5 + 1)); anything heard
   restarts that.
 * Download: MISSION_REQUEST_LIST, MISSION_COUNT, then MISSION_REQUEST_INT for each item in
-  order (re-requested on timeout; out-of-sequence items dropped), then MISSION_ACK.
+  order (re-requested on timeout; items not asked for dropped), then MISSION_ACK. With
+  ``window`` > 1 that many requests are outstanding at once (ArduPilot only: PX4 answers a
+  request for anything but the current item or the next with MAV_MISSION_ERROR and abandons
+  the transfer).
 * Clear: MISSION_CLEAR_ALL until MISSION_ACK.
 * Any MISSION_ACK with an error ends the transfer with that result, except
   MAV_MISSION_INVALID_SEQUENCE during an upload, which ArduPilot sends for a duplicate item
@@ -276,27 +279,47 @@ class Upload(Transfer):
 
 @dataclass
 class Download(Transfer):
+    """A download; ``window`` requests may be outstanding at once (1: strictly one by one, as
+    the spec describes it and as PX4 requires; more: pipelined, for ArduPilot, which answers
+    every MISSION_REQUEST_INT on its own, so a window of them is answered within one of its
+    loops instead of one per loop; MAVProxy asks for 5 at a time)."""
+
     stray_acks: int = 0  # error ACKs still due to the upload before this download
     ignored_acks: int = 0
+    window: int = 1
     _count: int | None = None
-    _items: list[MissionItem] = field(default_factory=list)
-    _requested_at: float = 0.0
-    _request_sends: int = 0
+    _items: dict[int, MissionItem] = field(default_factory=dict)
+    _requested_at: float = 0.0  # the last REQUEST_LIST, or the last item request
+    _request_sends: int = 0  # REQUEST_LISTs sent
+    _next_seq: int = 0  # the lowest item never requested
+    _outstanding: dict[int, tuple[float, int]] = field(default_factory=dict)  # seq -> (t, sends)
+
+    def __post_init__(self) -> None:
+        if self.window < 1:
+            raise ValueError(f"download window must be >= 1, got {self.window}")
 
     def start(self, now: float) -> list[Message]:
         self._arm(now, item=False, heard=True)
         self._requested_at, self._request_sends = now, 1
         return [mavlink.MAVLink_mission_request_list_message(*self.target, self.mission_type)]
 
-    def _request(self, now: float, *, fresh: bool) -> Message:
-        if fresh:
-            self._request_sends = 0
+    def _request(self, seq: int, now: float) -> Message:
+        _, sends = self._outstanding.get(seq, (now, 0))
+        self._outstanding[seq] = (now, sends + 1)
         self._requested_at = now
-        self._request_sends += 1
-        self._arm(now, item=True, heard=fresh)
-        return mavlink.MAVLink_mission_request_int_message(
-            *self.target, len(self._items), self.mission_type
-        )
+        return mavlink.MAVLink_mission_request_int_message(*self.target, seq, self.mission_type)
+
+    def _fill_window(self, now: float) -> list[Message]:
+        """Requests for the next items, up to ``window`` outstanding."""
+        assert self._count is not None
+        out = []
+        while len(self._outstanding) < self.window and self._next_seq < self._count:
+            if self._next_seq not in self._items:
+                out.append(self._request(self._next_seq, now))
+            self._next_seq += 1
+        if out:
+            self._arm(now, item=True, heard=True)
+        return out
 
     def on_message(self, value: object, now: float) -> list[Message]:
         if self.done or not self._mine(value):
@@ -313,21 +336,30 @@ class Download(Transfer):
             if value.count == 0:
                 self._finish(TransferState.DONE, "MAV_MISSION_ACCEPTED")
                 return [self._ack(mavlink.MAV_MISSION_ACCEPTED)]
-            return [self._request(now, fresh=True)]
+            return self._fill_window(now)
         if isinstance(value, ReceivedItem) and self._count is not None:
-            expected = len(self._items)
             self._heard(now)
-            if value.seq != expected:
-                if now - self._requested_at >= self._item_timeout():
-                    return [self._request(now, fresh=False)]
+            asked = self._outstanding.pop(value.seq, None)
+            if asked is None:
+                # not asked for (a duplicate answer to a re-request, or junk): a vehicle that
+                # answers what we did not ask may have lost our requests; re-ask when late
+                if self._outstanding and now - self._requested_at >= self._item_timeout():
+                    self.retransmissions += len(self._outstanding)
+                    out = [self._request(seq, now) for seq in sorted(self._outstanding)]
+                    self._arm(now, item=True, heard=False)
+                    return out
                 return []
-            if self._request_sends == 1:
-                self._sample(now - self._requested_at)
-            self._items.append(value.item)
+            if asked[1] == 1:
+                self._sample(now - asked[0])
+            self._items[value.seq] = value.item
             if len(self._items) == self._count:
-                self._finish(TransferState.DONE, "MAV_MISSION_ACCEPTED", self._items)
+                items = [self._items[k] for k in range(self._count)]
+                self._finish(TransferState.DONE, "MAV_MISSION_ACCEPTED", items)
                 return [self._ack(mavlink.MAV_MISSION_ACCEPTED)]
-            return [self._request(now, fresh=True)]
+            out = self._fill_window(now)
+            if not out:
+                self._arm(now, item=True, heard=True)
+            return out
         if isinstance(value, MissionAck) and value.result != mavlink.MAV_MISSION_ACCEPTED:
             if self.stray_acks > 0:
                 self.stray_acks -= 1
@@ -354,7 +386,11 @@ class Download(Transfer):
             self._arm(now, item=False, heard=False)
             self._request_sends += 1
             return [mavlink.MAVLink_mission_request_list_message(*self.target, self.mission_type)]
-        return [self._request(now, fresh=False)]
+        # _expired counted one re-send; each further outstanding item is one more
+        self.retransmissions += max(len(self._outstanding) - 1, 0)
+        out = [self._request(seq, now) for seq in sorted(self._outstanding)]
+        self._arm(now, item=True, heard=False)
+        return out
 
 
 @dataclass

@@ -31,6 +31,10 @@ class LinkTiming:
     # each needless re-send makes the vehicle answer twice (a storm of them doubled a 100-item
     # transfer's time on SITL)
     min_timeout_s: float = 0.06
+    # mission downloads (read-backs) from ArduPilot keep this many item requests outstanding
+    # (ArduPilot answers each on its own; MAVProxy asks for 5 at a time); PX4 gets 1: it
+    # abandons a download on a request for anything but the current item or the next
+    download_window: int = 5
     command_timeout_s: float = 1.0
     command_retries: int = 5
     command_progress_timeout_s: float = 5.0  # after MAV_RESULT_IN_PROGRESS
@@ -58,6 +62,10 @@ class LinkTiming:
                 raise ValidationError(f"LinkTiming.{name} must be >= 0")
         if self.mission_attempts < 1:
             raise ValidationError("LinkTiming.mission_attempts must be >= 1")
+        if not 1 <= self.download_window <= 64:
+            raise ValidationError(
+                f"LinkTiming.download_window must be 1..64, got {self.download_window}"
+            )
         if self.max_mission_items < 1:
             raise ValidationError("LinkTiming.max_mission_items must be >= 1")
 

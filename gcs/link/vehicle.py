@@ -217,6 +217,13 @@ class Vehicle:
         """1 when the vehicle keeps home at mission seq 0 (ArduPilot), else 0."""
         return 1 if self.autopilot is Autopilot.ARDUPILOT else 0
 
+    @property
+    def download_window(self) -> int:
+        """Mission item requests kept outstanding in a download: the link timing's window for
+        ArduPilot (which answers each request on its own), 1 for PX4 and any other autopilot
+        (PX4 abandons a download on a request it does not expect next)."""
+        return self._fleet.timing.download_window if self.autopilot is Autopilot.ARDUPILOT else 1
+
     def __repr__(self) -> str:
         return f"Vehicle({self.name!r}, sysid={self.sysid}, {self.autopilot} {self.kind})"
 
@@ -738,6 +745,7 @@ class Vehicle:
                         fleet.timing,
                         self.rtt,
                         stray_acks=up.extra_last_sends,
+                        window=self.download_window,
                     )
                     # queued right behind (this runs in the I/O thread, in _after_transfer_step)
                     self._ops.appendleft(_Op(dl, verified_cb(outcome, t_up)))
@@ -791,7 +799,9 @@ class Vehicle:
                     self._ops.appendleft(_Op(new_upload(), uploaded_cb()))
                     return
                 self.ftp_writes += 1
-                dl = Download(self.target, mission_type, fleet.timing, self.rtt)
+                dl = Download(
+                    self.target, mission_type, fleet.timing, self.rtt, window=self.download_window
+                )
                 self._ops.appendleft(_Op(dl, ftp_verified(outcome, t_up, len(padded))))
 
             return _Op(fw, written)
@@ -884,7 +894,13 @@ class Vehicle:
                 result.set_result(items)
 
         def start(now_p: float) -> list[Message]:
-            dl = Download(self.target, mission_type, self._fleet.timing, self.rtt)
+            dl = Download(
+                self.target,
+                mission_type,
+                self._fleet.timing,
+                self.rtt,
+                window=self.download_window,
+            )
             return self._enqueue(_Op(dl, done), now_p)
 
         self._check_link()

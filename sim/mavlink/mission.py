@@ -19,7 +19,12 @@ and clear work for each, with MISSION_ITEM_INT or the legacy MISSION_ITEM (answe
   non-global frame), MAV_MISSION_INVALID_PARAMn (non-finite or out-of-range fields),
   MAV_MISSION_INVALID_SEQUENCE (a DO_JUMP to an item that is not there).
 * download: MISSION_REQUEST_LIST -> MISSION_COUNT; each MISSION_REQUEST(_INT) -> the item; a
-  request past the end -> MAV_MISSION_INVALID_SEQUENCE. Stateless, so re-requests just work.
+  request past the end -> MAV_MISSION_INVALID_SEQUENCE. ArduPilot flavour: stateless, any
+  item any time, so re-requests and pipelined requests just work. PX4 flavour: as PX4's
+  mission manager, a download is a transfer opened by MISSION_REQUEST_LIST and closed by the
+  GCS's MISSION_ACK; in it only the item last sent or the next may be asked for (anything
+  else: MAV_MISSION_ERROR, "WPM: REJ. CMD: Req. WP was unexpected", transfer over), and a
+  request outside one is ignored ("IGN MISSION_ITEM_REQUEST: No active transfer").
 * clear: MISSION_CLEAR_ALL (MAV_MISSION_TYPE_ALL clears all three); an upload of 0 items too.
 * partial lists (MISSION_WRITE_PARTIAL_LIST / MISSION_REQUEST_PARTIAL_LIST) are not
   supported: MAV_MISSION_UNSUPPORTED.
@@ -411,6 +416,7 @@ class MissionServer:
         self._uploads: dict[int, _Upload] = {}
         self.last_writes = 0  # item writes the last change of a list amounted to
         self._completed: dict[int, tuple[tuple[int, int], int, float]] = {}
+        self._sending: dict[int, tuple[tuple[int, int], int]] = {}  # PX4: type -> (GCS, next)
         self.handlers: dict[str, Callable[[Any, float], None]] = {
             "MISSION_COUNT": self._on_count,
             "MISSION_ITEM": self._on_item,
@@ -625,6 +631,8 @@ class MissionServer:
         if mtype == MISSION and self.home_at_zero:
             count = max(count, 1)
         self.counters["mission_downloads"] += 1
+        if not self.home_at_zero:
+            self._sending[mtype] = (src, 0)
         self._send(mavlink.MAVLink_mission_count_message(src[0], src[1], count, mtype))
 
     def _on_request(self, msg: Any, now: float) -> None:
@@ -638,6 +646,19 @@ class MissionServer:
             assert self._home_item is not None
             items = [self._home_item()]
         seq = int(msg.seq)
+        if not self.home_at_zero:  # PX4: only inside a transfer, only the last or the next
+            state = self._sending.get(mtype)
+            if state is None or state[0] != src:
+                self.counters["mission_request_ignored"] += 1
+                self._text(2, "IGN MISSION_ITEM_REQUEST: No active transfer")
+                return
+            if seq not in (state[1] - 1, state[1]):
+                del self._sending[mtype]
+                self.counters["mission_request_unexpected"] += 1
+                self._ack(src, mavlink.MAV_MISSION_ERROR, mtype)
+                self._text(2, "WPM: REJ. CMD: Req. WP was unexpected")
+                return
+            self._sending[mtype] = (src, seq + 1)
         if not 0 <= seq < len(items):
             self._ack(src, mavlink.MAV_MISSION_INVALID_SEQUENCE, mtype)
             return
@@ -648,6 +669,9 @@ class MissionServer:
 
     def _on_ack(self, msg: Any, now: float) -> None:
         mtype = int(msg.mission_type)
+        sending = self._sending.get(mtype)
+        if sending is not None and sending[0] == self._src(msg):
+            del self._sending[mtype]  # PX4: the GCS closed its download
         up = self._uploads.get(mtype)
         if up is not None and up.partner == self._src(msg) and msg.type != 0:
             del self._uploads[mtype]

@@ -336,3 +336,74 @@ def run_from_started(transfer: Any, vehicle: ScriptedVehicle) -> None:
         while to_vehicle and not transfer.done:
             to_gcs = [a for m in to_vehicle for a in vehicle.receive(m, now)]
             to_vehicle = [r for a in to_gcs for r in transfer.on_message(a, now)]
+
+
+class _Px4Downloads(ScriptedVehicle):
+    """PX4's download rule (MavlinkMissionManager): a request for anything but the item last
+    sent or the next ends the transfer with MAV_MISSION_ERROR."""
+
+    _next: int = 0
+
+    def receive(self, msg: Any, now: float) -> list[Any]:
+        if msg.get_type() == "MISSION_REQUEST_LIST":
+            self._next = 0
+        if msg.get_type() == "MISSION_REQUEST_INT":
+            if msg.seq not in (self._next - 1, self._next):
+                return [MissionAck(mavlink.MAV_MISSION_ERROR, MISSION, 255, 190)]
+            self._next = msg.seq + 1
+        return super().receive(msg, now)
+
+
+def _in_flight(dl: Download, v: ScriptedVehicle) -> int:
+    """The most item requests the download had outstanding at once (on a channel that
+    delivers nothing until asked: each request is answered one latency later)."""
+    peak = 0
+    out = dl.start(0.0)
+    now = 0.0
+    while not dl.done and now < 30.0:
+        now += 0.01
+        answers = [a for m in out for a in v.receive(m, now)]
+        peak = max(peak, sum(1 for m in out if m.get_type() == "MISSION_REQUEST_INT"))
+        out = [m for a in answers for m in dl.on_message(a, now)] + dl.on_tick(now)
+    return peak
+
+
+def test_a_windowed_download_keeps_that_many_requests_out_and_is_whole() -> None:
+    items = _items(23)
+    for window in (1, 5, 64):
+        v = ScriptedVehicle(stored=list(items))
+        dl = Download(TARGET, MISSION, LinkTiming(), RttEstimator(), window=window)
+        assert _in_flight(dl, v) == min(window, 23)
+        assert dl.outcome is not None and dl.outcome.state is TransferState.DONE
+        assert all(a.matches(b) for a, b in zip(dl.outcome.items, items, strict=True))
+        assert dl.outcome.retransmissions == 0
+
+
+def test_a_windowed_download_is_faster_and_survives_loss() -> None:
+    items = _items(100)
+    one = Download(TARGET, MISSION, LinkTiming(), RttEstimator())
+    t1 = run(one, ScriptedVehicle(stored=list(items)), latency_s=0.02)
+    five = Download(TARGET, MISSION, LinkTiming(), RttEstimator(), window=5)
+    t5 = run(five, ScriptedVehicle(stored=list(items)), latency_s=0.02)
+    assert t5 < 0.3 * t1  # round trips dominate: 100 of them against about 20
+    for seed in range(20):
+        dl = Download(TARGET, MISSION, LinkTiming(), RttEstimator(), window=5)
+        run(dl, ScriptedVehicle(stored=list(items)), loss=0.2, seed=seed)
+        assert dl.outcome is not None
+        if dl.outcome.state is TransferState.DONE:
+            assert all(a.matches(b) for a, b in zip(dl.outcome.items, items, strict=True))
+            assert dl.outcome.retransmissions > 0
+        else:
+            assert dl.outcome.result == "TIMEOUT"
+
+
+def test_a_window_of_one_is_what_px4_needs() -> None:
+    """Pipelined requests reach PX4 in order and pass, until one is lost: the next one is then
+    not what PX4 expects and it abandons the download. One at a time, the loss is re-asked."""
+    items = _items(12)
+    # packets: 1 REQUEST_LIST, 2 COUNT, then the requests; 4 is the request for item 1
+    for window, state in ((1, TransferState.DONE), (5, TransferState.FAILED)):
+        dl = Download(TARGET, MISSION, LinkTiming(), RttEstimator(), window=window)
+        run(dl, _Px4Downloads(stored=list(items)), drop={4})
+        assert dl.outcome is not None and dl.outcome.state is state
+    assert dl.outcome.result == "MAV_MISSION_ERROR"

@@ -298,11 +298,38 @@ def test_a_second_gcs_is_denied_while_an_upload_runs_and_a_count_of_zero_clears(
 
 
 def test_requests_past_the_end_get_invalid_sequence() -> None:
-    sim, gcs = rover("px4")
-    upload(sim, gcs, wps(sim, 2))
+    """ArduPilot answers any request on its own (no download state): past the end of the
+    list it is INVALID_SEQUENCE, and pipelined requests are each answered."""
+    sim, gcs = rover("ardupilot")
+    upload(sim, gcs, wps(sim, 4))  # home + 3
     gcs.send(M.MAVLink_mission_request_int_message(1, 1, 5, 0))
     ack = run_until(sim, gcs, lambda m: m.get_type() == "MISSION_ACK")
     assert ack.type == M.MAV_MISSION_INVALID_SEQUENCE
+    for seq in (3, 1, 2):
+        gcs.send(M.MAVLink_mission_request_int_message(1, 1, seq, 0))
+    got = of_type(collect(sim, gcs, 0.5), "MISSION_ITEM_INT")
+    assert [m.seq for m in got] == [3, 1, 2]
+
+
+def test_px4_serves_items_only_in_sequence_inside_a_download() -> None:
+    """PX4's mission manager: a request outside a download is ignored with a STATUSTEXT; in
+    one, only the item last sent or the next may be asked for, else MAV_MISSION_ERROR ends it."""
+    sim, gcs = rover("px4")
+    upload(sim, gcs, wps(sim, 4))
+    gcs.send(M.MAVLink_mission_request_int_message(1, 1, 0, 0))
+    msgs = collect(sim, gcs, 0.5)
+    assert not of_type(msgs, "MISSION_ITEM_INT")
+    assert any("No active transfer" in m.text for m in of_type(msgs, "STATUSTEXT"))
+    gcs.send(M.MAVLink_mission_request_list_message(1, 1, 0))
+    for seq in (0, 1, 1, 2):  # in sequence, one re-request
+        gcs.send(M.MAVLink_mission_request_int_message(1, 1, seq, 0))
+    msgs = collect(sim, gcs, 0.5)
+    assert [m.seq for m in of_type(msgs, "MISSION_ITEM_INT")] == [0, 1, 1, 2]
+    gcs.send(M.MAVLink_mission_request_int_message(1, 1, 0, 0))  # back to the start
+    msgs = collect(sim, gcs, 0.5)
+    assert [m.type for m in of_type(msgs, "MISSION_ACK")] == [M.MAV_MISSION_ERROR]
+    assert any("unexpected" in m.text for m in of_type(msgs, "STATUSTEXT"))
+    assert sim.vehicles[0].counters["mission_request_unexpected"] == 1
 
 
 def test_ardupilot_counts_home_even_without_a_mission() -> None:
