@@ -14,7 +14,9 @@ where the binaries are not found), with the same plain pymavlink ground station
   back); a good one is written in place;
 * only messages of the autopilot's own dialect cross between its links, and only toward a link
   it has heard from: a companion's TUNNEL reaches a GCS that sent its HEARTBEAT, Outrider's
-  private payload messages do not.
+  private payload messages do not;
+* a download is stateless: item requests sent together, in any order, are each answered (the
+  GCS's read-back keeps several outstanding).
 """
 
 from __future__ import annotations
@@ -271,3 +273,27 @@ def test_a_mission_file_it_cannot_take_is_acked_and_changes_nothing(target: str)
         five = [MissionItem.waypoint(HOME[0] + 0.001 * k, HOME[1], 0.0) for k in range(1, 6)]
         assert _ftp_write(g, mission_dat(five, start=1, target=(ap.sysid, 1)), seq + 20)[-1] == 128
         assert len(g.download()) == 6
+
+
+@pytest.mark.parametrize("target", TARGETS)
+def test_item_requests_sent_together_are_each_answered(target: str) -> None:
+    """ArduPilot answers every MISSION_REQUEST_INT on its own, with no download state, so a
+    read-back may keep several requests outstanding (the GCS keeps 5; MAVProxy does too)."""
+    with autopilot(target, "ugv", speedup=2.0) as ap:
+        g = ap.gcs
+        g.conn.mav.heartbeat_send(apm.MAV_TYPE_GCS, apm.MAV_AUTOPILOT_INVALID, 0, 0, 4)
+        items = [home_item()] + [
+            Item(WAYPOINT, REL_INT, 0, 0, 0, 0, LAT7 + 9000 * k, LON7, 0.0) for k in range(1, 8)
+        ]
+        g.upload_when_booted(items)
+        mark = len(g.log)
+        order = [5, 1, 7, 2, 6, 3, 4]
+        for seq in order:  # no REQUEST_LIST first: ArduPilot keeps no download state
+            g.conn.mav.mission_request_int_send(ap.sysid, 1, seq, 0)
+        got: dict[int, Item] = {}
+        for _ in order:
+            m = g.wait("MISSION_ITEM_INT", REPLY_TIMEOUT_S, lambda m: m.seq not in got, mark)
+            assert m is not None, f"answered {sorted(got)} of {order}"
+            got[m.seq] = Item.of(m)
+        assert sorted(got) == sorted(order)
+        assert [got[k].x for k in range(1, 8)] == [LAT7 + 9000 * k for k in range(1, 8)]
