@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import re
 import tomllib
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -134,8 +135,13 @@ def _get(
     return v
 
 
-def load_experiment(path: str | Path) -> ExperimentSpec:
-    """Read and validate an experiment file; errors name the file, the key and the problem."""
+def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> ExperimentSpec:
+    """Read and validate an experiment file; errors name the file, the key and the problem.
+
+    ``overrides``: ``KEY=VALUE`` settings applied over the file before it is validated, KEY a
+    dotted path into the file's tables (``experiment.setup.threat_radius_m``), VALUE a TOML
+    value (``[100, 250]``, ``"centre"``, ``20``); a ``condition.KEY`` applies to every
+    condition. The spec's ``source`` lists them, so results say what ran."""
     p = Path(path)
     try:
         data = tomllib.loads(p.read_text(encoding="utf-8"))
@@ -143,10 +149,42 @@ def load_experiment(path: str | Path) -> ExperimentSpec:
         raise ValidationError(f"{p}: no such experiment file") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ValidationError(f"{p}: not valid TOML: {exc}") from None
+    for text in overrides:
+        _apply_override(data, text)
+    source = str(p) + "".join(f" --set {o}" for o in overrides)
     try:
-        return _parse(data, str(p))
+        return _parse(data, source)
     except ValidationError as exc:
         raise ValidationError(f"{p}: {exc}") from None
+
+
+def _apply_override(data: dict[str, Any], text: str) -> None:
+    key, sep, value = text.partition("=")
+    key = key.strip()
+    parts = key.split(".")
+    if not sep or not key or not all(parts):
+        raise ValidationError(f"--set {text!r}: expected KEY=VALUE, KEY like experiment.trials")
+    try:
+        v = tomllib.loads(f"v = {value.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        raise ValidationError(
+            f"--set {key}: {value.strip()!r} is not a TOML value (strings need quotes)"
+        ) from None
+    if parts[0] == "condition":
+        conds = data.get("condition")
+        if not isinstance(conds, list) or len(parts) < 2:
+            raise ValidationError(f"--set {key}: expected condition.KEY and [[condition]] tables")
+        targets = [c for c in conds if isinstance(c, dict)]
+        parts = parts[1:]
+    else:
+        targets = [data]
+    for t in targets:
+        for part in parts[:-1]:
+            nxt = t.setdefault(part, {})
+            if not isinstance(nxt, dict):
+                raise ValidationError(f"--set {key}: {part} is not a table")
+            t = nxt
+        t[parts[-1]] = v
 
 
 def _parse(data: dict[str, Any], source: str) -> ExperimentSpec:

@@ -320,3 +320,32 @@ def test_paired_differences_and_the_papers_claims_in_the_table() -> None:
     rows = [*rows, lone]
     d = paired_difference(rows, "E", "Exposure-aware", "Terrain-semantic")
     assert d is not None and d[3] == 4
+
+
+def test_settings_override_the_file_and_are_validated_like_it(tmp_path: Path) -> None:
+    f = tmp_path / "e.toml"
+    f.write_text(
+        "[experiment]\nname = 'x'\n[[condition]]\nname = 'a'\n[[condition]]\nname = 'b'\n"
+    )
+    spec = load_experiment(
+        f,
+        [
+            "experiment.setup.threat_radius_m=[100, 250]",
+            "experiment.trial.start_goal_m = [1500, 2500]",
+            "condition.uavs=2",
+            'experiment.setup.detection="centre"',
+        ],
+    )
+    assert spec.setup.threat_radius_m == (100.0, 250.0) and spec.setup.detection == "centre"
+    assert spec.start_goal_m == (1500.0, 2500.0)
+    assert [c.uavs for c in spec.conditions] == [2, 2]
+    assert "--set condition.uavs=2" in spec.source
+    for bad, match in (
+        ("experiment.trials", "expected KEY=VALUE"),
+        ("experiment.setup.detection=centre", "not a TOML value"),
+        ("experiment.name.x=1", "name is not a table"),
+        ("experiment.setup.detection='nadir'", r"experiment\.setup: detection must be one of"),
+        ("experiment.colour=1", "unknown key"),
+    ):
+        with pytest.raises(ValidationError, match=match):
+            load_experiment(f, [bad])
