@@ -51,8 +51,9 @@ class SetupParams:
     lambda_over_passable : the reward's exposure normaliser over the passable cells (else the
         whole grid).
     threats_on : ``compared``: at least ``min_on_route`` zones cross the initial route of every
-        method compared (the exposure-aware prior route, and the time-optimal route the
-        terrain-semantic method starts on); ``exposure``: the exposure-aware prior route only.
+        method (the exposure-aware prior route, and the time-optimal route the
+        terrain-semantic method starts on), whichever the file compares, so experiments on
+        one seed share their draws; ``exposure``: the exposure-aware prior route only.
     threats_clear_of_ends : no zone reaches the UGV's start or goal.
     threat_radius_m, threat_multiplier : the ranges zones are drawn from (radius uniform,
         multiplier log-uniform).

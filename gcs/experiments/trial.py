@@ -64,8 +64,9 @@ def setup_trial(spec: ExperimentSpec, terrain: TerrainMap, k: int, max_uavs: int
             x, y = float(sx) + r * math.cos(a), float(sy) + r * math.sin(a)
         poses.append((x, y, float(rng.uniform(-math.pi, math.pi))))
     routes = [route.cells]
-    if setup.threats_on == "compared" and any(c.method is Method.SEMANTIC for c in spec.conditions):
-        # the terrain-semantic method starts on the time-optimal route (no exposure model)
+    if setup.threats_on == "compared":
+        # the terrain-semantic method starts on the time-optimal route (no exposure model);
+        # taken whatever the file's conditions, so every experiment on a seed draws the same
         fastest = planner.plan(start, goal, np.zeros(g.shape))
         assert not isinstance(fastest, NoPath)  # the same cells as the route above
         if not np.array_equal(fastest.cells, route.cells):

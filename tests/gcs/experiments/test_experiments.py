@@ -26,6 +26,11 @@ from planners.coordination import Regime
 from planners.errors import ValidationError
 from planners.ugv import Route, UgvPlanner
 
+V1_EXPERIMENTS = {
+    "coordination", "exposure", "exposure_sensed", "reward", "reward_sensed", "reward_tuned",
+    "reward_tuning", "scalability",
+}  # fmt: skip
+
 TINY = ExperimentSpec(
     name="tiny",
     conditions=(
@@ -64,9 +69,11 @@ def test_shipped_experiment_files_load() -> None:
     assert {"exposure", "reward", "coordination", "scalability"} <= set(experiment_names())
     for name in experiment_names():
         spec = load_experiment(experiment_path(name))
-        assert spec.trials == (30 if name == "reward_tuning" else 100) and spec.conditions
-        if "paper" not in name:  # they made docs/results: the first setup, stated in the file
+        assert spec.trials == {"reward_tuning": 30, "calibration": 20}.get(name, 100)
+        assert spec.conditions
+        if name in V1_EXPERIMENTS:  # they made docs/results: the first setup, stated in the file
             assert spec.setup == V1_SETUP
+    assert load_experiment(experiment_path("calibration")).seed not in (0,)  # not evaluation
 
 
 def test_the_setup_table_and_its_presets(tmp_path: Path) -> None:
