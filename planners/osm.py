@@ -30,12 +30,19 @@ highest layer (see precedence).
 =========  ===============================================================================
 class      OSM tags
 =========  ===============================================================================
-ROAD       lines ``highway=*`` for the types in :data:`HIGHWAY_WIDTH_M`, buffered by half that
-           carriageway width (a numeric ``width=*`` tag in metres overrides it, clamped to
-           1..50 m); areas ``highway=pedestrian|services|rest_area`` or any road type with
-           ``area=yes``. ``tunnel=*`` (other than ``no``/``building_passage``) is dropped: the
-           road is underground. Steps, platforms, corridors, proposed/construction/abandoned
-           roads are not roads.
+ROAD       what a road vehicle drives at speed (PARAMETERS.md, "Road mapping"): lines
+           ``highway=*`` of the types in :data:`HIGHWAY_WIDTH_M` (motorway, trunk, primary,
+           secondary, tertiary and their ``_link`` ramps, unclassified, residential, road,
+           busway, living_street, service), buffered by half that carriageway width (a
+           numeric ``width=*`` tag in metres overrides it, clamped to 1..50 m); areas
+           ``highway=services|rest_area`` or any road type with ``area=yes``.
+           ``tunnel=*`` (other than ``no``/``building_passage``) is dropped: the road is
+           underground.
+(land)     the ways in :data:`PATH_WIDTH_M` (track, path, footway, cycleway, bridleway,
+           pedestrian) are not road: their cells keep the class of the land they cross (a
+           UGV may drive them, at that land's speed). They are drawn only where they cross
+           water (see precedence). Steps, platforms, corridors, proposed/construction/
+           abandoned ways are not mapped at all.
 BUILDING   areas ``building=*`` (except ``building=no``)
 WATER      areas ``natural=water``, ``water=*``, ``landuse=reservoir|basin``,
            ``waterway=riverbank|dock``, ``leisure=swimming_pool``; lines ``waterway=*`` for the
@@ -61,12 +68,43 @@ UNKNOWN    the background: cells no feature covers, and built-up land that is no
 Not mapped (left UNKNOWN): ``natural=tree`` points, ``natural=cliff`` and other
 barrier lines, glaciers, parking lots (``amenity`` is not read).
 
+Road mapping, type by type (:data:`TAG_MAPPING_VERSION` 2; version 1 also made tracks, paths,
+footways, cycleways, bridleways and pedestrian streets and squares road):
+
+* ``motorway`` .. ``tertiary``, the ``_link`` ramps, ``unclassified``, ``residential``,
+  ``living_street``, ``service``: road, as PARAMETERS.md lists them.
+* ``road`` (a road of unknown classification, usually a freshly mapped carriageway) and
+  ``busway`` (a carriageway reserved for buses): road. Both are built for road vehicles at
+  speed; neither is a path.
+* ``services`` and ``rest_area`` areas (motorway service areas: paved car parks and fuel
+  stations off the carriageway): road.
+* ``track`` (agricultural and forest tracks), ``path``, ``footway``, ``cycleway``,
+  ``bridleway``: not road, as PARAMETERS.md lists them.
+* ``pedestrian`` (streets and squares closed to traffic): not road. PARAMETERS.md stops at
+  ``living_street``; a pedestrian zone is not driven at speed. Its area (``area=yes``) is not
+  mapped: the land under it stays (usually built-up, so unknown).
+* ``steps``, ``corridor``, ``platform``, ``elevator``, ``proposed``, ``construction``,
+  ``abandoned``, ``raceway``, ...: not mapped (as before).
+
+Where a non-road way crosses water. A track through a forest has a ford, culvert or
+footbridge wherever it meets a stream (mostly untagged), and a UGV may drive the track at the
+land's speed, so the way must not be cut by a 1-cell stream line: wherever a non-road way meets
+a *waterway line*, its cells take back the land class the cell has without the stream. A
+*water area* (river, lake) is crossed only on a bridge: a non-road way tagged ``bridge=*`` (a
+footbridge) gives its cells over the water the land class under the water polygon (what the
+land layers put there; ``unknown`` where none does), so a footbridge is passable at the speed
+of that land, never road. A non-road way without a bridge tag through a water area does not
+cross it, as for roads. In no case does a non-road way make a cell road, nor change a cell that
+is not water.
+
 Precedence
 ----------
 Layers are rasterized in this order, each overwriting the cells of the ones before:
 
 ``UNKNOWN`` background < grassland < farmland < woodland < forest < wetland <
-waterway lines (water) < roads < water areas < bridges (road) < buildings.
+waterway lines (water) < non-road ways (the land back where they cross a waterway line) <
+roads < water areas < bridges (road) < non-road bridges (the land back where they cross water)
+< buildings.
 
 Water areas and buildings sit above roads, roads above vegetation. Bridges (``highway`` with
 ``bridge=*`` other than ``no``) are drawn after water areas so a road stays continuous over a
@@ -80,7 +118,8 @@ Cells are the grid's (``rasterio.features.rasterize`` with the transform
 ``Affine(cell, 0, origin_x_m, 0, -cell, origin_y_m)`` in the grid's UTM CRS). An area covers
 the cells whose centres it contains (unbiased area shares). A line covers the cells whose
 centres lie in its buffered outline *and* every cell its centre line touches, so roads and
-streams narrower than a cell stay 4-connected (at 10 m cells a 2 m path is one cell wide).
+streams narrower than a cell stay 4-connected (at 10 m cells a 4 m service road is one cell
+wide).
 
 Size
 ----
@@ -130,10 +169,14 @@ __all__ = [
     "MAX_GRID_CELLS",
     "OSM_ATTRIBUTION",
     "OSM_TAG_KEYS",
+    "PATH_WIDTH_M",
+    "ROAD_HIGHWAYS",
+    "TAG_MAPPING_VERSION",
     "TREE_ROW_WIDTH_M",
     "WATERWAY_WIDTH_M",
     "OsmDataWarning",
     "fetch_osm",
+    "load_osm_features",
     "load_osm_file",
     "rasterize_features",
 ]
@@ -155,7 +198,12 @@ OSM_TAG_KEYS: tuple[str, ...] = (
 #: Tags kept on written ways/relations besides :data:`OSM_TAG_KEYS` (others are dropped).
 _EXTRA_TAG_KEYS: frozenset[str] = frozenset({"type", "area", "bridge", "tunnel", "width"})
 
-#: Carriageway width w [m] per ``highway`` type; a road line is buffered by w / 2.
+#: The version of the tag mapping; it changes whenever a tag maps to another class
+#: (2: tracks, paths, footways, cycleways, bridleways and pedestrian ways are not road).
+TAG_MAPPING_VERSION = 2
+
+#: Carriageway width w [m] per road ``highway`` type (the class ``road``: what a road vehicle
+#: drives at speed, PARAMETERS.md); a road line is buffered by w / 2.
 HIGHWAY_WIDTH_M: Mapping[str, float] = MappingProxyType(
     {
         "motorway": 25.0,
@@ -173,8 +221,18 @@ HIGHWAY_WIDTH_M: Mapping[str, float] = MappingProxyType(
         "road": 6.0,
         "busway": 6.0,
         "living_street": 5.0,
-        "pedestrian": 5.0,
         "service": 4.0,
+    }
+)
+
+#: The ``highway`` types that are road (lines, and the areas ``services``/``rest_area``).
+ROAD_HIGHWAYS: frozenset[str] = frozenset({*HIGHWAY_WIDTH_M, "services", "rest_area"})
+
+#: Width w [m] per non-road ``highway`` type: not road, the land they cross keeps its class;
+#: a line is buffered by w / 2 only to find where it crosses water (module docstring).
+PATH_WIDTH_M: Mapping[str, float] = MappingProxyType(
+    {
+        "pedestrian": 5.0,
         "track": 3.0,
         "path": 2.0,
         "footway": 2.0,
@@ -199,7 +257,7 @@ LARGE_GRID_CELLS = 4_000_000
 #: Grids with more cells than this are refused (6,400 km^2 at 10 m).
 MAX_GRID_CELLS = 64_000_000
 
-_AREA_HIGHWAYS = frozenset({"pedestrian", "services", "rest_area"})
+_AREA_HIGHWAYS = frozenset({"services", "rest_area"})
 _WIDTH_RE = re.compile(r"^\s*(\d+(?:[.,]\d+)?)\s*(?:m|meters?|metres?)?\s*$")
 _MIN_WIDTH_M, _MAX_WIDTH_M = 1.0, 50.0
 _M_PER_DEG_LAT = 111_320.0
@@ -219,11 +277,16 @@ class _Layer(IntEnum):
     FOREST = 4
     WETLAND = 5
     WATERWAY = 6
-    ROAD = 7
-    WATER = 8
-    BRIDGE = 9
-    BUILDING = 10
+    CROSSING = 7  # non-road ways: the land back where they cross a waterway line
+    ROAD = 8
+    WATER = 9
+    BRIDGE = 10
+    FOOTBRIDGE = 11  # non-road bridges: the land back where they cross water
+    BUILDING = 12
 
+
+#: The layers that draw no class of their own: their water cells take back the land class.
+_LAND_LAYERS = frozenset({_Layer.CROSSING, _Layer.FOOTBRIDGE})
 
 _LAYER_CLASS: Mapping[_Layer, TerrainClass] = MappingProxyType(
     {
@@ -353,9 +416,12 @@ def _classify(tags: Mapping[str, Any], geom_type: str, *, closed: bool = False) 
         return None  # points (natural=tree, ...) and empty geometries
     highway = _tag(tags, "highway")
     road_width = HIGHWAY_WIDTH_M.get(highway or "")
+    path_width = PATH_WIDTH_M.get(highway or "")
     if highway is not None and _is_underground(tags):
-        road_width = None
-    road_layer = _Layer.BRIDGE if _is_yes(_tag(tags, "bridge")) else _Layer.ROAD
+        road_width = path_width = None
+    bridge = _is_yes(_tag(tags, "bridge"))
+    road_layer = _Layer.BRIDGE if bridge else _Layer.ROAD
+    path_layer = _Layer.FOOTBRIDGE if bridge else _Layer.CROSSING
     if is_area:
         if _is_yes(_tag(tags, "building")):
             return _Rule(_Layer.BUILDING)
@@ -367,9 +433,13 @@ def _classify(tags: Mapping[str, Any], geom_type: str, *, closed: bool = False) 
             return _Rule(layer)
         if road_width is not None:  # a closed road that osmnx made a polygon: draw its ring
             return _Rule(road_layer, _width_m(tags, road_width))
+        if path_width is not None and _tag(tags, "area") != "yes":  # a closed path: its ring
+            return _Rule(path_layer, _width_m(tags, path_width))
         return None
     if road_width is not None:
         return _Rule(road_layer, _width_m(tags, road_width))
+    if path_width is not None:
+        return _Rule(path_layer, _width_m(tags, path_width))
     water_width = WATERWAY_WIDTH_M.get(_tag(tags, "waterway") or "")
     if water_width is not None and not _is_underground(tags):
         return _Rule(_Layer.WATERWAY, _width_m(tags, water_width))
@@ -473,7 +543,11 @@ def rasterize_features(grid: Grid, features: gpd.GeoDataFrame) -> NDArray[np.uin
         grid.cell_size_m, 0.0, grid.origin_x_m, 0.0, -grid.cell_size_m, grid.origin_y_m
     )
 
+    water = int(TerrainClass.WATER)
+    land: NDArray[np.uint8] | None = None  # the classes before any water: the land layers'
     for layer in _Layer:
+        if land is None and layer >= _Layer.WATERWAY:
+            land = classes.copy()
         sel = layers == int(layer)
         if not sel.any():
             continue
@@ -493,7 +567,12 @@ def rasterize_features(grid: Grid, features: gpd.GeoDataFrame) -> NDArray[np.uin
             outlines = shapely.buffer(parts, part_widths / 2.0, quad_segs=4)
             mask |= _burn(grid.shape, transform, _flatten(outlines, _POLYGONAL), all_touched=False)
             mask |= _burn(grid.shape, transform, parts, all_touched=True)
-        classes[mask] = int(_LAYER_CLASS[layer])
+        if layer in _LAND_LAYERS:  # a non-road way: never a class of its own
+            assert land is not None
+            mask &= classes == water
+            classes[mask] = land[mask]
+        else:
+            classes[mask] = int(_LAYER_CLASS[layer])
     return classes
 
 
@@ -815,7 +894,8 @@ def _finish(grid: Grid, features: gpd.GeoDataFrame, source: str, label: str) -> 
         raise TerrainFileError(
             source,
             f"no roads in the area {_fmt_bbox(grid.bbox_latlon())}: a UGV mission needs at "
-            f"least one highway=* way",
+            f"least one road way (highway=motorway .. residential, service, unclassified, "
+            f"living_street; tracks and paths are not road)",
         )
     return TerrainMap(grid, classes, source=label, attribution=OSM_ATTRIBUTION)
 
@@ -861,6 +941,24 @@ def load_osm_file(
         Missing/unreadable file, not OSM data, broken or truncated data, area outside the
         data, no mapped features or no roads in the area. The message names the file.
     """
+    grid, features = load_osm_features(
+        path, grid=grid, bbox=bbox, cell_size_m=cell_size_m, on_warning=on_warning
+    )
+    source = os.fspath(path)
+    return _finish(grid, features, source, f"OpenStreetMap file {Path(source).name}")
+
+
+def load_osm_features(
+    path: str | os.PathLike[str],
+    *,
+    grid: Grid | None = None,
+    bbox: tuple[float, float, float, float] | None = None,
+    cell_size_m: float = 10.0,
+    on_warning: Callable[[str], None] | None = None,
+) -> tuple[Grid, gpd.GeoDataFrame]:
+    """The grid and the OSM features :func:`load_osm_file` rasterizes (same arguments and
+    errors, but for "no roads"): one row per kept way or relation, as osmnx returns them, for
+    :func:`rasterize_features` or for a look at the raw tags."""
     source = os.fspath(path)
     if not isinstance(source, str):
         raise ValidationError(f"path must be a str path, got {path!r}")
@@ -923,7 +1021,7 @@ def load_osm_file(
                 source, f"no mapped OSM features in the area {_fmt_bbox(mission)}"
             )
         features = _features_from_xml(xml, source)
-    return _finish(grid, features, source, f"OpenStreetMap file {file_path.name}")
+    return grid, features
 
 
 def fetch_osm(

@@ -194,6 +194,10 @@ def _spec_dict(spec: ExperimentSpec) -> dict[str, Any]:
     d = {k: v for k, v in spec.__dict__.items() if k not in ("conditions", "belief", "setup")}
     d["belief"] = dataclasses.asdict(spec.belief)
     d["setup"] = dataclasses.asdict(spec.setup)
+    if spec.osm is not None:  # trials on an OSM world depend on how its tags were mapped
+        from planners.osm import TAG_MAPPING_VERSION  # heavy (osmnx): OSM worlds only
+
+        d["osm_mapping_version"] = TAG_MAPPING_VERSION
     d["conditions"] = [
         {
             "name": c.name,

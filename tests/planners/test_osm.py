@@ -19,6 +19,8 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
+from rasterio.features import rasterize
+from rasterio.transform import Affine
 from scipy import ndimage
 from shapely.geometry import GeometryCollection, LineString, Point, box
 
@@ -161,9 +163,9 @@ def test_forest_square_fills_exactly_its_cells(
         ({"highway": "secondary"}, 10),
         ({"highway": "residential"}, 6),
         ({"highway": "service"}, 4),
-        ({"highway": "track"}, 3),
-        ({"highway": "footway"}, 2),
-        ({"highway": "path", "width": "7 m"}, 7),
+        ({"highway": "living_street"}, 5),
+        ({"highway": "tertiary_link"}, 6),
+        ({"highway": "unclassified", "width": "7 m"}, 7),
     ],
 )
 def test_road_cells_have_the_carriageway_width(
@@ -178,12 +180,86 @@ def test_road_cells_have_the_carriageway_width(
     assert np.all(np.diff(road_rows) == 1) and 50 in road_rows
 
 
-def test_narrow_path_stays_connected(tmp_path: Path, grid: Grid, builder: OsmBuilder) -> None:
-    builder.way([(2.2, 3.1), (30.7, 35.4)], {"highway": "footway"})  # 2 m wide, 10 m cells
-    classes = load(builder.write(tmp_path / "path.osm"), grid)
+def test_narrow_road_stays_connected(tmp_path: Path, grid: Grid, builder: OsmBuilder) -> None:
+    builder.way([(2.2, 3.1), (30.7, 35.4)], {"highway": "service", "width": "2"})  # 10 m cells
+    classes = load(builder.write(tmp_path / "lane.osm"), grid)
     _, n = ndimage.label(classes == T.ROAD)  # 4-connectivity
     assert n == 1
     assert classes[2, 3] == T.ROAD and classes[30, 35] == T.ROAD
+
+
+def test_the_road_types_are_those_of_parameters_md() -> None:
+    # PARAMETERS.md, "Road mapping": motorway down to residential, service, unclassified and
+    # living_street are road; tracks, paths, footways, bridleways and cycleways are not
+    road = {"motorway", "trunk", "primary", "secondary", "tertiary", "unclassified",
+            "residential", "service", "living_street", "road", "busway"}  # fmt: skip
+    road |= {f"{t}_link" for t in ("motorway", "trunk", "primary", "secondary", "tertiary")}
+    assert set(osm.HIGHWAY_WIDTH_M) == road
+    assert osm.ROAD_HIGHWAYS == road | {"services", "rest_area"}
+    not_road = {"track", "path", "footway", "cycleway", "bridleway", "pedestrian"}
+    assert set(osm.PATH_WIDTH_M) == not_road and not (not_road & osm.ROAD_HIGHWAYS)
+    assert osm.TAG_MAPPING_VERSION == 2
+
+
+@pytest.mark.parametrize(
+    "tags",
+    [
+        {"highway": "track"},
+        {"highway": "track", "tracktype": "grade1", "width": "6"},
+        {"highway": "path"},
+        {"highway": "footway"},
+        {"highway": "cycleway"},
+        {"highway": "bridleway"},
+        {"highway": "pedestrian"},
+        {"highway": "steps"},
+        {"highway": "footway", "bridge": "yes"},
+    ],
+)
+def test_tracks_and_paths_take_the_land_they_cross(
+    tmp_path: Path, grid: Grid, builder: OsmBuilder, tags: dict[str, str]
+) -> None:
+    builder.rect(0, 0, 20, 40, {"landuse": "forest"})
+    builder.rect(20, 0, 36, 40, {"landuse": "meadow"})
+    builder.way([(0.0, 10.5), (36.0, 30.5)], tags)  # through the forest and the meadow
+    builder.road()  # a residential street along row 38
+    classes = load(builder.write(tmp_path / "tracks.osm"), grid)
+    assert (classes[:20] == T.FOREST).all() and (classes[20:36] == T.GRASSLAND).all()
+    assert int((classes == T.ROAD).sum()) == 40  # the street only
+
+
+def test_a_track_keeps_its_land_across_a_stream(
+    tmp_path: Path, grid: Grid, builder: OsmBuilder
+) -> None:
+    builder.rect(0, 0, 36, 40, {"landuse": "forest"})
+    builder.way([(18.5, 0.0), (18.5, 40.0)], {"waterway": "stream"})  # 1 cell of water
+    builder.way([(0.0, 10.5), (36.0, 10.5)], {"highway": "track"})  # a ford or a culvert
+    builder.way([(10.5, 25.0), (30.5, 25.0)], {"highway": "footway", "tunnel": "yes"})
+    builder.road()
+    classes = load(builder.write(tmp_path / "ford.osm"), grid)
+    assert classes[18, 10] == T.FOREST and classes[18, 25] == T.WATER
+    assert int((classes[18] == T.WATER).sum()) == 39  # the stream, but where the track is
+    labels, _ = ndimage.label(classes != T.WATER)  # 4-connected: no squeezing past corners
+    assert labels[5, 30] == labels[30, 30] != 0  # both banks joined over the track
+    assert not (classes[:36] == T.ROAD).any()
+
+
+def test_a_footbridge_is_the_land_under_the_water(
+    tmp_path: Path, grid: Grid, builder: OsmBuilder
+) -> None:
+    builder.rect(0, 0, 36, 40, {"landuse": "meadow"})
+    builder.rect(10, 0, 20, 40, {"natural": "water"})  # a river, 100 m wide
+    builder.rect(12, 32, 18, 36, {"building": "yes"})  # a mill on an island
+    bridge = {"highway": "footway", "bridge": "yes"}
+    builder.way([(8.0, 5.5), (22.0, 5.5)], bridge)
+    builder.way([(8.0, 34.5), (22.0, 34.5)], bridge)  # over the mill: the building stays
+    builder.way([(8.0, 20.5), (22.0, 20.5)], {"highway": "footway"})  # no bridge: no crossing
+    builder.way([(8.0, 28.5), (22.0, 28.5)], {"highway": "tertiary", "bridge": "yes"})
+    builder.road()
+    classes = load(builder.write(tmp_path / "footbridge.osm"), grid)
+    assert (classes[:36, 5] == T.GRASSLAND).all()  # the meadow under the river's polygon
+    assert (classes[10:20, 20] == T.WATER).all() and (classes[10:20, 28] == T.ROAD).all()
+    assert (classes[12:18, 34] == T.BUILDING).all()
+    assert (classes[10:12, 34] == T.GRASSLAND).all()
 
 
 def test_precedence_of_area_classes(tmp_path: Path, grid: Grid, builder: OsmBuilder) -> None:
@@ -303,11 +379,15 @@ def test_rings_with_area_keys_osmnx_does_not_know(
 
 
 def test_area_highway_filled(tmp_path: Path, grid: Grid, builder: OsmBuilder) -> None:
-    builder.rect(5, 5, 15, 15, {"highway": "pedestrian", "area": "yes"})
+    builder.rect(5, 5, 15, 15, {"highway": "services"})
     builder.rect(20, 20, 30, 30, {"highway": "service", "landuse": "grass"})
+    builder.rect(0, 25, 12, 37, {"landuse": "meadow"})
+    builder.rect(2, 27, 10, 35, {"highway": "pedestrian", "area": "yes"})  # not road
+    builder.rect(20, 2, 30, 12, {"highway": "residential", "area": "yes"})
     classes = load(builder.write(tmp_path / "square.osm"), grid)
-    assert (classes[5:15, 5:15] == T.ROAD).all()
+    assert (classes[5:15, 5:15] == T.ROAD).all() and (classes[20:30, 2:12] == T.ROAD).all()
     assert classes[25, 25] == T.GRASSLAND  # a closed service road: landuse wins inside
+    assert (classes[0:12, 25:37] == T.GRASSLAND).all()
 
 
 # ---- missing references and warnings ------------------------------------------------------
@@ -720,19 +800,22 @@ def _real(name: str) -> Path:
 
 
 class Loaded:
-    def __init__(self, tm: TerrainMap, seconds: float, warnings: list[str]) -> None:
-        self.tm, self.seconds, self.warnings = tm, seconds, warnings
+    def __init__(
+        self, tm: TerrainMap, features: gpd.GeoDataFrame, seconds: float, warnings: list[str]
+    ) -> None:
+        self.tm, self.features, self.seconds, self.warnings = tm, features, seconds, warnings
 
 
 def _load_real(name: str, bbox: tuple[float, float, float, float] | None) -> Loaded:
     path = _real(name)
     seen: list[str] = []
     clock = WallClock()
-    tm = load_osm_file(path, bbox=bbox, on_warning=seen.append)
+    grid, features = osm.load_osm_features(path, bbox=bbox, on_warning=seen.append)
+    tm = TerrainMap(grid, rasterize_features(grid, features))  # what load_osm_file returns
     seconds = clock.now()
     shares = ", ".join(f"{c.key} {v:.5f}" for c, v in tm.shares().items())
     print(f"\n{name} {tm.grid.rows}x{tm.grid.cols} cells in {seconds:.1f} s: {shares}")
-    return Loaded(tm, seconds, seen)
+    return Loaded(tm, features, seconds, seen)
 
 
 @pytest.fixture(scope="module")
@@ -747,9 +830,11 @@ def bayreuth() -> Iterator[Loaded]:
 
 ALL_LAND = {T.ROAD, T.BUILDING, T.WATER, T.FOREST, T.WOODLAND, T.FARMLAND, T.GRASSLAND}
 
-# Plausible share ranges [min, max] per class for the two 5 x 5 km windows.
+# Plausible share ranges [min, max] per class for the two 5 x 5 km windows. Road is what a
+# road vehicle drives at speed (tag mapping 2): 5.6% and 2.4% of the windows; with tracks,
+# paths, footways, cycleways and bridleways as road (mapping 1) it was 12.4% and 9.1%.
 LI_SHARES = {
-    T.ROAD: (0.06, 0.20),
+    T.ROAD: (0.04, 0.08),
     T.GRASSLAND: (0.18, 0.40),
     T.FARMLAND: (0.10, 0.28),
     T.FOREST: (0.15, 0.35),
@@ -760,7 +845,7 @@ LI_SHARES = {
     T.UNKNOWN: (0.03, 0.15),
 }
 BY_SHARES = {
-    T.ROAD: (0.05, 0.15),
+    T.ROAD: (0.015, 0.04),
     T.GRASSLAND: (0.06, 0.18),
     T.FARMLAND: (0.12, 0.28),
     T.FOREST: (0.28, 0.50),
@@ -770,6 +855,7 @@ BY_SHARES = {
     T.WETLAND: (0.0, 0.001),
     T.UNKNOWN: (0.10, 0.28),
 }
+NOT_ROAD = ("track", "path", "footway", "cycleway", "bridleway")
 
 
 @pytest.mark.slow
@@ -789,6 +875,43 @@ def test_bayreuth_window(bayreuth: Loaded) -> None:
         assert lo <= tm.shares()[cls] <= hi, cls
     # a forest multipolygon that crosses the file's clip edge lacks member ways
     assert any("multipolygon relation" in m for m in bayreuth.warnings)
+
+
+def _centre_line_cells(grid: Grid, lines: gpd.GeoSeries) -> NDArray[np.bool_]:
+    """The cells the lines' centre lines touch."""
+    parts = [g for g in lines.to_crs(grid.crs) if g.geom_type in ("LineString", "MultiLineString")]
+    transform = Affine(
+        grid.cell_size_m, 0.0, grid.origin_x_m, 0.0, -grid.cell_size_m, grid.origin_y_m
+    )
+    burnt = rasterize([(g, 1) for g in parts], out_shape=grid.shape, transform=transform,
+                      all_touched=True, dtype="uint8")  # fmt: skip
+    return np.asarray(burnt, dtype=np.bool_)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("window", ["liechtenstein", "bayreuth"])
+def test_real_tracks_and_paths_are_not_road(window: str, request: pytest.FixtureRequest) -> None:
+    loaded: Loaded = request.getfixturevalue(window)
+    tm, feats = loaded.tm, loaded.features
+    highway = feats["highway"].where(feats["highway"].notna(), "")
+    grid = tm.grid
+    paths = feats[highway.isin(NOT_ROAD)]
+    roads = feats[highway.isin(osm.ROAD_HIGHWAYS)]
+    assert len(paths) > 100 and len(roads) > 100
+    # the non-road ways alone draw no road cell at all ...
+    assert not (rasterize_features(grid, paths) == T.ROAD).any()
+    # ... and every road cell of the map is one the road ways alone draw
+    by_roads = rasterize_features(grid, roads) == T.ROAD
+    is_road = tm.classes == T.ROAD
+    assert is_road.any() and not (is_road & ~by_roads).any()
+    # the cells under tracks and paths (but where a road way lies) are not road ...
+    under_paths = _centre_line_cells(grid, paths.geometry) & ~by_roads
+    assert under_paths.sum() > 2000
+    assert not is_road[under_paths].any()
+    # ... while a residential street is road (where no building or water area covers it)
+    under = tm.classes[_centre_line_cells(grid, feats[highway == "residential"].geometry)]
+    assert len(under) > 500
+    assert (under == T.ROAD).mean() > 0.97, np.bincount(under, minlength=len(T))
 
 
 @pytest.mark.slow
