@@ -60,7 +60,10 @@ the time-optimal route the terrain-semantic method starts on too). Every conditi
 sees that same draw.
 
 A run writes into its output folder: ``trials/<condition>__<k>.json`` per finished trial (so an
-interrupted run resumes where it stopped), ``results.csv`` (one row per trial and condition),
+interrupted run resumes where it stopped), ``experiment.json`` (what ran), ``environment.json``
+(Python and library versions: rows are bit-identical for one seed on the same versions; other
+numpy/scipy/numba releases may differ in the last digits, and a trial then in its course),
+``results.csv`` (one row per trial and condition),
 ``table.md`` (ours beside the paper's, with 95% confidence intervals), and PNG plots.
 """
 
@@ -105,6 +108,7 @@ def run_experiment(
     if len(todo) < len(jobs):
         _check_same_experiment(spec, out)
     _write_atomic(out / "experiment.json", json.dumps(_spec_dict(spec), indent=2))
+    _write_atomic(out / "environment.json", json.dumps(environment(), indent=2))
     result = ExperimentResult(spec, out, reused=len(jobs) - len(todo))
     done = 0
     if progress:
@@ -143,6 +147,27 @@ def run_experiment(
     result.rows = [json.loads(_trial_file(out, c, k).read_text()) for c, k in jobs]
     write_results(result, plots=plots)
     return result
+
+
+def environment() -> dict[str, Any]:
+    """What the numbers depend on beyond the experiment file: Python, the numeric libraries,
+    the machine (written as ``environment.json`` beside the results; the same code and seeds
+    on other library versions may differ in the last bits, and trials then in their course)."""
+    import platform
+    from importlib.metadata import PackageNotFoundError, version
+
+    libs = {}
+    for name in ("outrider", "numpy", "scipy", "numba", "osmnx", "shapely", "pyproj"):
+        try:
+            libs[name] = version(name)
+        except PackageNotFoundError:
+            libs[name] = None
+    return {
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "machine": platform.machine(),
+        "packages": libs,
+    }
 
 
 def _check_same_experiment(spec: ExperimentSpec, out: Path) -> None:

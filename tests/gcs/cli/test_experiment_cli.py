@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from gcs.cli import experiment
@@ -116,5 +117,7 @@ def test_settings_reach_the_run(tmp_path: Path, capsys: pytest.CaptureFixture[st
     stored = json.loads((out / "experiment.json").read_text())
     assert stored["setup"]["threat_radius_m"] == [100.0, 200.0]
     assert "--set condition.uavs=0" in stored["source"]
+    env = json.loads((out / "environment.json").read_text())
+    assert env["packages"]["numpy"] == np.__version__ and env["python"]
     assert main([*args, "--set", "experiment.setup.threat_radius_m=100"]) == 2
     assert "threat_radius_m: expected [low, high]" in capsys.readouterr().err
