@@ -50,6 +50,7 @@ An experiment is a TOML file (``missions/experiments/*.toml``)::
     reward = "gated"             # gated | weighted_entropy | additive | multiplicative
     regime = "soft"              # none | sampling_bias | soft | hard
     replan_belief_change = 0.1   # the controller's belief-change trigger (0: off)
+    semantic_threat_cost = 20.0  # terrain-semantic: risk per beta inside detected zones
     reward_params = { delta_f = 0.1 }   # RewardParams fields for this condition
 
 Each trial draws, from ``numpy.random.default_rng([seed, k])``: the UGV start and goal (road
@@ -156,7 +157,7 @@ def environment() -> dict[str, Any]:
     import platform
     from importlib.metadata import PackageNotFoundError, version
 
-    libs = {}
+    libs: dict[str, str | None] = {}
     for name in ("outrider", "numpy", "scipy", "numba", "osmnx", "shapely", "pyproj"):
         try:
             libs[name] = version(name)
@@ -231,6 +232,7 @@ def _spec_dict(spec: ExperimentSpec) -> dict[str, Any]:
             "reward": c.reward.value,
             "regime": c.regime.value,
             "replan_belief_change": c.replan_belief_change,
+            "semantic_threat_cost": c.semantic_threat_cost,
             "reward_params": dict(c.reward_params),
         }
         for c in spec.conditions

@@ -28,6 +28,9 @@ class Condition:
     regime: Regime = Regime.SOFT
     replan_belief_change: float | None = None  # None: the controller's default
     reward_params: tuple[tuple[str, Any], ...] = ()  # RewardParams overrides (not ``kind``)
+    # terrain-semantic: the risk value (per beta) inside detected zones, None: the
+    # controller's (20: a step inside costs 1 + 1500 * 20 * 0.003 = 91 times its time)
+    semantic_threat_cost: float | None = None
 
     @property
     def slug(self) -> str:
@@ -264,6 +267,7 @@ def _parse(data: dict[str, Any], source: str) -> ExperimentSpec:
                 "regime",
                 "replan_belief_change",
                 "reward_params",
+                "semantic_threat_cost",
             }
         )
         if extra:
@@ -280,6 +284,7 @@ def _parse(data: dict[str, Any], source: str) -> ExperimentSpec:
                 regime=Regime.from_key(_get(c, "regime", str, where, "soft")),
                 replan_belief_change=_fraction(c, "replan_belief_change", where),
                 reward_params=_reward_params(_get(c, "reward_params", dict, where, {}), where),
+                semantic_threat_cost=_fraction(c, "semantic_threat_cost", where),
             )
         except ValidationError as exc:
             raise ValidationError(f"{where}: {exc}") from None

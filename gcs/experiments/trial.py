@@ -122,6 +122,8 @@ def run_trial_full(
     )
     if condition.replan_belief_change is not None:
         config = replace(config, replan_belief_change=condition.replan_belief_change)
+    if condition.semantic_threat_cost is not None:
+        config = replace(config, semantic_threat_cost=condition.semantic_threat_cost)
     truth = setup.truth
     known = truth.rate() if condition.method is Method.ORACLE else None
     controller = MissionController(terrain, config, known_rate=known)

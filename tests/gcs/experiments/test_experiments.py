@@ -51,7 +51,7 @@ def test_per_condition_reward_parameters_reach_the_controller(tmp_path: Path) ->
     f.write_text(
         "[experiment]\nname = 'x'\n[[condition]]\nname = 'a'\nreward = 'additive'\n"
         "reward_params = { corridor_width_m = 400, additive_weights = [2, 1, 0] }\n"
-        "replan_belief_change = 0\n"
+        "replan_belief_change = 0\nsemantic_threat_cost = 0.5\n"
     )
     cond = load_experiment(f).conditions[0]
     assert dict(cond.reward_params) == {
@@ -63,6 +63,7 @@ def test_per_condition_reward_parameters_reach_the_controller(tmp_path: Path) ->
     assert ctl.config.reward.corridor_width_m == 400.0
     assert ctl.config.reward.additive_weights == (2.0, 1.0, 0.0)
     assert ctl.config.replan_belief_change == 0.0 and ctl.belief_replans == 0
+    assert ctl.config.semantic_threat_cost == 0.5
 
 
 def test_shipped_experiment_files_load() -> None:
