@@ -189,7 +189,7 @@ def bench_ingest_capacity(*, n_vehicles: int = 20, seconds_of_traffic: float = 5
     from pymavlink.dialects.v20 import common as mavlink
 
     from gcs.link.fleet import _Link
-    from gcs.link.transport import Received, UdpIn
+    from gcs.net.transport import Received, UdpIn
     from gcs.wire.endpoint import parse_endpoint
 
     fleet = MavlinkFleet(FleetConfig(stream_rates_hz={}))

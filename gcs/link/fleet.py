@@ -51,13 +51,13 @@ from gcs.link.events import (
     VehicleAppeared,
     VehicleState,
 )
-from gcs.link.framing import Codec, RxCounters, load_dialect
 from gcs.link.messages import PAYLOAD_TYPES, Heartbeat, InvalidMessage, MissionItem, decode
 from gcs.link.modes import Autopilot, VehicleKind
 from gcs.link.signing import SigningCounters, SigningSession
-from gcs.link.transport import Peer, Received, Transport, open_transport
 from gcs.link.vehicle import Vehicle
+from gcs.net.transport import Peer, Received, Transport, open_transport
 from gcs.wire.endpoint import Endpoint, parse_endpoint
+from gcs.wire.framing import Codec, RxCounters, load_dialect
 from gcs.wire.tunnel import Unwrapper
 from planners.errors import ValidationError
 

@@ -1,10 +1,11 @@
-"""MAVLink 2 message signing on the GCS side: keys, timestamps, the unsigned whitelist.
+"""MAVLink 2 message signing on the GCS side: one session per key, keeping its timestamps.
 
-A key is 32 bytes. It comes from a key file (one line of 64 hex digits; ``#`` lines are
-comments) or from a passphrase (``SHA-256(passphrase)``, what MAVProxy's ``signing setup``
-does). The signing timestamp counts 10 microsecond units since 2015-01-01 00:00 UTC; the spec
-wants it never to go backwards for a key, across restarts too, so the last one used is kept in
-a sidecar file (``<keyfile>.timestamp`` unless given) and the next run starts past it.
+How a link signs (:class:`SigningConfig`: the key, its timestamp file, the unsigned whitelist)
+and the basics under it (key files, passphrases, timestamps) are :mod:`gcs.wire.signing`,
+shared with the simulator. The signing timestamp counts 10 microsecond units since 2015-01-01
+00:00 UTC; the spec wants it never to go backwards for a key, across restarts too, so the last
+one used is kept in a sidecar file (``<keyfile>.timestamp`` unless given) and the next run
+starts past it.
 
 Incoming packets on a signed link must carry a good signature; unsigned (or badly signed)
 packets are refused, except HEARTBEAT and RADIO_STATUS (a radio injects those unsigned), which
@@ -15,10 +16,8 @@ configures it and reads its counters.
 from __future__ import annotations
 
 import logging
-import os
 from collections.abc import Iterable
 from dataclasses import dataclass, field
-from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -27,6 +26,7 @@ from gcs.wire.signing import (
     ACCEPT_UNSIGNED,
     KEY_BYTES,
     MAVLINK_EPOCH_UNIX_S,
+    SigningConfig,
     SigningKeyError,
     TimestampFile,
     key_from_passphrase,
@@ -34,6 +34,8 @@ from gcs.wire.signing import (
     signing_timestamp,
     write_key_file,
 )
+
+# SigningConfig is re-exported: the link layer's users (gcs.cli, gcs.live) take it from here
 
 __all__ = [
     "ACCEPT_UNSIGNED",
@@ -49,31 +51,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class SigningConfig:
-    """How a link signs: the key, where its timestamp persists, which unsigned ids pass.
-
-    ``timestamp_file`` None keeps timestamps in memory only (tests).
-    """
-
-    key: bytes
-    timestamp_file: Path | None = None
-    accept_unsigned: frozenset[int] = ACCEPT_UNSIGNED
-    sign_outgoing: bool = True
-
-    def __post_init__(self) -> None:
-        if len(self.key) != KEY_BYTES:
-            raise SigningKeyError(f"a signing key is {KEY_BYTES} bytes, got {len(self.key)}")
-
-    @classmethod
-    def from_key_file(
-        cls, path: str | os.PathLike[str], *, timestamp_file: str | os.PathLike[str] | None = None
-    ) -> SigningConfig:
-        p = Path(path)
-        ts = p.with_name(p.name + ".timestamp") if timestamp_file is None else Path(timestamp_file)
-        return cls(load_key_file(p), ts)
 
 
 @dataclass
@@ -95,18 +72,20 @@ class SigningCounters:
 @dataclass
 class SigningSession:
     """The signing state of one GCS process for one key: configures each peer's codec and keeps
-    the timestamp monotonic across codecs and restarts."""
+    the timestamp monotonic across codecs and restarts. ``link_id`` None: the config's."""
 
     config: SigningConfig
-    link_id: int = 0
+    link_id: int | None = None
     clock: Clock = field(default_factory=UnixClock)
     _codecs: list[mavlink.MAVLink] = field(default_factory=list)
     _floor: int = 0
 
     def __post_init__(self) -> None:
+        if self.link_id is None:
+            self.link_id = self.config.link_id
         if not 0 <= self.link_id <= 255:
             raise SigningKeyError(f"signing link_id must be 0..255, got {self.link_id}")
-        self._floor = self._persisted() + 1
+        self._floor = max(self._persisted() + 1, self.config.initial_timestamp)
 
     def _persisted(self) -> int:
         path = self.config.timestamp_file

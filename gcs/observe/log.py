@@ -364,7 +364,7 @@ def _timestamp(ns: int) -> Timestamp:
 
 
 def _load_dialect() -> ModuleType:
-    from gcs.link.framing import load_dialect
+    from gcs.wire.framing import load_dialect
 
     return load_dialect()
 

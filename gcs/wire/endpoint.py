@@ -32,6 +32,7 @@ class EndpointError(ValidationError, ConnectionError):
         self.problem = problem
         super().__init__(f"{endpoint}: {problem}")
 
+
 _ALIASES = {
     "udpin": "udpin",
     "udp": "udpin",

@@ -1,5 +1,5 @@
 """MAVLink frame layout (https://mavlink.io/en/guide/serialization.html): the constants every
-reader of raw frames needs (the GCS's stream framer, the MCAP log's frame checks)."""
+reader of raw frames needs (the framer, gcs.wire.framing; the MCAP log's frame checks)."""
 
 from __future__ import annotations
 

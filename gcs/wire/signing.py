@@ -1,5 +1,5 @@
-"""MAVLink 2 signing basics the GCS and the simulator share: keys, key files, timestamps, and
-the signature check.
+"""MAVLink 2 signing basics the GCS and the simulator share: keys, key files, timestamps, how a
+link signs (:class:`SigningConfig`), and the signature check.
 
 A key is 32 bytes. It comes from a key file (one line of 64 hex digits; blank and ``#`` lines
 are ignored) or from a passphrase (``SHA-256(passphrase)``, what MAVProxy's ``signing setup``
@@ -16,6 +16,7 @@ from __future__ import annotations
 import hashlib
 import os
 import re
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +29,7 @@ __all__ = [
     "ACCEPT_UNSIGNED",
     "KEY_BYTES",
     "MAVLINK_EPOCH_UNIX_S",
+    "SigningConfig",
     "SigningKeyError",
     "TimestampFile",
     "check_signature",
@@ -77,6 +79,48 @@ def write_key_file(path: str | os.PathLike[str], key: bytes) -> Path:
     with os.fdopen(fd, "w", encoding="utf-8") as f:
         f.write("# MAVLink 2 signing key (32 bytes, hex)\n" + key.hex() + "\n")
     return p
+
+
+@dataclass(frozen=True)
+class SigningConfig:
+    """How one link signs (the GCS's links and a simulated vehicle's alike).
+
+    key : the 32-byte secret key (all zeros: signing off, as ArduPilot reads it; see
+        :attr:`enabled`).
+    timestamp_file : where the last timestamp used persists across runs (None: in memory only;
+        the simulator keeps one file for all its vehicles, ``SimConfig.signing_timestamp_file``).
+    accept_unsigned : message ids accepted unsigned (HEARTBEAT and RADIO_STATUS by default).
+    sign_outgoing : sign what is sent (else only check what arrives).
+    link_id : the link id written into outgoing signatures.
+    initial_timestamp : the first timestamp to sign with (the clock moves it forward).
+    """
+
+    key: bytes
+    timestamp_file: Path | None = None
+    accept_unsigned: frozenset[int] = ACCEPT_UNSIGNED
+    sign_outgoing: bool = True
+    link_id: int = 0
+    initial_timestamp: int = 0
+
+    def __post_init__(self) -> None:
+        if len(self.key) != KEY_BYTES:
+            raise SigningKeyError(f"a signing key is {KEY_BYTES} bytes, got {len(self.key)}")
+        if not 0 <= self.link_id <= 255:
+            raise SigningKeyError(f"signing link_id must be 0..255, got {self.link_id}")
+
+    @property
+    def enabled(self) -> bool:
+        """False for an all-zero key (a SETUP_SIGNING that turns signing off)."""
+        return any(self.key)
+
+    @classmethod
+    def from_key_file(
+        cls, path: str | os.PathLike[str], *, timestamp_file: str | os.PathLike[str] | None = None
+    ) -> SigningConfig:
+        """The key of a key file; its timestamp kept beside it (``<keyfile>.timestamp``)."""
+        p = Path(path)
+        ts = p.with_name(p.name + ".timestamp") if timestamp_file is None else Path(timestamp_file)
+        return cls(load_key_file(p), ts)
 
 
 def signing_timestamp(unix_s: float) -> int:

@@ -2,10 +2,18 @@
 
 A simulated vehicle talks through one :class:`MavlinkChannel`:
 
-``transport bytes -> per-peer parser (signing checked) -> fault layer -> messages``
+``transport bytes -> per-peer framer (signing checked) -> fault layer -> messages``
 ``messages -> per-component packer (signed) -> fault layer -> transport``
 
-Transports (all non-blocking, driven by the simulator's loop):
+The framer is the GCS's (:class:`gcs.wire.framing.Codec`), set to frame as an autopilot does: a
+message outside the dialect is an unknown id, and a frame's CRC (not its header) refuses a
+payload longer than its message's. A partial frame that waits ``STALE_PARTIAL_S`` of simulated
+time with no byte arriving is given up (``rx_stale_partial``) and the bytes after its start
+scanned again.
+
+Transports (all non-blocking, polled by the simulator's loop). The sockets are :mod:`gcs.net`'s,
+the GCS's own; what is the simulator's is the policy on top (the hub, the UDP peers answered,
+datagram packing, backlog counting):
 
 * :class:`TcpServerTransport` -- the vehicle listens (ArduPilot SITL's ``tcp:127.0.0.1:5760``);
   any number of clients; what one client sends is also forwarded to the others (a hub, as an
@@ -27,24 +35,26 @@ from its own ``numpy.random.Generator``, so a seeded run is repeatable.
 Bad input never raises out of :meth:`MavlinkChannel.receive`; each kind is dropped and counted
 in the channel's ``counters`` (a :class:`collections.Counter` shared with the vehicle):
 
-``rx_frames`` good frames in, ``rx_bad_prefix`` garbage bytes, ``rx_bad_crc``, ``rx_bad_length``,
-``rx_bad_flags`` (unknown incompat flags), ``rx_bad_payload``, ``rx_bad_other``,
+``rx_frames`` good frames in, ``rx_bad_prefix`` runs of garbage bytes, ``rx_bad_crc``,
+``rx_bad_length``, ``rx_bad_flags`` (unknown incompat flags), ``rx_bad_payload``, ``rx_bad_other``,
 ``rx_unknown_msgid``, ``rx_bad_signature`` (signed with another key or replayed),
 ``rx_unsigned_rejected``, ``rx_unsigned_accepted`` (HEARTBEAT/RADIO_STATUS on a signed link),
 ``rx_not_routed`` (good frames of ids outside the autopilot's dialect, not forwarded),
-``rx_seq_gaps`` (frames missing by sequence number), ``rx_fault_dropped``, ``tx_frames``,
-``tx_fault_dropped``, ``tx_fault_duplicated``, ``tx_backlog_dropped``, ``tcp_clients_accepted``.
+``rx_seq_gaps`` (frames missing by sequence number), ``rx_stale_partial``, ``rx_parser_error``,
+``rx_fault_dropped``, ``tx_frames``, ``tx_fault_dropped``, ``tx_fault_duplicated``,
+``tx_backlog_dropped`` (frames a full client backlog or socket buffer refused),
+``tcp_clients_accepted``.
 
-Signing (MAVLink 2), with the basics the GCS uses too (:mod:`gcs.wire.signing`):
-:func:`load_key_file` (one line of 64 hex digits, ``#`` comments) or :func:`key_from_passphrase`
-(SHA-256, like MAVProxy); timestamps in 10 us units since 2015-01-01, following the
-simulator's clock; :class:`TimestampFile` persists the last one.
+Signing (MAVLink 2), with the basics the GCS uses too (:mod:`gcs.wire.signing`): one
+:class:`SigningConfig` (key, link id, whitelist, first timestamp); :func:`load_key_file` (one
+line of 64 hex digits, ``#`` comments) or :func:`key_from_passphrase` (SHA-256, like
+MAVProxy); timestamps in 10 us units since 2015-01-01, following the simulator's clock;
+:class:`TimestampFile` persists the last one.
 """
 
 from __future__ import annotations
 
 import collections
-import errno
 import logging
 import math
 import socket
@@ -54,15 +64,18 @@ from typing import Any
 
 import numpy as np
 
+from gcs.clock import WallClock
+from gcs.net.transport import MAX_OUT_BUFFER, Peer, TcpClient, TcpServer, UdpIn, resolve_udp
+from gcs.net.transport import Transport as NetTransport
 from gcs.wire.dialect import outrider as mavlink
-from gcs.wire.endpoint import EndpointError, Scheme
+from gcs.wire.endpoint import Endpoint, EndpointError, Scheme
 from gcs.wire.endpoint import parse_endpoint as wire_endpoint
-from gcs.wire.frame import IFLAG_SIGNED, STX_V2
+from gcs.wire.framing import Codec
 from gcs.wire.signing import (
     ACCEPT_UNSIGNED,
     MAVLINK_EPOCH_UNIX_S,
+    SigningConfig,
     TimestampFile,
-    check_signature,
     key_from_passphrase,
     load_key_file,
     signing_timestamp,
@@ -92,8 +105,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 UDP_DATAGRAM_BYTES = 1200  # frames are packed into datagrams up to this size
-TCP_BACKLOG_BYTES = 1 << 20  # per client: beyond this, new output is dropped (counted)
-_RECV_BYTES = 65536
+TCP_BACKLOG_BYTES = MAX_OUT_BUFFER  # per client: beyond this, new output is dropped (counted)
 STALE_PARTIAL_S = 0.5  # a partial frame older than this (simulated time, no new bytes) is dropped
 
 
@@ -146,26 +158,30 @@ def parse_endpoint(text: str, *, role: str = "vehicle") -> EndpointSpec:
 
 # ---- transports ----------------------------------------------------------------------------
 class Transport:
-    """Bytes in and out of one endpoint. ``poll`` never blocks; ``generation`` changes when
-    the set of sockets to watch (``sockets()``) changes."""
+    """Bytes in and out of one endpoint, polled by the simulator's loop. ``poll`` never blocks;
+    ``generation`` changes when the set of sockets to watch (``sockets()``) changes. A peer
+    is any hashable (a socket address, a constant, a test's number)."""
 
     url: str = ""
-    generation: int = 0
     multi_peer: bool = False
+
+    @property
+    def generation(self) -> int:
+        return 0
 
     def sockets(self) -> list[socket.socket]:
         return []
 
-    def poll(self) -> list[tuple[int, bytes]]:
-        """Everything received since the last call, as ``(peer id, bytes)``."""
+    def poll(self) -> list[tuple[Peer, bytes]]:
+        """Everything received since the last call, as ``(peer, bytes)``."""
         raise NotImplementedError
 
     def send_frames(
         self,
         frames: list[bytes],
         *,
-        exclude_peer: int | None = None,
-        only: set[int] | None = None,
+        exclude_peer: Peer | None = None,
+        only: set[Peer] | None = None,
     ) -> None:
         """Send to every peer but ``exclude_peer`` (``only``: to those of them only)."""
         raise NotImplementedError
@@ -173,7 +189,7 @@ class Transport:
     def flush(self) -> None:
         """Retry output a full socket buffer held back."""
 
-    def dropped_peers(self) -> list[int]:
+    def dropped_peers(self) -> list[Peer]:
         """Peers gone since the last call (their parsers can be dropped)."""
         return []
 
@@ -192,11 +208,11 @@ class MemoryTransport(Transport):
 
     def __init__(self, url: str = "memory:") -> None:
         self.url = url
-        self._in: collections.deque[tuple[int, bytes]] = collections.deque()
+        self._in: collections.deque[tuple[Peer, bytes]] = collections.deque()
         self._out: list[bytes] = []
         self.closed = False
 
-    def feed(self, data: bytes, peer: int = 0) -> None:
+    def feed(self, data: bytes, peer: Peer = 0) -> None:
         self._in.append((peer, bytes(data)))
 
     def take(self) -> bytes:
@@ -204,7 +220,7 @@ class MemoryTransport(Transport):
         self._out.clear()
         return out
 
-    def poll(self) -> list[tuple[int, bytes]]:
+    def poll(self) -> list[tuple[Peer, bytes]]:
         items = list(self._in)
         self._in.clear()
         return items
@@ -213,8 +229,8 @@ class MemoryTransport(Transport):
         self,
         frames: list[bytes],
         *,
-        exclude_peer: int | None = None,
-        only: set[int] | None = None,
+        exclude_peer: Peer | None = None,
+        only: set[Peer] | None = None,
     ) -> None:
         if not self.closed:
             self._out.extend(frames)
@@ -223,145 +239,104 @@ class MemoryTransport(Transport):
         self.closed = True
 
 
-class _TcpPeer:
-    __slots__ = ("outbuf", "sock")
+class _SocketTransport(Transport):
+    """A :mod:`gcs.net` transport (the sockets the GCS uses too), polled: ``poll`` reads
+    whatever is ready and completes a pending connect, ``flush`` writes what a full socket
+    buffer held back, ``dropped_peers`` reports closed connections (and reconnects)."""
 
-    def __init__(self, sock: socket.socket) -> None:
-        self.sock = sock
-        self.outbuf = bytearray()
-
-
-class _TcpBase(Transport):
-    def __init__(self, counters: collections.Counter[str] | None) -> None:
+    def __init__(self, net: NetTransport, counters: collections.Counter[str] | None) -> None:
+        self.net = net
         self.counters = counters if counters is not None else collections.Counter()
-        self._peers: dict[int, _TcpPeer] = {}
-        self._gone: list[int] = []
-        self._next_id = 1
+        self._clock = WallClock()  # paces a TCP client's reconnects
+        self._socks: list[socket.socket] = []
+        self._generation = 0
 
-    def _add_peer(self, sock: socket.socket) -> None:
-        sock.setblocking(False)
-        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self._peers[self._next_id] = _TcpPeer(sock)
-        self._next_id += 1
-        self.generation += 1
+    @property
+    def generation(self) -> int:
+        socks = self.net.sockets()
+        if socks != self._socks:
+            self._socks = socks
+            self._generation += 1
+        return self._generation
 
-    def _drop_peer(self, pid: int) -> None:
-        peer = self._peers.pop(pid, None)
-        if peer is not None:
-            peer.sock.close()
-            self._gone.append(pid)
-            self.generation += 1
+    def sockets(self) -> list[socket.socket]:
+        return self.net.sockets()
 
-    def dropped_peers(self) -> list[int]:
-        gone, self._gone = self._gone, []
-        return gone
-
-    def _recv_peers(self) -> list[tuple[int, bytes]]:
-        out = []
-        for pid, peer in list(self._peers.items()):
-            while True:
-                try:
-                    data = peer.sock.recv(_RECV_BYTES)
-                except (BlockingIOError, InterruptedError):
-                    break
-                except OSError:
-                    self._drop_peer(pid)
-                    break
-                if not data:
-                    self._drop_peer(pid)
-                    break
-                out.append((pid, data))
-                if len(data) < _RECV_BYTES:
-                    break
+    def poll(self) -> list[tuple[Peer, bytes]]:
+        self.flush()  # completes a connect in progress too
+        out: list[tuple[Peer, bytes]] = []
+        seen: set[int] = set()
+        for _ in range(2):  # a connection accepted by the first pass is read at once
+            for fd in self.net.read_fds():
+                if fd not in seen:
+                    seen.add(fd)
+                    out.extend((r.peer, r.data) for r in self.net.on_readable(fd))
         return out
 
+    def flush(self) -> None:
+        for fd in self.net.write_fds():
+            self.net.on_writable(fd)
+
+    def dropped_peers(self) -> list[Peer]:
+        return self.net.maintain(self._clock.now())
+
+    def close(self) -> None:
+        self.net.close()
+
+
+class _TcpTransport(_SocketTransport):
     def send_frames(
         self,
         frames: list[bytes],
         *,
-        exclude_peer: int | None = None,
-        only: set[int] | None = None,
+        exclude_peer: Peer | None = None,
+        only: set[Peer] | None = None,
     ) -> None:
-        if not frames or not self._peers:
+        if not frames:
             return
-        data = b"".join(frames)
-        for pid, peer in list(self._peers.items()):
-            if pid == exclude_peer or (only is not None and pid not in only):
+        data = b""
+        for peer in self.net.default_peers():
+            if peer == exclude_peer or (only is not None and peer not in only):
                 continue
-            if len(peer.outbuf) + len(data) > TCP_BACKLOG_BYTES:
+            data = data or b"".join(frames)
+            if not self.net.send(data, peer):  # its backlog is full
                 self.counters["tx_backlog_dropped"] += len(frames)
-                continue
-            peer.outbuf += data
-            self._flush_peer(pid, peer)
-
-    def _flush_peer(self, pid: int, peer: _TcpPeer) -> None:
-        while peer.outbuf:
-            try:
-                n = peer.sock.send(peer.outbuf)
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError:
-                self._drop_peer(pid)
-                return
-            del peer.outbuf[:n]
-
-    def flush(self) -> None:
-        for pid, peer in list(self._peers.items()):
-            if peer.outbuf:
-                self._flush_peer(pid, peer)
-
-    def _close_peers(self) -> None:
-        for pid in list(self._peers):
-            self._drop_peer(pid)
 
 
-class TcpServerTransport(_TcpBase):
-    """Listen on ``host:port`` (0: an ephemeral port; ``url`` tells the bound one)."""
+class TcpServerTransport(_TcpTransport):
+    """Listen on ``host:port`` (0: an ephemeral port; ``url`` tells the bound one); each
+    connection is a peer; output beyond ``TCP_BACKLOG_BYTES`` queued to a client is dropped
+    (``tx_backlog_dropped``)."""
 
     multi_peer = True
 
     def __init__(
         self, host: str, port: int, *, counters: collections.Counter[str] | None = None
     ) -> None:
-        super().__init__(counters)
-        self._listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         try:
-            self._listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            self._listener.bind((host, port))
-            self._listener.listen(8)
-            self._listener.setblocking(False)
-        except OSError as exc:
-            self._listener.close()
-            raise LinkError(f"tcp:{host}:{port}: cannot listen ({exc.strerror or exc})") from None
-        self.host, self.port = self._listener.getsockname()[:2]
+            net = TcpServer(Endpoint(Scheme.TCPIN, host, port))
+        except EndpointError as exc:
+            raise LinkError(f"tcp:{host}:{port}: {exc.problem}") from None
+        super().__init__(net, counters)
+        self._server = net
+        self.host, self.port = net.sock.getsockname()[:2]
         self.url = f"tcp:{self.host}:{self.port}"
 
     @property
     def clients(self) -> int:
-        return len(self._peers)
+        return len(self.net.default_peers())
 
-    def sockets(self) -> list[socket.socket]:
-        return [self._listener] + [p.sock for p in self._peers.values()]
-
-    def poll(self) -> list[tuple[int, bytes]]:
-        while True:
-            try:
-                sock, _ = self._listener.accept()
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError:
-                break
-            self.counters["tcp_clients_accepted"] += 1
-            self._add_peer(sock)
-        return self._recv_peers()
-
-    def close(self) -> None:
-        self._close_peers()
-        self._listener.close()
+    def poll(self) -> list[tuple[Peer, bytes]]:
+        before = self._server.accepts
+        out = super().poll()
+        if self._server.accepts > before:
+            self.counters["tcp_clients_accepted"] += self._server.accepts - before
+        return out
 
 
-class TcpClientTransport(_TcpBase):
-    """Connect to ``host:port`` (retried every ``retry_s`` of ``now`` while it is refused)."""
+class TcpClientTransport(_TcpTransport):
+    """Connect to ``host:port`` in the background (retried every ``retry_s`` while it is
+    refused or lost)."""
 
     def __init__(
         self,
@@ -371,57 +346,23 @@ class TcpClientTransport(_TcpBase):
         counters: collections.Counter[str] | None = None,
         retry_s: float = 1.0,
     ) -> None:
-        super().__init__(counters)
         self.host, self.port = host, port
+        net = TcpClient(
+            Endpoint(Scheme.TCP, host, port), connect_timeout_s=None, reconnect_s=retry_s
+        )
+        super().__init__(net, counters)
+        self._client = net
         self.url = f"tcp:{host}:{port}"
-        self._pending: socket.socket | None = None
-        self._connect()
-
-    def _connect(self) -> None:
-        sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        sock.setblocking(False)
-        err = sock.connect_ex((self.host, self.port))
-        if err not in (0, errno.EINPROGRESS, errno.EWOULDBLOCK):
-            sock.close()
-            return
-        self._pending = sock
-        self.generation += 1
 
     @property
     def connected(self) -> bool:
-        return bool(self._peers)
-
-    def sockets(self) -> list[socket.socket]:
-        socks = [p.sock for p in self._peers.values()]
-        return socks
-
-    def poll(self) -> list[tuple[int, bytes]]:
-        if self._pending is not None:
-            err = self._pending.getsockopt(socket.SOL_SOCKET, socket.SO_ERROR)
-            if err == 0:
-                try:
-                    self._pending.getpeername()
-                except OSError:  # not connected yet
-                    return []
-                self._add_peer(self._pending)
-                self._pending = None
-            elif err not in (errno.EINPROGRESS, errno.EALREADY):
-                self._pending.close()
-                self._pending = None
-        if not self._peers and self._pending is None:
-            self._connect()
-        return self._recv_peers()
-
-    def close(self) -> None:
-        self._close_peers()
-        if self._pending is not None:
-            self._pending.close()
-            self._pending = None
+        return self._client.connected
 
 
-class UdpTransport(Transport):
+class UdpTransport(_SocketTransport):
     """``mode="out"``: send to ``host:port`` from an ephemeral socket (and to whoever answers);
-    ``mode="in"``: bind ``host:port`` and answer every peer heard (at most ``max_peers``)."""
+    ``mode="in"``: bind ``host:port`` and answer every peer heard (at most ``max_peers``, the
+    oldest forgotten first). Frames are packed into datagrams of up to 1200 bytes."""
 
     def __init__(
         self,
@@ -432,57 +373,46 @@ class UdpTransport(Transport):
         counters: collections.Counter[str] | None = None,
         max_peers: int = 8,
     ) -> None:
-        self.counters = counters if counters is not None else collections.Counter()
+        if mode not in ("in", "out"):
+            raise LinkError(f"udp mode must be 'in' or 'out', got {mode!r}")
         self.mode = mode
         self.multi_peer = mode == "in"
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._peers: list[tuple[str, int]] = []
+        self._peers: list[Peer] = []  # (address, port), answered in this order
+        self._gone: list[Peer] = []
         self._max_peers = max_peers
         try:
             if mode == "in":
-                self._sock.bind((host, port))
-                bound = self._sock.getsockname()
+                net = UdpIn(Endpoint(Scheme.UDPIN, host, port), reuse_addr=False)
+                bound = net.sock.getsockname()
                 self.url = f"udpin:{bound[0]}:{bound[1]}"
-            elif mode == "out":
-                self._sock.bind(("0.0.0.0", 0))
-                self._peers.append((socket.gethostbyname(host), port))
-                self.url = f"udpout:{host}:{port}"
             else:
-                raise LinkError(f"udp mode must be 'in' or 'out', got {mode!r}")
-        except OSError as exc:
-            self._sock.close()
-            raise LinkError(f"udp {mode} {host}:{port}: {exc.strerror or exc}") from None
-        except LinkError:
-            self._sock.close()
-            raise
-        self._sock.setblocking(False)
+                target = resolve_udp(Endpoint(Scheme.UDPOUT, host, port))
+                net = UdpIn(Endpoint(Scheme.UDPIN, "0.0.0.0", 0), reuse_addr=False)
+                self._peers.append(target)
+                self.url = f"udpout:{host}:{port}"
+        except EndpointError as exc:
+            raise LinkError(f"udp {mode} {host}:{port}: {exc.problem}") from None
+        super().__init__(net, counters)
 
-    def sockets(self) -> list[socket.socket]:
-        return [self._sock]
-
-    def poll(self) -> list[tuple[int, bytes]]:
-        out = []
-        while True:
-            try:
-                data, addr = self._sock.recvfrom(_RECV_BYTES)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError:  # e.g. ICMP port unreachable reported on some systems
-                break
-            addr = (addr[0], addr[1])
+    def poll(self) -> list[tuple[Peer, bytes]]:
+        out = super().poll()
+        for addr, _ in out:
             if addr not in self._peers:
                 if len(self._peers) >= self._max_peers:
-                    self._peers.pop(0 if self.mode == "in" else 1)
+                    self._gone.append(self._peers.pop(0 if self.mode == "in" else 1))
                 self._peers.append(addr)
-            out.append((self._peers.index(addr), data))
         return out
+
+    def dropped_peers(self) -> list[Peer]:
+        gone, self._gone = self._gone, []
+        return gone
 
     def send_frames(
         self,
         frames: list[bytes],
         *,
-        exclude_peer: int | None = None,
-        only: set[int] | None = None,
+        exclude_peer: Peer | None = None,
+        only: set[Peer] | None = None,
     ) -> None:
         if not frames or not self._peers:
             return
@@ -497,19 +427,12 @@ class UdpTransport(Transport):
             size += len(f)
         if chunk:
             datagrams.append(b"".join(chunk))
-        for i, addr in enumerate(self._peers):
-            if i == exclude_peer or (only is not None and i not in only):
+        for addr in self._peers:
+            if addr == exclude_peer or (only is not None and addr not in only):
                 continue
             for d in datagrams:
-                try:
-                    self._sock.sendto(d, addr)
-                except (BlockingIOError, InterruptedError):
+                if not self.net.send(d, addr):
                     self.counters["tx_backlog_dropped"] += 1
-                except OSError:
-                    break
-
-    def close(self) -> None:
-        self._sock.close()
 
 
 def open_transport(
@@ -577,7 +500,7 @@ class FaultInjector:
         self.counters = counters
         self._cut_until: float | None = None
         # (due, order, direction, peer, frame)
-        self._delayed: list[tuple[float, int, str, int, bytes]] = []
+        self._delayed: list[tuple[float, int, str, Peer, bytes]] = []
         self._order = 0
 
     def set(
@@ -612,7 +535,7 @@ class FaultInjector:
         self._cut_until = None
         return False
 
-    def filter(self, direction: str, peer: int, frame: bytes, now: float) -> list[bytes]:
+    def filter(self, direction: str, peer: Peer, frame: bytes, now: float) -> list[bytes]:
         """Frames of ``frame`` to deliver now (0, 1 or 2 copies); delayed ones come from
         :meth:`due`. ``direction`` is ``"rx"`` or ``"tx"``."""
         s = self.settings
@@ -638,7 +561,7 @@ class FaultInjector:
                 self._delayed.append((due, self._order, direction, peer, frame))
             return []
 
-    def due(self, now: float) -> list[tuple[str, int, bytes]]:
+    def due(self, now: float) -> list[tuple[str, Peer, bytes]]:
         """Delayed frames whose time has come, in delivery order."""
         if not self._delayed:
             return []
@@ -657,75 +580,34 @@ class FaultInjector:
             self._delayed.clear()
 
 
-# ---- signing -------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class SigningConfig:
-    """MAVLink 2 signing of one link.
-
-    key : the 32-byte secret key (all zeros: signing off, as ArduPilot reads it).
-    link_id : the link id written into outgoing signatures.
-    accept_unsigned : message ids accepted unsigned (HEARTBEAT and RADIO_STATUS by default).
-    initial_timestamp : the first timestamp to sign with (the clock moves it forward).
-    """
-
-    key: bytes
-    link_id: int = 0
-    accept_unsigned: frozenset[int] = ACCEPT_UNSIGNED
-    initial_timestamp: int = 0
-
-    def __post_init__(self) -> None:
-        if len(self.key) != 32:
-            raise ValidationError(f"a signing key is 32 bytes, got {len(self.key)}")
-        if not 0 <= self.link_id <= 255:
-            raise ValidationError(f"signing link_id must be 0..255, got {self.link_id}")
-
-    @property
-    def enabled(self) -> bool:
-        return any(self.key)
-
-
-class _MAVLink(mavlink.MAVLink):
-    """pymavlink's MAVLink with the signature checked before the stream's timestamp is
-    recorded (:func:`gcs.wire.signing.check_signature`)."""
-
-    check_signature = check_signature
-
-
 # ---- the channel ---------------------------------------------------------------------------
-_RESYNC_REASONS = ("invalid MAVLink CRC", "invalid MAVLink message length", "invalid incompat")
+# the shared framer's drop reasons (gcs.wire.framing.DROP_REASONS) -> the channel's counters
+_DROP_COUNTERS = {
+    "garbage": "rx_bad_prefix",
+    "bad_flags": "rx_bad_flags",
+    "bad_length": "rx_bad_length",
+    "bad_payload": "rx_bad_payload",
+    "bad_other": "rx_bad_other",
+    "bad_crc": "rx_bad_crc",
+    "unknown_msgid": "rx_unknown_msgid",
+    "bad_signature": "rx_bad_signature",
+    "unsigned_rejected": "rx_unsigned_rejected",
+    "truncated": "rx_truncated",  # datagrams only: the channel feeds streams
+}
 
 
-def _parse_resync(parser: mavlink.MAVLink, data: bytes) -> list[Any]:
-    """Parse ``data`` like ``parse_buffer``, but when a frame turns out bad (CRC, length, flags)
-    or of an unknown id, scan again from the byte after its start marker: pymavlink drops the
-    whole declared length, so a corrupt or truncated header would swallow the good frames
-    after it."""
-    out: list[Any] = []
-    m = parser.parse_char(data)
-    for _ in range(len(data) + 1024):
-        if m is None:
-            break
-        out.append(m)
-        bad = isinstance(m, mavlink.MAVLink_bad_data) and str(m.reason).startswith(_RESYNC_REASONS)
-        if bad or isinstance(m, mavlink.MAVLink_unknown):
-            frame = bytes(getattr(m, "data", b"") if bad else m.get_msgbuf())
-            rest = bytes(parser.buf[parser.buf_index :])
-            parser.buf = bytearray(frame[1:] + rest)
-            parser.buf_index = 0
-            parser.expected_length = mavlink.HEADER_LEN_V1 + 2
-        m = parser.parse_char(b"")
-    return out
+class _SharedSigning:
+    """The :class:`gcs.wire.framing.Signer` of a channel: every parser and packer of the link
+    shares one pymavlink signing state (turned on and off by SETUP_SIGNING)."""
 
+    def __init__(self, state: Any) -> None:
+        self.state = state
 
-_BAD_REASONS = (
-    ("Bad prefix", "rx_bad_prefix"),
-    ("invalid MAVLink CRC", "rx_bad_crc"),
-    ("invalid MAVLink message length", "rx_bad_length"),
-    ("invalid incompat_flags", "rx_bad_flags"),
-    ("Unable to", "rx_bad_payload"),
-)
+    def attach(self, mav: Any) -> None:
+        mav.signing = self.state
+
+    def detach(self, mav: Any) -> None:
+        return None
 
 
 @dataclass
@@ -764,13 +646,15 @@ class MavlinkChannel:
         self.faults = faults
         self.route = route
         self.routable = routable  # message ids forwarded between clients (None: all)
-        self._heard: set[int] = set()  # peers a good frame came from (forwarded to)
-        self._parsers: dict[int, _MAVLink] = {}
+        self._heard: set[Peer] = set()  # peers a good frame came from (forwarded to)
+        self._parsers: dict[Peer, Codec] = {}  # the shared framer, one per peer
+        self._rx_bytes: dict[Peer, int] = {}  # bytes from each peer (a partial frame waits)
         self._packers: dict[int, mavlink.MAVLink] = {}
         self._writer = _Writer()
         self._last_seq: dict[tuple[int, int], int] = {}
-        self._pending: dict[int, tuple[float, int]] = {}
+        self._pending: dict[Peer, tuple[float, int]] = {}
         self.signing = mavlink.MAVLinkSigning()
+        self._signer = _SharedSigning(self.signing)
         self.signing_config: SigningConfig | None = None
         self.set_signing(signing)
 
@@ -796,7 +680,7 @@ class MavlinkChannel:
             self.signing_config = None
             return
         s.secret_key = bytes(config.key)
-        s.sign_outgoing = True
+        s.sign_outgoing = config.sign_outgoing
         s.link_id = config.link_id
         s.timestamp = max(s.timestamp, config.initial_timestamp)
         accepted = config.accept_unsigned
@@ -824,18 +708,39 @@ class MavlinkChannel:
             self._packers[compid] = p
         return p
 
-    def _parser(self, peer: int) -> _MAVLink:
+    def _parser(self, peer: Peer) -> Codec:
         p = self._parsers.get(peer)
         if p is None:
-            p = _MAVLink(None, srcSystem=self.sysid, srcComponent=0)
-            p.robust_parsing = True
-            p.signing = self.signing
+            # as an autopilot's parser: a message outside the dialect is an unknown id, and a
+            # frame waits for its declared length before its CRC decides
+            p = Codec(
+                src_system=self.sysid,
+                src_component=0,
+                dialect=mavlink,
+                signing=self._signer,
+                foreign=False,
+                strict_length=False,
+                on_drop=self._dropped,
+            )
             self._parsers[peer] = p
         return p
 
+    def _dropped(self, reason: str, n: int) -> None:
+        self.counters[_DROP_COUNTERS[reason]] += 1  # garbage: one per run of bytes
+
+    def _forget(self, peer: Peer) -> None:
+        p = self._parsers.pop(peer, None)
+        if p is not None:
+            p.close()
+        self._rx_bytes.pop(peer, None)
+        self._pending.pop(peer, None)
+        self._heard.discard(peer)
+
     def reset_peers(self) -> None:
         """Forget every peer's parser state (after a reboot)."""
-        self._parsers.clear()
+        for peer in list(self._parsers):
+            self._forget(peer)
+        self._rx_bytes.clear()
         self._last_seq.clear()
         self._pending.clear()
         self._heard.clear()
@@ -844,25 +749,21 @@ class MavlinkChannel:
     def receive(self, now: float) -> list[Any]:
         msgs: list[Any] = []
         for peer in self.transport.dropped_peers():
-            self._parsers.pop(peer, None)
-            self._pending.pop(peer, None)
-            self._heard.discard(peer)
-        polled = self.transport.poll()
-        if self._parsers:
-            polled = self._stale_partials(now) + polled
-        for peer, data in polled:
+            self._forget(peer)
+        batches = self._stale_partials(now) if self._parsers else []
+        for peer, data in self.transport.poll():
             parser = self._parser(peer)
+            self._rx_bytes[peer] = self._rx_bytes.get(peer, 0) + len(data)
             try:
-                parsed = _parse_resync(parser, data)
-            except Exception:  # robust_parsing should prevent this; never let it escape
+                batches.append((peer, parser.feed(data)))
+            except Exception:  # the framer drops bad input itself; never let a bug escape
                 log.exception("MAVLink parser failed on %d bytes from peer %s", len(data), peer)
                 self.counters["rx_parser_error"] += 1
                 self._parsers.pop(peer, None)
-                continue
+        for peer, parsed in batches:
             forward: list[bytes] = []
             for m in parsed:
-                if not self._good(m):
-                    continue
+                self._count_good(m)
                 self._heard.add(peer)
                 frame = bytes(m.get_msgbuf())
                 if self.route and self.transport.multi_peer:
@@ -884,17 +785,17 @@ class MavlinkChannel:
             self._track_seq(m)
         return msgs
 
-    def _stale_partials(self, now: float) -> list[tuple[int, bytes]]:
+    def _stale_partials(self, now: float) -> list[tuple[Peer, list[Any]]]:
         """A frame start that has waited ``STALE_PARTIAL_S`` (with no byte arriving) for the
-        rest of its declared length is garbage: its parser is reset and the bytes after its
-        start marker are returned to be scanned again (else it would hold back the good frames
-        after it until enough bytes came to fail its CRC)."""
-        out: list[tuple[int, bytes]] = []
-        for peer, parser in self._parsers.items():
-            if parser.buf_len() == 0:
+        rest of its declared length is garbage: its framer resyncs one byte after its start
+        marker and frames what follows (else it would hold back the good frames after it until
+        enough bytes came to fail its CRC)."""
+        out: list[tuple[Peer, list[Any]]] = []
+        for peer, parser in list(self._parsers.items()):
+            if parser.pending == 0:
                 self._pending.pop(peer, None)
                 continue
-            mark = parser.total_bytes_received
+            mark = self._rx_bytes.get(peer, 0)
             since, seen = self._pending.get(peer, (now, -1))
             if seen != mark:
                 self._pending[peer] = (now, mark)
@@ -902,13 +803,13 @@ class MavlinkChannel:
             if now - since < STALE_PARTIAL_S:
                 continue
             self.counters["rx_stale_partial"] += 1
-            rest = bytes(parser.buf[parser.buf_index + 1 :])
-            parser.buf = bytearray()
-            parser.buf_index = 0
-            parser.expected_length = mavlink.HEADER_LEN_V1 + 2
             self._pending.pop(peer, None)
-            if rest:
-                out.append((peer, rest))
+            try:
+                out.append((peer, parser.skip_partial()))
+            except Exception:  # as in receive: never let a framer bug escape
+                log.exception("MAVLink parser failed resyncing peer %s", peer)
+                self.counters["rx_parser_error"] += 1
+                self._parsers.pop(peer, None)
         return out
 
     def _decode_again(self, frame: bytes) -> Any:
@@ -921,28 +822,10 @@ class MavlinkChannel:
             return None
         return parsed[0] if parsed and not isinstance(parsed[0], mavlink.MAVLink_bad_data) else None
 
-    def _good(self, m: Any) -> bool:
-        if isinstance(m, mavlink.MAVLink_bad_data):
-            reason = str(getattr(m, "reason", ""))
-            if reason.startswith("Invalid signature"):
-                data = bytes(m.data)
-                signed = len(data) > 2 and data[0] == STX_V2 and bool(data[2] & IFLAG_SIGNED)
-                self.counters["rx_bad_signature" if signed else "rx_unsigned_rejected"] += 1
-                return False
-            for prefix, key in _BAD_REASONS:
-                if reason.startswith(prefix):
-                    self.counters[key] += 1
-                    break
-            else:
-                self.counters["rx_bad_other"] += 1
-            return False
-        if isinstance(m, mavlink.MAVLink_unknown):
-            self.counters["rx_unknown_msgid"] += 1
-            return False
+    def _count_good(self, m: Any) -> None:
         self.counters["rx_frames"] += 1
         if self.signing.secret_key is not None and not getattr(m, "_signed", False):
             self.counters["rx_unsigned_accepted"] += 1
-        return True
 
     def _track_seq(self, m: Any) -> None:
         key = (m.get_srcSystem(), m.get_srcComponent())

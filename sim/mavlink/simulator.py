@@ -37,19 +37,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs.clock import UnixClock, WallClock
+from gcs.wire.signing import SigningConfig, TimestampFile, signing_timestamp
 from gcs.worlds import UAV_SPACING_M
 from planners.errors import ValidationError
 from planners.grid import Grid
 from planners.terrain import TerrainMap, TerrainTable
-from sim.mavlink.link import (
-    FaultInjector,
-    MavlinkChannel,
-    SigningConfig,
-    TimestampFile,
-    Transport,
-    open_transport,
-    signing_timestamp,
-)
+from sim.mavlink.link import FaultInjector, MavlinkChannel, Transport, open_transport
 from sim.mavlink.payload import SensorParams
 from sim.mavlink.vehicle import MavlinkVehicle, VehicleSpec, autopilot_dialect
 from sim.world import GroundTruth, WorldParams, sample_ground_truth

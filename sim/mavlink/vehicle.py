@@ -56,11 +56,12 @@ from pymavlink.dialects.v20 import ardupilotmega as APM
 from pymavlink.dialects.v20 import development as PX4_DIALECT
 
 from gcs.wire.dialect import outrider as mavlink
+from gcs.wire.signing import SigningConfig, signing_timestamp
 from planners.errors import ValidationError
 from planners.grid import Grid
 from sim.mavlink.autopilot import Autopilot, Home, Settings
 from sim.mavlink.ftp import MissionFile, MissionFtpServer
-from sim.mavlink.link import MavlinkChannel, SigningConfig, signing_timestamp
+from sim.mavlink.link import MavlinkChannel
 from sim.mavlink.mission import MISSION, MissionItem, MissionServer, ardupilot_storage
 from sim.mavlink.modes import Behaviour, ModeEntry, mode_table, px4_custom_mode
 from sim.mavlink.params import ParamStore, default_params

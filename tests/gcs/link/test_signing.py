@@ -9,7 +9,6 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.clock import ManualClock
 from gcs.link.errors import SigningKeyError
-from gcs.link.framing import Codec
 from gcs.link.signing import (
     MAVLINK_EPOCH_UNIX_S,
     SigningConfig,
@@ -19,6 +18,7 @@ from gcs.link.signing import (
     signing_timestamp,
     write_key_file,
 )
+from gcs.wire.framing import Codec
 
 KEY = bytes(range(32))
 OTHER = bytes(range(1, 33))

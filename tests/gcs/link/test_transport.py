@@ -13,8 +13,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.clock import WallClock
 from gcs.link import EndpointError, FleetConfig, MavlinkFleet, SysidCollision, VehicleSpec
-from gcs.link.framing import Codec
 from gcs.link.timing import LinkTiming
+from gcs.wire.framing import Codec
 
 FAST = LinkTiming(heartbeat_period_s=0.05, link_loss_s=0.5)
 

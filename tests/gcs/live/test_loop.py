@@ -91,7 +91,8 @@ def test_a_payload_that_measures_the_hazard_reports_the_threat_in_its_rates() ->
     i, j = int(r) - fp.rows.start, int(c) - fp.cols.start
     # int16 thousandths on the wire
     assert true.mu_obs[i, j] - base.mu_obs[i, j] == pytest.approx(math.log(t.multiplier), abs=2e-3)
-    assert t.threat_id not in {z.threat_id for z in true.threats}
+    # a footprint over the zone's body detects it (PARAMETERS.md: detection on overlap)
+    assert t.threat_id in {z.threat_id for z in true.threats}
 
 
 def test_a_lost_rate_chunk_gives_coverage_only_and_detections_still_pass() -> None:

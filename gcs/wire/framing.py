@@ -1,4 +1,5 @@
-"""Bytes <-> MAVLink messages for one peer, robust to whatever arrives.
+"""Bytes <-> MAVLink messages for one peer, robust to whatever arrives: the one framer of the GCS's
+links and the simulator's vehicles.
 
 pymavlink's own parser gives up a whole expected frame length on a bad frame and can swallow
 the good packet after it; :class:`Codec` frames by hand instead: it scans for a start byte,
@@ -12,25 +13,59 @@ of them would look like a lost message) and skipped whole, without being decoded
 
 For datagram links each datagram is fed whole and whatever is left of it afterwards is a
 truncated frame (:meth:`Codec.feed` with ``datagram=True``).
+
+Options for a user that frames or counts differently (the simulator, modelling an autopilot's
+parser): ``foreign=False`` takes messages of other dialects for unknown ids (an autopilot cannot
+check them either); ``strict_length=False`` lets the CRC, not the header, refuse a payload
+longer than its message's (as pymavlink's and an autopilot's parsers do: they wait for the
+declared length, and decode a longer payload whose CRC is good); ``on_drop(reason, n)`` hears
+of every drop by a finer reason than :class:`RxCounters` keeps (:data:`DROP_REASONS`);
+:meth:`Codec.skip_partial` gives up a partial frame that waited too long. Signing is attached
+by a :class:`Signer` (the GCS's ``SigningSession``, the simulator's shared link state): this
+module knows no link.
 """
 
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 from types import ModuleType
-from typing import Any
+from typing import Any, Protocol
 
-from gcs.link.signing import SigningSession
 from gcs.wire.dialect import outrider as outrider_dialect
 from gcs.wire.frame import HEADER_V1, HEADER_V2, IFLAG_SIGNED, SIGNATURE_LEN, STX_V1, STX_V2
 from gcs.wire.signing import check_signature as wire_check_signature
 
-__all__ = ["Codec", "RxCounters", "load_dialect"]
+__all__ = ["DROP_REASONS", "Codec", "DropHook", "RxCounters", "Signer", "load_dialect"]
 
 log = logging.getLogger(__name__)
 
 MAX_BUFFER = 1 << 16  # a stream that never frames is cut here (counted as garbage)
+
+DROP_REASONS = {  # on_drop's reasons -> the RxCounters field each is counted in
+    "garbage": "garbage_bytes",  # n bytes outside any frame (one call per run of them)
+    "bad_flags": "bad_frame",  # unknown incompat flags
+    "bad_length": "bad_frame",  # a payload longer than its message's (or pymavlink's length)
+    "bad_payload": "bad_frame",  # pymavlink could not unpack it
+    "bad_other": "bad_frame",  # any other decoding failure
+    "bad_crc": "bad_crc",
+    "unknown_msgid": "unknown_msgid",
+    "bad_signature": "signature_rejected",  # signed, but a wrong key or an old timestamp
+    "unsigned_rejected": "signature_rejected",  # unsigned on a signed link, not whitelisted
+    "truncated": "truncated",
+}
+DropHook = Callable[[str, int], None]
+"""``on_drop(reason, n)``: ``n`` (bytes for ``"garbage"``, else 1) dropped for ``reason``."""
+
+
+class Signer(Protocol):
+    """What signs a codec's link: configures its pymavlink ``MAVLink`` (``mav.signing``) when
+    the codec is made, and lets go of it when the codec closes."""
+
+    def attach(self, mav: Any) -> None: ...
+
+    def detach(self, mav: Any) -> None: ...
 
 
 def load_dialect() -> ModuleType:
@@ -104,8 +139,11 @@ class Codec:
         src_system: int,
         src_component: int,
         dialect: ModuleType | None = None,
-        signing: SigningSession | None = None,
+        signing: Signer | None = None,
         counters: RxCounters | None = None,
+        foreign: bool = True,
+        strict_length: bool = True,
+        on_drop: DropHook | None = None,
     ) -> None:
         self.dialect = dialect or load_dialect()
         cls = _CODEC_CLASSES.get(self.dialect.__name__)
@@ -121,7 +159,9 @@ class Codec:
         self._max_payload: dict[int, int] = {
             msgid: cls.unpacker.size for msgid, cls in self.dialect.mavlink_map.items()
         }
-        self._foreign = _foreign_messages(self.dialect)
+        self._foreign = _foreign_messages(self.dialect) if foreign else {}
+        self.strict_length = strict_length
+        self.on_drop = on_drop
         self._crc = self.dialect.x25crc
 
     def close(self) -> None:
@@ -136,6 +176,16 @@ class Codec:
         return buf
 
     # -- receiving -------------------------------------------------------------------------
+    @property
+    def pending(self) -> int:
+        """Bytes of a partial frame held back until the rest of it arrives (streams)."""
+        return len(self._buf)
+
+    def _drop(self, reason: str, n: int = 1) -> None:
+        hook = self.on_drop
+        if hook is not None:
+            hook(reason, n)
+
     def feed(self, data: bytes, *, datagram: bool = False) -> list[Any]:
         """Messages framed from ``data`` (and what was buffered before)."""
         buf = self._buf
@@ -152,6 +202,7 @@ class Codec:
             if b != STX_V2 and b != STX_V1:
                 nxt = _next_stx(buf, pos)
                 c.garbage_bytes += nxt - pos
+                self._drop("garbage", nxt - pos)
                 pos = nxt
                 continue
             if b == STX_V2:
@@ -160,6 +211,7 @@ class Codec:
                 incompat = buf[pos + 2]
                 if incompat & ~IFLAG_SIGNED:
                     c.bad_frame += 1
+                    self._drop("bad_flags")
                     pos += 1
                     continue
                 if n - pos < HEADER_V2:
@@ -184,11 +236,13 @@ class Codec:
                 foreign = self._foreign.get(msgid)
                 if foreign is None:
                     c.unknown_msgid += 1
+                    self._drop("unknown_msgid")
                     pos += 1
                     continue
                 size = foreign[1]
-            if length > size:
+            if length > size and self.strict_length:
                 c.bad_frame += 1
+                self._drop("bad_length")
                 pos += 1
                 continue
             if n - pos < total:
@@ -207,17 +261,27 @@ class Codec:
                 reason = str(getattr(exc, "message", exc))
                 if "signature" in reason:
                     c.signature_rejected += 1
+                    self._drop("bad_signature" if signed else "unsigned_rejected")
                     pos += total  # the CRC was good: the frame boundary is right
                 elif "CRC" in reason:
                     c.bad_crc += 1
+                    self._drop("bad_crc")
                     pos += 1
                 else:
                     c.bad_frame += 1
+                    self._drop(
+                        "bad_length"
+                        if "length" in reason
+                        else "bad_payload"
+                        if reason.startswith("Unable to")
+                        else "bad_other"
+                    )
                     pos += 1
                 continue
             except Exception as exc:  # pymavlink raising something else on hostile bytes
                 log.debug("undecodable frame: %r", exc)
                 c.bad_frame += 1
+                self._drop("bad_other")
                 pos += 1
                 continue
             pos += total
@@ -227,13 +291,23 @@ class Codec:
         if datagram:
             if truncated or pos < n:
                 c.truncated += 1
+                self._drop("truncated")
             buf.clear()
         else:
             del buf[:pos]
             if len(buf) > MAX_BUFFER:
                 c.garbage_bytes += len(buf)
+                self._drop("garbage", len(buf))
                 buf.clear()
         return out
+
+    def skip_partial(self) -> list[Any]:
+        """Give up the partial frame held back (a false start whose declared length never
+        came): resync one byte after its start marker and frame what follows it."""
+        if not self._buf:
+            return []
+        del self._buf[0]
+        return self.feed(b"")
 
     def _count(self, src_system: int, src_component: int, seq: int) -> None:
         """One well-framed message: count it and any gap in its sender's sequence."""
@@ -258,13 +332,14 @@ class Codec:
         body.append(crc_extra)
         if self._crc(body).crc != (frame[end - 2] | (frame[end - 1] << 8)):
             c.bad_crc += 1
+            self._drop("bad_crc")
             return 1
         if v2:
             seq, src_system, src_component = frame[4], frame[5], frame[6]
         else:
             seq, src_system, src_component = frame[2], frame[3], frame[4]
-        if self.signing is not None:
-            sig = self.mav.signing
+        sig = self.mav.signing
+        if sig.secret_key is not None:  # a signed link
             ok = (
                 self.mav.check_signature(frame, src_system, src_component)
                 if signed
@@ -273,6 +348,7 @@ class Codec:
             )
             if not ok:
                 c.signature_rejected += 1
+                self._drop("bad_signature" if signed else "unsigned_rejected")
                 return len(frame)  # the CRC was good: the frame boundary is right
         self._count(src_system, src_component, seq)
         c.not_decoded += 1

@@ -1,4 +1,5 @@
-"""The GCS's framer survives every kind of bad input, drops it and counts it."""
+"""The shared framer (the GCS's links, the simulator's vehicles) survives every kind of bad input,
+drops it and counts it."""
 
 from __future__ import annotations
 
@@ -11,8 +12,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs.link.framing import Codec, load_dialect
 from gcs.link.messages import InvalidMessage, decode
+from gcs.wire.framing import Codec, load_dialect
 
 
 def _vehicle(sysid: int = 1) -> mavlink.MAVLink:
@@ -183,3 +184,47 @@ def test_frames_survive_interleaved_garbage(seed: int, datagram: bool) -> None:
             pos += step
     reached = [m.seq for m in msgs if m.get_type() == "MISSION_ITEM_REACHED"]
     assert reached == list(range(1, n_good, 2))
+
+
+def test_drop_reasons_are_finer_than_the_counters_and_add_up_to_them() -> None:
+    from gcs.wire.framing import DROP_REASONS, RxCounters
+
+    heard: list[tuple[str, int]] = []
+    codec = Codec(src_system=255, src_component=190, on_drop=lambda r, n: heard.append((r, n)))
+    mav = _vehicle()
+    bad_crc = bytearray(_heartbeat(mav))
+    bad_crc[-1] ^= 0xFF
+    flags = struct.pack("<BBBBBBBHB", 0xFD, 9, 0x80, 0, 0, 1, 1, 0, 0) + b"\x00" * 11
+    unknown = struct.pack("<BBBBBBBHB", 0xFD, 3, 0, 0, 0, 1, 1, 0x3FFF, 0x0F) + b"\x00" * 5
+    too_long = b"\xfd\xff\x00\x00\x00\x01\x01\x00\x00\x00"  # a HEARTBEAT claiming 255 bytes
+    codec.feed(b"junk" + bytes(bad_crc) + flags + unknown + too_long + _heartbeat(mav))
+    reasons = {r for r, _ in heard}
+    assert {"garbage", "bad_crc", "bad_flags", "unknown_msgid", "bad_length"} <= reasons
+    total = RxCounters()
+    for r, n in heard:
+        setattr(total, DROP_REASONS[r], getattr(total, DROP_REASONS[r]) + n)
+    c = codec.counters
+    assert (total.garbage_bytes, total.bad_crc, total.bad_frame, total.unknown_msgid) == (
+        c.garbage_bytes,
+        c.bad_crc,
+        c.bad_frame,
+        c.unknown_msgid,
+    )
+
+
+def test_an_autopilots_framing_foreign_ids_unknown_and_the_crc_judging_lengths() -> None:
+    # the simulator's settings: a message of another dialect is an unknown id (resync), and a
+    # false start claiming a long payload waits for it and fails its CRC
+    from pymavlink.dialects.v20 import ardupilotmega as apm
+
+    ap = apm.MAVLink(None, srcSystem=1, srcComponent=1)
+    meminfo = _pack(ap, apm.MAVLink_meminfo_message(1000, 2000))
+    codec = Codec(src_system=1, src_component=0, foreign=False, strict_length=False)
+    mav = _vehicle()
+    assert [m.get_type() for m in codec.feed(meminfo + _heartbeat(mav))] == ["HEARTBEAT"]
+    assert codec.counters.unknown_msgid == 1 and codec.counters.not_decoded == 0
+    false_start = b"\xfd\xff\x00\x00\x00\x01\x01\x00\x00\x00"  # HEARTBEAT claiming 255 bytes
+    assert codec.feed(false_start + _heartbeat(mav)) == []  # waits for the claimed length
+    assert codec.pending > 0
+    assert [m.get_type() for m in codec.skip_partial()] == ["HEARTBEAT"]  # given up: resynced
+    assert codec.pending == 0 and codec.counters.bad_frame == 0

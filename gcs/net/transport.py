@@ -1,11 +1,18 @@
-"""Byte transports of the link layer: UDP in/out, TCP client/server, serial; non-blocking.
+"""Byte transports: UDP in/out, TCP client/server, serial; non-blocking. The one socket code
+of the GCS's links (``gcs.link.fleet``) and the simulator's vehicles (``sim.mavlink.link``).
 
 A transport moves bytes to and from *peers*: a UDP ``udpin`` port hears many (each address
 heard is one peer), ``udpout`` has one fixed peer, a TCP client one, a TCP server one per
-accepted connection, a serial port one. The fleet's I/O loop selects on
-:meth:`Transport.read_fds` / :meth:`Transport.write_fds` and calls :meth:`Transport.on_readable`
-/ :meth:`Transport.on_writable`; nothing here blocks, but for the first TCP connect, which
-waits up to ``connect_timeout_s`` so an unreachable endpoint is reported at once.
+accepted connection, a serial port one. An I/O loop selects on :meth:`Transport.read_fds` /
+:meth:`Transport.write_fds` (or :meth:`Transport.sockets`) and calls
+:meth:`Transport.on_readable` / :meth:`Transport.on_writable`; a polling user may call them
+without selecting (nothing here blocks on a socket that is not ready). :meth:`Transport.maintain`
+reconnects a TCP client and reports peers gone. Nothing here blocks, but for the first TCP
+connect, which waits up to ``connect_timeout_s`` so an unreachable endpoint is reported at once
+(``connect_timeout_s=None``: connect in the background, retried every ``reconnect_s``).
+
+Output to a stream is buffered up to :data:`MAX_OUT_BUFFER` per peer; :meth:`Transport.send`
+returns False for what it dropped (counted in ``send_errors``).
 """
 
 from __future__ import annotations
@@ -19,10 +26,21 @@ import tty
 from collections.abc import Hashable
 from dataclasses import dataclass, field
 
-from gcs.link.errors import EndpointError
-from gcs.wire.endpoint import Endpoint, Scheme
+from gcs.wire.endpoint import Endpoint, EndpointError, Scheme
 
-__all__ = ["Peer", "Transport", "open_transport"]
+__all__ = [
+    "MAX_OUT_BUFFER",
+    "Peer",
+    "Received",
+    "Serial",
+    "TcpClient",
+    "TcpServer",
+    "Transport",
+    "UdpIn",
+    "UdpOut",
+    "open_transport",
+    "resolve_udp",
+]
 
 log = logging.getLogger(__name__)
 
@@ -68,7 +86,12 @@ class Transport:
     def on_writable(self, fd: int) -> None:
         return None
 
-    def send(self, data: bytes, peer: Peer) -> None:
+    def sockets(self) -> list[socket.socket]:
+        """The sockets behind :meth:`read_fds` (for a selector, or to ask one its address)."""
+        return []
+
+    def send(self, data: bytes, peer: Peer) -> bool:
+        """Send (or buffer) ``data`` to ``peer``; False: dropped (counted in ``send_errors``)."""
         raise NotImplementedError
 
     def default_peers(self) -> list[Peer]:
@@ -83,14 +106,29 @@ class Transport:
         self.closed = True
 
 
+def resolve_udp(endpoint: Endpoint) -> tuple[str, int]:
+    """The IPv4 address of ``endpoint`` (raises :class:`EndpointError` when it does not
+    resolve)."""
+    try:
+        addr = socket.getaddrinfo(endpoint.host, endpoint.port, socket.AF_INET, socket.SOCK_DGRAM)
+    except socket.gaierror as exc:
+        raise EndpointError(str(endpoint), f"cannot resolve host: {exc}") from None
+    host, port = addr[0][4][:2]
+    return str(host), int(port)
+
+
 class UdpIn(Transport):
+    """Datagrams on a bound port; every address heard is a peer. ``reuse_addr``: share the
+    port with other sockets that ask to (SO_REUSEADDR)."""
+
     datagram = True
 
-    def __init__(self, endpoint: Endpoint) -> None:
+    def __init__(self, endpoint: Endpoint, *, reuse_addr: bool = True) -> None:
         super().__init__(endpoint)
         host = endpoint.host or "0.0.0.0"
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        if reuse_addr:
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         # room for bursts from a whole fleet on one port (the kernel caps it as it likes)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
         try:
@@ -103,6 +141,9 @@ class UdpIn(Transport):
 
     def read_fds(self) -> list[int]:
         return [self.sock.fileno()]
+
+    def sockets(self) -> list[socket.socket]:
+        return [self.sock]
 
     def on_readable(self, fd: int) -> list[Received]:
         out = []
@@ -118,13 +159,15 @@ class UdpIn(Transport):
             out.append(Received(data, addr, True))
         return out
 
-    def send(self, data: bytes, peer: Peer) -> None:
+    def send(self, data: bytes, peer: Peer) -> bool:
         try:
             self.sock.sendto(data, peer)  # type: ignore[call-overload]
-            self.bytes_out += len(data)
         except OSError as exc:
             self.send_errors += 1
             log.debug("%s: send to %s failed: %s", self.name, peer, exc)
+            return False
+        self.bytes_out += len(data)
+        return True
 
     def close(self) -> None:
         super().close()
@@ -135,13 +178,7 @@ class UdpOut(UdpIn):
     """Datagrams to one address, replies read on the same (ephemeral) socket."""
 
     def __init__(self, endpoint: Endpoint) -> None:
-        try:
-            addr = socket.getaddrinfo(
-                endpoint.host, endpoint.port, socket.AF_INET, socket.SOCK_DGRAM
-            )
-        except socket.gaierror as exc:
-            raise EndpointError(str(endpoint), f"cannot resolve host: {exc}") from None
-        self.target = addr[0][4][:2]
+        self.target = resolve_udp(endpoint)
         super().__init__(Endpoint(Scheme.UDPIN, "0.0.0.0", 0))
         self.endpoint = endpoint
 
@@ -161,8 +198,15 @@ class _Stream:
 
 
 class TcpClient(Transport):
+    """One connection out, re-made every ``reconnect_s`` (of :meth:`maintain`'s time) while it
+    is down. ``connect_timeout_s`` None: the first connect too is made in the background."""
+
     def __init__(
-        self, endpoint: Endpoint, *, connect_timeout_s: float = 3.0, reconnect_s: float = 1.0
+        self,
+        endpoint: Endpoint,
+        *,
+        connect_timeout_s: float | None = 3.0,
+        reconnect_s: float = 1.0,
     ) -> None:
         super().__init__(endpoint)
         self.reconnect_s = reconnect_s
@@ -171,6 +215,9 @@ class TcpClient(Transport):
         self._next_try = 0.0
         self._lost_peer = False
         self.connects = 0
+        if connect_timeout_s is None:
+            self._connect_in_background()
+            return
         try:
             sock = socket.create_connection(
                 (endpoint.host, endpoint.port), timeout=connect_timeout_s
@@ -200,6 +247,9 @@ class TcpClient(Transport):
 
     def read_fds(self) -> list[int]:
         return [self._stream.sock.fileno()] if self._stream else []
+
+    def sockets(self) -> list[socket.socket]:
+        return [self._stream.sock] if self._stream else []
 
     def write_fds(self) -> list[int]:
         fds = []
@@ -236,12 +286,18 @@ class TcpClient(Transport):
 
     def on_writable(self, fd: int) -> None:
         if self._connecting is not None and fd == self._connecting.fileno():
-            sock, self._connecting = self._connecting, None
+            sock = self._connecting
             err = sock.getsockopt(socket.SOL_SOCKET, socket.SO_ERROR)
+            if not err:
+                try:
+                    sock.getpeername()
+                except OSError:  # still connecting (asked before a select said writable)
+                    return
+            self._connecting = None
             if err:
                 sock.close()
                 return
-            log.info("%s: reconnected", self.name)
+            log.info("%s: %s", self.name, "reconnected" if self.connects else "connected")
             self._attach(sock)
             return
         self._flush()
@@ -262,16 +318,14 @@ class TcpClient(Transport):
         self.bytes_out += n
         del stream.out[:n]
 
-    def send(self, data: bytes, peer: Peer) -> None:
+    def send(self, data: bytes, peer: Peer) -> bool:
         stream = self._stream
-        if stream is None:
+        if stream is None or len(stream.out) + len(data) > MAX_OUT_BUFFER:
             self.send_errors += 1
-            return
-        if len(stream.out) + len(data) > MAX_OUT_BUFFER:
-            self.send_errors += 1
-            return
+            return False
         stream.out += data
         self._flush()
+        return True
 
     def maintain(self, now: float) -> list[Peer]:
         gone: list[Peer] = [SINGLE] if self._lost_peer else []
@@ -279,6 +333,11 @@ class TcpClient(Transport):
         if self._stream is not None or self._connecting is not None or now < self._next_try:
             return gone
         self._next_try = now + self.reconnect_s
+        self._connect_in_background()
+        return gone
+
+    def _connect_in_background(self) -> None:
+        """Start a non-blocking connect (:meth:`on_writable` completes it)."""
         sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         sock.setblocking(False)
         rc = sock.connect_ex((self.endpoint.host, self.endpoint.port))
@@ -286,7 +345,6 @@ class TcpClient(Transport):
             self._connecting = sock
         else:
             sock.close()
-        return gone
 
     def close(self) -> None:
         super().close()
@@ -297,8 +355,11 @@ class TcpClient(Transport):
 
 
 class TcpServer(Transport):
+    """Accepts connections, one peer (its address) each; ``accepts`` counts them."""
+
     def __init__(self, endpoint: Endpoint) -> None:
         super().__init__(endpoint)
+        self.accepts = 0
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
@@ -315,6 +376,9 @@ class TcpServer(Transport):
     def read_fds(self) -> list[int]:
         return [self.sock.fileno(), *self._streams]
 
+    def sockets(self) -> list[socket.socket]:
+        return [self.sock, *(s.sock for _, s in self._streams.values())]
+
     def write_fds(self) -> list[int]:
         return [fd for fd, (_, s) in self._streams.items() if s.out]
 
@@ -323,15 +387,22 @@ class TcpServer(Transport):
 
     def on_readable(self, fd: int) -> list[Received]:
         if fd == self.sock.fileno():
-            try:
-                conn, addr = self.sock.accept()
-            except (BlockingIOError, InterruptedError):
-                return []
-            conn.setblocking(False)
-            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            self._streams[conn.fileno()] = (addr, _Stream(conn))
+            while True:  # every connection waiting
+                try:
+                    conn, addr = self.sock.accept()
+                except (BlockingIOError, InterruptedError):
+                    return []
+                except OSError as exc:
+                    log.debug("%s: accept failed: %s", self.name, exc)
+                    return []
+                conn.setblocking(False)
+                conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                self._streams[conn.fileno()] = (addr, _Stream(conn))
+                self.accepts += 1
+        entry = self._streams.get(fd)
+        if entry is None:  # closed since the caller listed it
             return []
-        peer, stream = self._streams[fd]
+        peer, stream = entry
         try:
             data = stream.sock.recv(RECV_SIZE)
         except (BlockingIOError, InterruptedError):
@@ -364,16 +435,16 @@ class TcpServer(Transport):
         self.bytes_out += n
         del stream.out[:n]
 
-    def send(self, data: bytes, peer: Peer) -> None:
+    def send(self, data: bytes, peer: Peer) -> bool:
         for fd, (p, stream) in self._streams.items():
             if p == peer:
-                if len(stream.out) + len(data) <= MAX_OUT_BUFFER:
-                    stream.out += data
-                    self.on_writable(fd)
-                else:
-                    self.send_errors += 1
-                return
+                if len(stream.out) + len(data) > MAX_OUT_BUFFER:
+                    break
+                stream.out += data
+                self.on_writable(fd)
+                return True
         self.send_errors += 1
+        return False
 
     def maintain(self, now: float) -> list[Peer]:
         gone, self._gone = self._gone, []
@@ -448,12 +519,13 @@ class Serial(Transport):
         self.bytes_out += n
         del self._out[:n]
 
-    def send(self, data: bytes, peer: Peer) -> None:
+    def send(self, data: bytes, peer: Peer) -> bool:
         if len(self._out) + len(data) > MAX_OUT_BUFFER:
             self.send_errors += 1
-            return
+            return False
         self._out += data
         self.on_writable(self.fd)
+        return True
 
     def close(self) -> None:
         super().close()
@@ -461,7 +533,7 @@ class Serial(Transport):
 
 
 def open_transport(
-    endpoint: Endpoint, *, connect_timeout_s: float = 3.0, reconnect_s: float = 1.0
+    endpoint: Endpoint, *, connect_timeout_s: float | None = 3.0, reconnect_s: float = 1.0
 ) -> Transport:
     """Open ``endpoint``; raise :class:`EndpointError` when it cannot be opened or reached."""
     if endpoint.scheme is Scheme.UDPIN:
