@@ -100,10 +100,12 @@ import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from gcs.controller import ControllerConfig, Method, MissionController
 from gcs.files import read_text
+from gcs.wire.signing import KEY_BYTES, load_key_file
+from gcs.worlds import MissionWorld, mission_world
 from planners.belief import BeliefParams
 from planners.coordination import CoordinationParams
 from planners.errors import OutriderError, ValidationError
@@ -111,9 +113,6 @@ from planners.ipp import IppParams
 from planners.reward import RewardKind, RewardParams
 from planners.terrain import TerrainTable
 from planners.ugv import UgvParams
-
-if TYPE_CHECKING:
-    from gcs.worlds import MissionWorld
 
 __all__ = [
     "SCHEMA_VERSION",
@@ -429,8 +428,6 @@ class _Reader:
         return p if p.is_absolute() else (self.base_dir / p).resolve()
 
     def key_file(self, v: Any, key: str) -> tuple[Path, bytes | None]:
-        from gcs.wire.signing import KEY_BYTES, load_key_file
-
         p = self.path(v, key)
         if not self.load_keys:
             return p, None
@@ -755,8 +752,6 @@ def build_controller(mission_text: str, source: str) -> tuple[MissionController,
     (:class:`gcs.worlds.MissionWorld`): what the live GCS flies and what ``replay --verify``
     rebuilds from the text a log keeps. Deterministic. Paths in the text (an OSM extract)
     resolve against ``source``'s folder; signing keys are not loaded."""
-    from gcs.worlds import mission_world
-
     try:
         data = tomllib.loads(mission_text)
     except tomllib.TOMLDecodeError as exc:

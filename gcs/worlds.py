@@ -31,6 +31,7 @@ from numpy.typing import NDArray
 from planners.errors import OutriderError, ValidationError
 from planners.grid import Grid
 from planners.terrain import TerrainClass, TerrainMap, TerrainTable
+from planners.worldgen import WorldGenParams, generate_world
 
 if TYPE_CHECKING:
     from gcs.mission import MissionFile
@@ -159,15 +160,13 @@ def _load_world(
     if osm_file is not None:
         if place is not None:
             raise ValidationError("give an OSM file or a place name, not both")
-        from planners.osm import load_osm_file
+        from planners.osm import load_osm_file  # heavy: osmnx
 
         return load_osm_file(osm_file, bbox=bbox, cell_size_m=cell_size_m, on_warning=on_warning)
     if bbox is not None or place is not None:
-        from planners.osm import fetch_osm
+        from planners.osm import fetch_osm  # heavy: osmnx
 
         return fetch_osm(bbox=bbox, place=place, cell_size_m=cell_size_m)
-    from planners.worldgen import WorldGenParams, generate_world
-
     kw: _WorldGenSize = {}
     if cell_size_m != 10.0:
         kw["cell_size_m"] = cell_size_m

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from gcs.controller import MissionController, Observation, Telemetry
+from gcs.controller import MissionController, Observation, StepResult, Telemetry
 from planners.belief import Footprint
 from planners.errors import ValidationError
 from planners.grid import Grid
@@ -130,8 +130,6 @@ class LocalFleet:
         return out
 
     def apply(self, result: object) -> None:
-        from gcs.controller import StepResult
-
         assert isinstance(result, StepResult)
         if result.ugv is not None:
             self.ugv_follow.replace_waypoints([Target(x, y) for x, y in result.ugv.waypoints_xy])

@@ -51,6 +51,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from gcs.clock import WallClock
 from planners.errors import OutriderError
 
 __all__ = [
@@ -626,8 +627,6 @@ class _Deadline:
     """Wall-clock deadline (``gcs.clock.WallClock``: the project's one reader of time)."""
 
     def __init__(self, seconds: float) -> None:
-        from gcs.clock import WallClock
-
         self._clock = WallClock()
         self.seconds = seconds
 
@@ -669,7 +668,7 @@ class SitlFleet:
         the instance of its endpoint (:func:`instance_for_endpoint`). ``speedup``: default the
         mission's ``[sim] speedup``. ``workdir``: instance ``name`` runs in ``workdir/name``
         (kept); None: temporary directories."""
-        from gcs.mission import MissionFile, load_mission
+        from gcs.mission import MissionFile, load_mission  # heavy: numpy; --help imports sim.sitl
 
         m = mission if isinstance(mission, MissionFile) else load_mission(mission)
         chosen = [(i, v) for i, v in enumerate(m.vehicles) if v.autopilot == "ardupilot"]
@@ -680,7 +679,7 @@ class SitlFleet:
             if v.home is not None:
                 homes[i] = v.home
         if len(homes) < len(chosen):
-            from gcs.worlds import mission_world
+            from gcs.worlds import mission_world  # heavy: numpy; --help imports sim.sitl
 
             world = mission_world(m)
             for i, _v in chosen:

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from gcs.clock import WallClock
+from planners.errors import ValidationError
 
 __all__ = ["TruthRecorder", "exposure_between", "read_truth_log"]
 
@@ -128,8 +129,6 @@ class TruthRecorder:
 
 def read_truth_log(path: Path) -> dict[str, Any]:
     """The truth log written by ``outrider sim --truth-log``."""
-    from planners.errors import ValidationError
-
     try:
         doc = json.loads(Path(path).read_text(encoding="utf-8"))
     except FileNotFoundError:

@@ -46,7 +46,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from gcs.experiments.report import _ci95, _write_atomic
+from gcs.experiments.report import ci95, write_atomic
 from gcs.experiments.spec import ExperimentSpec
 from gcs.experiments.trial import load_terrain, setup_trial
 from planners.errors import ValidationError
@@ -123,7 +123,7 @@ class HeadroomResult:
     @property
     def paired_gain(self) -> tuple[float, float]:
         """Mean and 95% CI half-width of the per-trial gains ``1 - E_opt / E_time``."""
-        return _ci95(t.gain for t in self.trials)
+        return ci95(t.gain for t in self.trials)
 
     @property
     def passes(self) -> bool:
@@ -286,7 +286,7 @@ def plot_headroom(result: HeadroomResult, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from gcs.experiments.plots import _save
+    from gcs.experiments.plots import save_figure  # heavy: matplotlib
 
     x = np.array([t.e_base_time for t in result.trials])
     y = np.array([t.e_base_opt for t in result.trials])
@@ -315,7 +315,7 @@ def plot_headroom(result: HeadroomResult, path: Path) -> None:
     )
     ax.grid(alpha=0.3)
     ax.legend(loc="upper left", fontsize=8)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def write_headroom(result: HeadroomResult, out: Path, *, plots: bool = True) -> list[Path]:
@@ -324,8 +324,8 @@ def write_headroom(result: HeadroomResult, out: Path, *, plots: bool = True) -> 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths = [out / "headroom.json", out / "headroom.md"]
-    _write_atomic(paths[0], json.dumps(result.as_dict(), indent=2) + "\n")
-    _write_atomic(paths[1], headroom_markdown(result))
+    write_atomic(paths[0], json.dumps(result.as_dict(), indent=2) + "\n")
+    write_atomic(paths[1], headroom_markdown(result))
     if plots:
         paths.append(out / "headroom.png")
         plot_headroom(result, paths[-1])

@@ -15,10 +15,12 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.patches import Circle
 
+from gcs.experiments.trial import run_trial_full
 from gcs.files import atomic_output
 
 
-def _save(fig: Any, path: Path) -> None:
+def save_figure(fig: Any, path: Path) -> None:
+    """Write ``fig`` to ``path`` as a PNG (atomically) and close it."""
     with atomic_output(path) as tmp:
         fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
@@ -43,7 +45,7 @@ def plot_cumulative_exposure(spec: Any, rows: list[dict[str, Any]], path: Path) 
     ax.set_title(f"{spec.name}: cumulative UGV exposure (mean, 95% CI, {spec.trials} trials)")
     ax.grid(alpha=0.3)
     ax.legend()
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def plot_metric_bars(
@@ -64,7 +66,7 @@ def plot_metric_bars(
         ax.tick_params(axis="x", labelsize=7)
         ax.grid(alpha=0.3)
     fig.suptitle(f"{spec.name}: per-trial metrics ({spec.trials} trials)")
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def plot_scalability(spec: Any, rows: list[dict[str, Any]], path: Path) -> None:
@@ -103,13 +105,11 @@ def plot_scalability(spec: Any, rows: list[dict[str, Any]], path: Path) -> None:
         ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=8)
     fig.suptitle(f"{spec.name}: team size x coordination ({spec.trials} trials)")
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def plot_trial(spec: Any, condition: Any, k: int, path: Path) -> None:
     """Fig. 6-like: final reward map, UGV route (initial, executed), UAV paths, threat zones."""
-    from gcs.experiments.trial import run_trial_full
-
     row, controller, log, setup, terrain = run_trial_full(spec, condition, k)
     g = terrain.grid
     x0, y0, x1, y1 = g.bounds_xy
@@ -148,7 +148,7 @@ def plot_trial(spec: Any, condition: Any, k: int, path: Path) -> None:
         f"{spec.name} / {condition.name}, trial {k}: O = {row['O']:.0f} s, "
         f"E = {row['E']:.2f} (red: detected threats)"
     )
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def plot_experiment(spec: Any, rows: list[dict[str, Any]], out: Path) -> None:

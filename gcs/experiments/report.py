@@ -47,12 +47,14 @@ class ExperimentResult:
     reused: int = 0
 
 
-def _write_atomic(path: Path, text: str) -> None:
+def write_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` (UTF-8) atomically."""
     with atomic_output(path) as tmp:
         tmp.write_text(text, encoding="utf-8")
 
 
-def _ci95(values: Iterable[float]) -> tuple[float, float]:
+def ci95(values: Iterable[float]) -> tuple[float, float]:
+    """Mean and 95 % confidence half-width of the finite ``values`` (NaN where undefined)."""
     v = np.array([x for x in values if x is not None and np.isfinite(x)], dtype=float)
     if v.size == 0:
         return math.nan, math.nan
@@ -70,7 +72,7 @@ def summarise(rows: list[dict[str, Any]], spec: ExperimentSpec) -> dict[str, dic
         rs = [r for r in rows if r["condition"] == c.name]
         s: dict[str, Any] = {"n": len(rs)}
         for key in METRIC_KEYS:
-            s[key] = _ci95(float(r[key]) if r[key] is not None else math.nan for r in rs)
+            s[key] = ci95(float(r[key]) if r[key] is not None else math.nan for r in rs)
         s["beta_E_base"] = tuple(1500.0 * v for v in s["E_base"])
         s["beta_E_threat"] = tuple(1500.0 * v for v in s["E_threat"])
         s["n_75"] = 100.0 * float(np.mean([np.isfinite(r["t_75"]) for r in rs])) if rs else math.nan
@@ -83,7 +85,7 @@ def summarise(rows: list[dict[str, Any]], spec: ExperimentSpec) -> dict[str, dic
                     for t in by_trial.values()
                     if oracle in t and c.name in t and t[c.name][key] > 0
                 ]
-                s[name] = _ci95(ratios)
+                s[name] = ci95(ratios)
         out[c.name] = s
     return out
 
@@ -156,7 +158,7 @@ def paired_difference(
                 d.append(va - vb)
     if not d:
         return None
-    mean, ci = _ci95(d)
+    mean, ci = ci95(d)
     return mean, ci, int(sum(x < 0 for x in d)), len(d)
 
 
@@ -165,7 +167,7 @@ def _paired_lines(spec: ExperimentSpec, rows: list[dict[str, Any]]) -> list[str]
     if len(names) < 2 or not rows:
         return []
     means = {
-        (c, k): _ci95(float(r[k]) for r in rows if r["condition"] == c and r.get(k) is not None)[0]
+        (c, k): ci95(float(r[k]) for r in rows if r["condition"] == c and r.get(k) is not None)[0]
         for c in names
         for k in PAIRED_KEYS
     }
@@ -311,8 +313,8 @@ def write_results(result: ExperimentResult, *, plots: bool = True) -> None:
             w.writerow(r)
     os.replace(tmp, out / "results.csv")
     summary = summarise(rows, spec)
-    _write_atomic(out / "table.md", table_markdown(spec, summary, rows))
+    write_atomic(out / "table.md", table_markdown(spec, summary, rows))
     if plots and rows:
-        from gcs.experiments.plots import plot_experiment
+        from gcs.experiments.plots import plot_experiment  # heavy: matplotlib
 
         plot_experiment(spec, rows, out)

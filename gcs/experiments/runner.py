@@ -76,7 +76,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from gcs.experiments.report import ExperimentResult, _write_atomic, write_results
+from gcs.experiments.report import ExperimentResult, write_atomic, write_results
 from gcs.experiments.spec import V1_SETUP, Condition, ExperimentSpec
 from gcs.experiments.trial import run_trial_condition
 from planners.errors import ValidationError
@@ -88,7 +88,7 @@ def _trial_file(out: Path, condition: Condition, k: int) -> Path:
 
 def _job(spec: ExperimentSpec, condition: Condition, k: int, out: str) -> tuple[str, int, float]:
     row = run_trial_condition(spec, condition, k)
-    _write_atomic(_trial_file(Path(out), condition, k), json.dumps(row))
+    write_atomic(_trial_file(Path(out), condition, k), json.dumps(row))
     return condition.name, k, float(row["wall_s"])
 
 
@@ -108,8 +108,8 @@ def run_experiment(
     todo = [(c, k) for c, k in jobs if not _trial_file(out, c, k).exists()]
     if len(todo) < len(jobs):
         _check_same_experiment(spec, out)
-    _write_atomic(out / "experiment.json", json.dumps(_spec_dict(spec), indent=2))
-    _write_atomic(out / "environment.json", json.dumps(environment(), indent=2))
+    write_atomic(out / "experiment.json", json.dumps(_spec_dict(spec), indent=2))
+    write_atomic(out / "environment.json", json.dumps(environment(), indent=2))
     result = ExperimentResult(spec, out, reused=len(jobs) - len(todo))
     done = 0
     if progress:
@@ -221,7 +221,7 @@ def _spec_dict(spec: ExperimentSpec) -> dict[str, Any]:
     d["belief"] = dataclasses.asdict(spec.belief)
     d["setup"] = dataclasses.asdict(spec.setup)
     if spec.osm is not None:  # trials on an OSM world depend on how its tags were mapped
-        from planners.osm import TAG_MAPPING_VERSION  # heavy (osmnx): OSM worlds only
+        from planners.osm import TAG_MAPPING_VERSION  # heavy: osmnx (OSM worlds only)
 
         d["osm_mapping_version"] = TAG_MAPPING_VERSION
     d["conditions"] = [

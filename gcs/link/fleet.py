@@ -289,7 +289,7 @@ class MavlinkFleet:
                     self._link_of[name] = link
             for spec in cfg.vehicles:
                 if spec.backend == "mavsdk":
-                    from gcs.link.mavsdk_backend import MavsdkVehicle
+                    from gcs.link.mavsdk_backend import MavsdkVehicle  # heavy: mavsdk
 
                     self._other_backends[spec.name] = MavsdkVehicle(
                         spec, timing=self.timing, clock=self.clock,

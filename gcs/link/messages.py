@@ -44,6 +44,7 @@ __all__ = [
     "ThreatDetection",
     "VfrHud",
     "decode",
+    "deg_e7",
     "enum_name",
     "param_number",
     "param_wire_value",
@@ -361,7 +362,7 @@ class MissionItem:
             acceptance_radius_m,
             pass_radius_m,
             yaw_deg,
-            *_deg_e7(latitude_deg, longitude_deg),
+            *deg_e7(latitude_deg, longitude_deg),
             altitude_m,
         )
 
@@ -382,7 +383,7 @@ class MissionItem:
             0.0,
             0.0,
             math.nan,
-            *_deg_e7(latitude_deg, longitude_deg),
+            *deg_e7(latitude_deg, longitude_deg),
             altitude_m,
         )
 
@@ -457,7 +458,9 @@ class MissionItem:
         )
 
 
-def _deg_e7(latitude_deg: float, longitude_deg: float) -> tuple[int, int]:
+def deg_e7(latitude_deg: float, longitude_deg: float) -> tuple[int, int]:
+    """A position as MAVLink's ``int32`` degrees * 1e7; :class:`InvalidMessage` when it is not
+    finite or off the globe."""
     if not (math.isfinite(latitude_deg) and math.isfinite(longitude_deg)):
         raise InvalidMessage(f"position ({latitude_deg}, {longitude_deg}) is not finite")
     if not (-90.0 <= latitude_deg <= 90.0 and -180.0 <= longitude_deg <= 180.0):
@@ -648,7 +651,7 @@ def _mission_item(m: Message) -> ReceivedItem:
     }
     if frame in global_float:
         frame = global_float[frame]
-        xi, yi = _deg_e7(x, y)
+        xi, yi = deg_e7(x, y)
     else:
         xi, yi = int(x), int(y)
     item = MissionItem(
@@ -835,7 +838,7 @@ def command_int(
     longitude_deg: float = 0.0,
     altitude_m: float = 0.0,
 ) -> Message:
-    x, y = _deg_e7(latitude_deg, longitude_deg)
+    x, y = deg_e7(latitude_deg, longitude_deg)
     return mavlink.MAVLink_command_int_message(
         target_system, target_component, frame, command, 0, 0, *params, x, y, altitude_m
     )

@@ -68,6 +68,7 @@ from gcs.link.messages import (
     VfrHud,
     command_int,
     command_long,
+    deg_e7,
     param_number,
     param_wire_value,
 )
@@ -1150,9 +1151,7 @@ class Vehicle:
     ) -> None:
         """SET_POSITION_TARGET_GLOBAL_INT (position only; GUIDED on ArduPilot, OFFBOARD on
         PX4). No acknowledgment exists for it: the vehicle's telemetry shows the effect."""
-        from gcs.link.messages import _deg_e7
-
-        x, y = _deg_e7(latitude_deg, longitude_deg)
+        x, y = deg_e7(latitude_deg, longitude_deg)
         if not math.isfinite(relative_altitude_m):
             raise LinkError(f"{self.name}: altitude {relative_altitude_m} is not finite")
         boot_ms = int(self._fleet.clock.now() * 1000) & 0xFFFFFFFF

@@ -51,12 +51,13 @@ import numpy as np
 
 from gcs.clock import Clock, WallClock
 from gcs.controller import MissionController, Observation, StepResult, Telemetry
-from gcs.link import MissionItem, VehicleLink, VehicleState
-from gcs.link.errors import LinkError
+from gcs.link import MissionItem, Vehicle, VehicleLink, VehicleState
+from gcs.link.errors import LinkError, VehicleNotFound
 from gcs.link.events import LinkLostEvent, LinkRecoveredEvent, VehicleRebooted
 from gcs.link.messages import Footprint as FootprintMsg
 from gcs.link.messages import FootprintRates, ThreatDetection
 from gcs.link.modes import Autopilot, Role
+from gcs.observe.qgc_plan import write_plan
 from gcs.records import encode_input, encode_output
 from planners.belief import Footprint, Threat
 from planners.errors import ValidationError
@@ -378,8 +379,6 @@ class _Sender:
         is named with DO_SET_MISSION_CURRENT.
         """
         v = self.vehicle
-        from gcs.link.vehicle import Vehicle
-
         if isinstance(v, Vehicle):
             v.upload_mission(items, current_index=current, verify=verify)
         else:
@@ -647,8 +646,6 @@ class LiveGcs:
     # -- start --
     def _connect(self) -> None:
         """Wait (wall time, interruptible) for every vehicle and its position."""
-        from gcs.link.errors import VehicleNotFound
-
         deadline = self.clock.now() + self.opt.connect_timeout_s
         while True:
             try:
@@ -923,8 +920,6 @@ class LiveGcs:
     def _export_plan(self, i: int, items: Sequence[MissionItem]) -> None:
         if self.plans_dir is None:
             return
-        from gcs.observe.qgc_plan import write_plan
-
         st = self.links[i].state()
         home = (
             st.home_latitude_deg or st.latitude_deg or 0.0,
@@ -982,8 +977,6 @@ class LiveGcs:
         """UAVs return to launch, the UGV holds; wait (10 s at most) for the senders."""
         if not self.senders:
             return
-        from gcs.link.vehicle import Vehicle
-
         for i, sender in enumerate(self.senders):
             if not sender.started.is_set():
                 # never launched: nothing to bring home (ArduPilot would take RTL on the

@@ -129,6 +129,7 @@ __all__ = [
     "feature_collection",
     "geojson_circle",
     "geojson_line",
+    "outrider_version",
     "read_log",
     "strip_signature",
 ]
@@ -150,7 +151,6 @@ _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_\-]*$")
 _TOPIC = re.compile(r"^(/[A-Za-z0-9_.:\-]+)+$")
 _LINK_UNSAFE = re.compile(r"[^A-Za-z0-9_.:\-]")
 _NO_META: Mapping[str, str] = MappingProxyType({})
-
 
 
 class LogFileError(OutriderError, ValueError):
@@ -364,7 +364,7 @@ def _timestamp(ns: int) -> Timestamp:
 
 
 def _load_dialect() -> ModuleType:
-    from gcs.wire.framing import load_dialect
+    from gcs.wire.framing import load_dialect  # heavy: the generated outrider dialect (~0.4 s)
 
     return load_dialect()
 
@@ -476,7 +476,7 @@ class MissionLog:
         mission = {
             "mission_text": mission_text,
             "mission_source": mission_source,
-            "outrider_version": _outrider_version(),
+            "outrider_version": outrider_version(),
             "record_version": str(RECORD_VERSION),
             "log_version": str(LOG_VERSION),
             "grid": json.dumps(
@@ -754,7 +754,8 @@ class MissionLog:
             self.frames_stored += 1
 
 
-def _outrider_version() -> str:
+def outrider_version() -> str:
+    """The installed Outrider's version (``"unknown"`` when it is not installed)."""
     try:
         return importlib.metadata.version("outrider")
     except importlib.metadata.PackageNotFoundError:

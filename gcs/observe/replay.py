@@ -26,7 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from gcs.observe.log import MissionLogData
+from gcs.observe.log import MissionLogData, outrider_version
+from gcs.records import RECORD_VERSION, decode_input, encode_output, first_difference
 from planners.errors import ValidationError
 
 __all__ = ["Builder", "Mismatch", "VerifyResult", "draw", "summarize", "verify"]
@@ -220,16 +221,13 @@ def verify(data: MissionLogData, build: Builder) -> VerifyResult:
     """Re-run the controller built by ``build(mission_text, mission_source)`` on every logged
     input, in order, and compare each decision with the logged one
     (:func:`gcs.records.first_difference`); stops at the first difference."""
-    from gcs.observe.log import _outrider_version
-    from gcs.records import RECORD_VERSION, decode_input, encode_output, first_difference
-
     if data.record_version != RECORD_VERSION:
         raise ValidationError(
             f"{data.path}: records of version {data.record_version}; this Outrider reads "
             f"version {RECORD_VERSION}"
         )
     controller, _world = build(data.mission_text, data.mission_source)
-    logged_version, current = data.outrider_version, _outrider_version()
+    logged_version, current = data.outrider_version, outrider_version()
     for k, (inp, out) in enumerate(data.steps):
         now_s, telemetry, observations = decode_input(inp)
         try:
@@ -250,7 +248,7 @@ def draw(data: MissionLogData, build: Builder, *, rrd: Path | None, spawn: bool)
     """Re-draw the mission in Rerun (:class:`gcs.observe.view.MissionView`): every step at its
     mission time, belief snapshots as layers (those the view draws), running totals as
     scalars. ``rrd`` writes that file, ``spawn`` streams to a local viewer."""
-    from gcs.observe import view as view_module
+    from gcs.observe import view as view_module  # heavy: rerun
 
     known = set(getattr(view_module, "LAYER_NAMES", ()))
 

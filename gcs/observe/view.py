@@ -426,7 +426,7 @@ class MissionView:
         assert rec is not None
         scale = rr.Transform3D(scale=[self.scale_m, self.scale_m, 1.0])
         # terrain classes
-        from gcs.observe.plots import TERRAIN_COLORS
+        from gcs.observe.plots import TERRAIN_COLORS  # heavy: matplotlib
 
         classes = _block_sample(np.asarray(terrain.classes), self.factor)
         pal = _palette([TERRAIN_COLORS[c] for c in TerrainClass])
@@ -574,7 +574,7 @@ class MissionView:
         )
 
     def _legend(self) -> str:
-        from gcs.observe.plots import TERRAIN_COLORS
+        from gcs.observe.plots import TERRAIN_COLORS  # heavy: matplotlib
 
         lines = ["### Vehicles", ""]
         for i, name in enumerate(self.names):

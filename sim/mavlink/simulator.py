@@ -38,10 +38,13 @@ from numpy.typing import NDArray
 
 from gcs.clock import UnixClock, WallClock
 from gcs.wire.signing import SigningConfig, TimestampFile, signing_timestamp
-from gcs.worlds import UAV_SPACING_M
+from gcs.worlds import UAV_SPACING_M, default_start_goal, mission_world
+from planners.belief import ExposureBelief
 from planners.errors import ValidationError
 from planners.grid import Grid
 from planners.terrain import TerrainMap, TerrainTable
+from planners.ugv import NoPath, UgvParams, UgvPlanner
+from planners.worldgen import WorldGenParams, generate_world
 from sim.mavlink.link import FaultInjector, MavlinkChannel, Transport, open_transport
 from sim.mavlink.payload import SensorParams
 from sim.mavlink.vehicle import MavlinkVehicle, VehicleSpec, autopilot_dialect
@@ -134,9 +137,6 @@ class SimWorld:
         """The procedural world of ``seed`` and ``size_m``, the UGV's automatic start and goal
         (:func:`gcs.worlds.default_start_goal`), its prior route and the ground truth of
         ``truth_seed`` (what ``SimWorld.from_mission`` builds for a v1 mission file)."""
-        from gcs.worlds import default_start_goal
-        from planners.worldgen import WorldGenParams, generate_world
-
         terrain = generate_world(seed=seed, params=WorldGenParams(size_m=size_m))
         start, goal = default_start_goal(terrain)
         return cls.on_terrain(
@@ -148,8 +148,6 @@ class SimWorld:
         """The world of a mission file (:class:`gcs.mission.MissionFile`): the terrain, start
         and goal of :func:`gcs.worlds.mission_world` -- the same the GCS builds -- with the
         prior route and the ground truth of ``[truth] seed``."""
-        from gcs.worlds import mission_world
-
         w = mission_world(m)
         return cls.on_terrain(
             w.terrain,
@@ -173,9 +171,6 @@ class SimWorld:
     ) -> SimWorld:
         """The UGV's prior route from ``start`` to ``goal`` (exposure-aware A* on the prior
         belief) and the ground truth of ``truth_seed`` sampled on it."""
-        from planners.belief import ExposureBelief
-        from planners.ugv import NoPath, UgvParams, UgvPlanner
-
         g = terrain.grid
         speed = terrain.speed_fraction(table)
         belief = ExposureBelief.from_terrain(terrain, table=table)

@@ -55,7 +55,7 @@ def register_with_mavutil() -> ModuleType:
     """
     import importlib
 
-    from gcs.wire.dialect import outrider
+    from gcs.wire.dialect import outrider  # heavy: the generated module (~0.3 s)
 
     for wire in ("v10", "v20"):
         package = importlib.import_module(f"pymavlink.dialects.{wire}")
