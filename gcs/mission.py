@@ -10,6 +10,10 @@ which v2 does only for ``version = 1`` files::
     seed = 0                 # procedural world seed (planners.worldgen), >= 0; default 0
     size_m = 5000.0          # side of the square procedural world [m]; default 5000 (the
                              # generator needs >= 1000 m and 64..2048 cells a side)
+    road_mapping = 2         # procedural world: 2 (default, PARAMETERS.md "Road mapping"):
+                             # only main roads and village streets are road, tracks and
+                             # paths keep their land's class; 1: tracks are road too (the
+                             # worlds of before that mapping)
     # osm = "extract.osm.pbf"   # an OpenStreetMap file (.osm, .osm.gz/.bz2, .osm.pbf); relative
     #                           # paths resolve against this file's folder, ~ is expanded
     # bbox = [47.18, 9.50, 47.23, 9.57]  # [south, west, north, east] deg: crops the osm file;
@@ -143,7 +147,7 @@ _ENDPOINT = re.compile(r"^(tcp|tcpin|udpin|udpout|udp):([A-Za-z0-9_.\-]*):(\d{1,
 _V1_TABLES = ("world", "truth", "sim", "vehicles")
 _TABLES = ("world", "truth", "sim", "ugv", "planner", "terrain", "link", "vehicles")
 _KNOWN = {
-    "world": {"seed", "size_m", "osm", "bbox", "place", "cell_size_m"},
+    "world": {"seed", "size_m", "road_mapping", "osm", "bbox", "place", "cell_size_m"},
     "truth": {"seed"},
     "sim": {"speedup", "rate_hz", "observed_rate"},
     "ugv": {"start", "goal"},
@@ -208,8 +212,11 @@ class VehicleEntry:
 class WorldSpec:
     """Where the terrain comes from (``[world]``).
 
-    kind : ``procedural`` (``seed``, ``size_m``), ``osm_file`` (``osm``, optional ``bbox``)
-        or ``download`` (``bbox`` or ``place``; needs the network).
+    kind : ``procedural`` (``seed``, ``size_m``, ``road_mapping``), ``osm_file`` (``osm``,
+        optional ``bbox``) or ``download`` (``bbox`` or ``place``; needs the network).
+    road_mapping : the procedural world's road mapping
+        (:attr:`planners.worldgen.WorldGenParams.road_mapping`); OSM worlds have their own
+        (:data:`planners.osm.TAG_MAPPING_VERSION`).
     """
 
     kind: str = "procedural"
@@ -219,10 +226,12 @@ class WorldSpec:
     osm: Path | None = None
     bbox: tuple[float, float, float, float] | None = None
     place: str | None = None
+    road_mapping: int = 2
 
     def describe(self) -> str:
         if self.kind == "procedural":
-            return f"procedural world seed={self.seed} size={self.size_m:g} m"
+            mapping = "" if self.road_mapping == 2 else f" road_mapping={self.road_mapping}"
+            return f"procedural world seed={self.seed} size={self.size_m:g} m{mapping}"
         crop = "" if self.bbox is None else " bbox=" + ",".join(f"{v:g}" for v in self.bbox)
         if self.kind == "osm_file":
             return f"OpenStreetMap file {self.osm}{crop}"
@@ -499,11 +508,12 @@ class _Reader:
 
 
 def _world(r: _Reader, w: dict[str, Any]) -> WorldSpec:
-    procedural = [k for k in ("seed", "size_m") if k in w]
+    procedural = [k for k in ("seed", "size_m", "road_mapping") if k in w]
     cell = r.number(w, "cell_size_m", "world.", 10.0, 1.0, 1000.0)
     seed = r.integer(w, "seed", "world.", 0, 0, 2**32 - 1)
     size = r.number(w, "size_m", "world.", 5000.0, 500.0, 50000.0)
-    rule = "a world has one source: seed/size_m, osm (+ bbox), bbox, or place"
+    road_mapping = r.integer(w, "road_mapping", "world.", 2, 1, 2)
+    rule = "a world has one source: seed/size_m/road_mapping, osm (+ bbox), bbox, or place"
     if "osm" in w and "place" in w:
         raise r.fail("world.place", f"conflicts with world.osm ({rule})")
     if "bbox" in w and "place" in w:
@@ -525,7 +535,7 @@ def _world(r: _Reader, w: dict[str, Any]) -> WorldSpec:
         return WorldSpec("download", seed, size, cell, place=place.strip())
     if bbox is not None:
         return WorldSpec("download", seed, size, cell, bbox=bbox)
-    return WorldSpec("procedural", seed, size, cell)
+    return WorldSpec("procedural", seed, size, cell, road_mapping=road_mapping)
 
 
 def _planner(r: _Reader, p: Any) -> PlannerSpec:

@@ -96,6 +96,7 @@ class _WorldGenSize(TypedDict, total=False):
 
     size_m: float
     cell_size_m: float
+    road_mapping: int
 
 
 _CACHE: dict[tuple[Any, ...], TerrainMap] = {}
@@ -110,20 +111,24 @@ def load_world(
     place: str | None = None,
     cell_size_m: float = 10.0,
     size_m: float | None = None,
+    road_mapping: int = 2,
     on_warning: Any = None,
 ) -> TerrainMap:
     """The terrain of a mission: the one terrain loader of the GCS, the simulator and the
     experiments.
 
-    * nothing or ``seed`` (+ ``size_m``): the procedural default world (offline, deterministic
-      by seed; 5 km unless ``size_m``);
+    * nothing or ``seed`` (+ ``size_m``, ``road_mapping``): the procedural default world
+      (offline, deterministic by seed; 5 km unless ``size_m``; ``road_mapping`` 2, the team's,
+      unless 1: see :attr:`planners.worldgen.WorldGenParams.road_mapping`);
     * ``osm_file`` (+ optional ``bbox``): an OpenStreetMap extract (.osm, .osm.bz2, .osm.gz,
       .osm.pbf), cropped to ``bbox`` when given;
     * ``bbox`` or ``place`` alone: downloaded from OpenStreetMap (needs the network).
 
-    ``on_warning`` receives the OSM reader's data warnings (default: ``warnings.warn``).
-    Cached: the last few maps are kept in memory (an OSM file by path, size and modification
-    time, so an edited file is read again); treat the map as read-only.
+    ``road_mapping`` applies to the procedural world only: OSM worlds are mapped by
+    :mod:`planners.osm` (``TAG_MAPPING_VERSION``). ``on_warning`` receives the OSM reader's
+    data warnings (default: ``warnings.warn``). Cached: the last few maps are kept in memory
+    (an OSM file by path, size and modification time, so an edited file is read again); treat
+    the map as read-only.
     """
     stamp: tuple[Any, ...] = ()
     if osm_file is not None:
@@ -132,14 +137,15 @@ def load_world(
         except OSError as exc:
             raise ValidationError(f"{osm_file}: {exc.strerror or exc}") from None
         stamp = (st.st_mtime_ns, st.st_size)
+    procedural = osm_file is None and bbox is None and place is None
     key = (seed, None if osm_file is None else str(osm_file), stamp, bbox, place, cell_size_m,
-           size_m)  # fmt: skip
+           size_m, road_mapping if procedural else None)  # fmt: skip
     hit = _CACHE.get(key)
     if hit is not None:
         return hit
     terrain = _load_world(
         seed=seed, osm_file=osm_file, bbox=bbox, place=place, cell_size_m=cell_size_m,
-        size_m=size_m, on_warning=on_warning,
+        size_m=size_m, road_mapping=road_mapping, on_warning=on_warning,
     )  # fmt: skip
     while len(_CACHE) >= _CACHE_SIZE:
         _CACHE.pop(next(iter(_CACHE)))
@@ -155,6 +161,7 @@ def _load_world(
     place: str | None,
     cell_size_m: float,
     size_m: float | None,
+    road_mapping: int,
     on_warning: Any,
 ) -> TerrainMap:
     if osm_file is not None:
@@ -167,12 +174,12 @@ def _load_world(
         from planners.osm import fetch_osm  # heavy: osmnx
 
         return fetch_osm(bbox=bbox, place=place, cell_size_m=cell_size_m)
-    kw: _WorldGenSize = {}
+    kw: _WorldGenSize = {"road_mapping": road_mapping}
     if cell_size_m != 10.0:
         kw["cell_size_m"] = cell_size_m
     if size_m is not None:
         kw["size_m"] = size_m
-    params = WorldGenParams(**kw) if kw else WorldGenParams()
+    params = WorldGenParams(**kw)
     return generate_world(seed=0 if seed is None else seed, params=params)
 
 
@@ -300,7 +307,12 @@ def mission_terrain(m: MissionFile) -> TerrainMap:
     w = m.world
     try:
         if w.kind == "procedural":
-            terrain = load_world(seed=w.seed, size_m=w.size_m, cell_size_m=w.cell_size_m)
+            terrain = load_world(
+                seed=w.seed,
+                size_m=w.size_m,
+                cell_size_m=w.cell_size_m,
+                road_mapping=w.road_mapping,
+            )
         elif w.kind == "osm_file":
             terrain = load_world(
                 osm_file=w.osm,
@@ -313,7 +325,7 @@ def mission_terrain(m: MissionFile) -> TerrainMap:
     except OutriderError as exc:
         where = {"procedural": "world", "osm_file": "world.osm"}.get(w.kind, "world")
         if w.kind == "procedural":
-            named = [k for k in ("size_m", "cell_size_m", "seed") if k in str(exc)]
+            named = [k for k in ("size_m", "cell_size_m", "road_mapping", "seed") if k in str(exc)]
             where = f"world.{named[0]}" if named else where
         raise m.fail(where, str(exc)) from None
     return terrain

@@ -12,13 +12,38 @@ number comes from one ``numpy.random.default_rng(seed)`` made inside the call, s
 always gives the same raster (bit for bit) and nothing else (clock, files, global state) is
 read.
 
+Road mapping
+------------
+The class ``road`` is what a road vehicle drives at speed (PARAMETERS.md, "Road mapping"; the
+OSM import's ``TAG_MAPPING_VERSION`` 2). With ``road_mapping = 2`` (the default) the road
+cells are the main roads (between villages and off the map edges) and the village streets.
+Farm tracks, field paths, forest roads and the links that join them to the network (and the
+links :meth:`_World.remove_pockets` draws to enclosed land) are drawn as before, but are not
+road: each of their cells takes the class of the nearest cell that is neither a drawn way,
+water nor a building, which is the land the way crosses: forest inside a forest, the
+parcel's farmland, meadow or untagged land in the fields (a way along a field edge takes one
+of its two sides), the yard at a farmstead, and where a track crosses a stream, the land of
+the bank (a ford, as the OSM import does where a track meets a waterway line). A village
+street piece that the network joined only through such a way (a link or a track) keeps that
+connection as road: the shortest stretch of drawn way from the piece to the main roads (a
+lane into the village) stays road. ``road_mapping = 1`` makes every drawn way road, as
+before that decision; it makes the same random draws and the same layout, so a seed's two
+worlds differ only in the class of the track cells, and mapping 1 reproduces the older
+worlds bit for bit.
+
 Guarantees, whatever the seed (checked by ``tests/planners/test_worldgen.py``):
 
-- all road cells form one 8-connected component, and it reaches every map edge;
+- all road cells form one 8-connected component, and it reaches every map edge (the main
+  roads leave the map on each edge; the village streets are joined to them);
 - every passable cell (speed fraction > 0 in Table I) is 8-connected to every other: buildings
-  and water enclose no pockets;
-- roads cross streams (bridges) but keep ``lake_road_clearance_m`` from every lake;
-- buildings never lie on roads or next to water.
+  and water enclose no pockets. The passable cells are the same under both road mappings
+  (tracks cross streams by fords under mapping 2, by bridges under mapping 1), so farmsteads
+  and every field and forest stay reachable along their tracks;
+- roads and tracks cross streams but keep ``lake_road_clearance_m`` from every lake;
+- buildings never lie on roads, tracks or next to water; a village house stands within
+  ``building_max_street_distance_m`` of a drawn way, a farmstead's buildings within
+  ``farmstead_radius_m`` of its track (under mapping 2 the farmsteads, and a few houses at a
+  village's edge, stand by a track, not a road).
 
 The layout is drawn in metres and scales with ``size_m``; features are one or two cells wide
 (roads, streams, hedgerows) whatever ``cell_size_m`` is, as in a rasterised map.
@@ -31,7 +56,8 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import ndimage
+from scipy import ndimage, sparse
+from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
 from planners.errors import ValidationError
@@ -117,7 +143,13 @@ class WorldGenParams:
     building_size_cells_probs : chances of a house side being 1, 2, 3 ... cells long; sides
         longer than a plot allows are folded into the longest that fits.
     building_keep_prob : chance that a valid plot near a street holds a house.
-    building_max_street_distance_m : houses stand within this distance of a road [m].
+    building_max_street_distance_m : houses stand within this distance of a road or track [m].
+    road_mapping : which drawn ways are class ``road`` (the OSM import's
+        ``TAG_MAPPING_VERSION``). 2 (the default, PARAMETERS.md "Road mapping"): the main roads
+        and village streets only; farm and forest tracks and field paths keep the class of the
+        land they cross (see the module docstring). 1: every drawn way is road, the worlds of
+        before the team's road mapping, bit for bit. The layout and every random draw are the
+        same under both, so a seed's two worlds differ only in the class of the track cells.
     """
 
     size_m: float = 5000.0
@@ -166,6 +198,8 @@ class WorldGenParams:
     building_keep_prob: float = 0.9
     building_max_street_distance_m: float = 35.0
 
+    road_mapping: int = 2
+
     def __post_init__(self) -> None:
         for f in fields(self):
             v = getattr(self, f.name)
@@ -173,6 +207,8 @@ class WorldGenParams:
             for x in items:
                 if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
                     raise ValidationError(f"{f.name} must hold finite numbers, got {v!r}")
+        if self.road_mapping not in (1, 2) or not isinstance(self.road_mapping, int):
+            raise ValidationError(f"road_mapping must be 1 or 2, got {self.road_mapping!r}")
         if not self.cell_size_m > 0:
             raise ValidationError(f"cell_size_m must be > 0, got {self.cell_size_m}")
         if not self.size_m > 0:
@@ -432,6 +468,8 @@ class _World:
         self.fields()
         classes = self.compose()
         self.remove_pockets(classes)
+        if self.p.road_mapping == 2:
+            self.tracks_to_land(classes)
         return classes
 
     # 1. relief: one smooth "elevation" that places forests high and meadows low
@@ -538,6 +576,7 @@ class _World:
             inner = ndimage.binary_erosion(mask, iterations=1)
             streets |= inner & ((on_u & seg_u) | (on_v & seg_v))
         self.road |= streets
+        self.streets = streets
         # built-up land follows the streets: the footprint's far corners stay open land
         near = _distance(streets | (self.main_road & self.footprint)) <= self.cells(
             p.building_max_street_distance_m + 15.0
@@ -957,3 +996,65 @@ class _World:
                         continue
                 touches_water = (ndimage.binary_dilation(pocket, _EIGHT) & water).any()
                 cls[pocket] = tc.WATER if touches_water else tc.BUILDING
+
+    # 15. road mapping 2: only main roads and village streets are road; tracks take the land
+    def tracks_to_land(self, cls: NDArray[np.uint8]) -> None:
+        """Give every road cell that is not a main road or village street its land's class.
+
+        The village streets that the network joined through a track or a link keep the way to
+        the main roads along the shortest such stretch, which becomes road (a lane into the
+        village). Every other road cell of mapping 1 (farm and forest tracks, field paths, the
+        links and bridges to them) takes the class of the nearest cell that is neither road,
+        water nor a building: forest inside a forest, the parcel's land in the fields, the
+        yard at a farmstead, the bank's land where it fords a stream.
+        """
+        tc = TerrainClass
+        road1 = cls == tc.ROAD
+        road2 = road1 & (self.main_road | self.streets)
+        self.join_to_main_road(road1, road2)
+        track = road1 & ~road2
+        land = (cls != tc.ROAD) & (cls != tc.WATER) & (cls != tc.BUILDING)
+        ir, ic = ndimage.distance_transform_edt(~land, return_distances=False, return_indices=True)
+        cls[track] = cls[ir[track], ic[track]]
+
+    def join_to_main_road(self, road1: BoolArray, road2: BoolArray) -> None:
+        """Join every piece of ``road2`` to the main roads along the shortest path in ``road1``.
+
+        ``road1`` (all the road cells of mapping 1) is one 8-connected component holding
+        ``road2``; the cells of each path are added to ``road2`` in place.
+        """
+        lab, k = ndimage.label(road2, structure=_EIGHT)
+        if k <= 1:
+            return
+        main = int(np.bincount(lab[self.main_road & road2]).argmax())
+        n = self.n
+        node = np.full((n, n), -1, dtype=np.int64)
+        cells = np.flatnonzero(road1.ravel())
+        node.ravel()[cells] = np.arange(cells.size)
+        src: list[NDArray[np.int64]] = []
+        dst: list[NDArray[np.int64]] = []
+        wts: list[NDArray[np.float64]] = []
+        for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
+            a = node[: n - dr, max(0, -dc) : n - max(0, dc)]
+            b = node[dr:, max(0, dc) : n - max(0, -dc)]
+            both = (a >= 0) & (b >= 0)
+            src.append(a[both])
+            dst.append(b[both])
+            wts.append(np.full(int(both.sum()), math.hypot(dr, dc)))
+        graph = sparse.coo_matrix(
+            (np.concatenate(wts), (np.concatenate(src), np.concatenate(dst))),
+            shape=(cells.size, cells.size),
+        ).tocsr()
+        sources = node[lab == main]
+        dist, pred, _ = dijkstra(
+            graph, directed=False, indices=sources, min_only=True, return_predecessors=True
+        )
+        flat = road2.ravel()
+        for i in range(1, k + 1):
+            if i == main:
+                continue
+            mine = node[lab == i]
+            j = int(mine[np.argmin(dist[mine])])
+            while j >= 0:
+                flat[cells[j]] = True
+                j = int(pred[j])

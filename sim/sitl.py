@@ -79,7 +79,7 @@ SERIAL_OFFSETS = {0: 0, 1: 2, 2: 3}  # SERIALn's TCP port - (BASE_PORT + PORT_ST
 RC_UDP_BASE = 5501  # SITL's RC input, UDP 5501 + 10 I
 AUTO_FIRST_INSTANCE = 10  # instance=None: 5860 and up, clear of 5760-5790 (instances 0-3)
 AUTO_LAST_INSTANCE = 299  # ... up to tcp 8753 (and udp 8491)
-DEFAULT_HOME = (49.5034259, 11.2512573, 300.0, 0.0)  # missions/ardupilot_sitl.toml's rover
+DEFAULT_HOME = (49.5133375, 11.2688444, 300.0, 0.0)  # missions/ardupilot_sitl.toml's rover
 _LOOPBACK = re.compile(r"^(localhost|127\.\d{1,3}\.\d{1,3}\.\d{1,3})$")
 
 

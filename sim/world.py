@@ -54,7 +54,7 @@ class WorldParams:
     radius_m: tuple[float, float] = (150.0, 350.0)
     multiplier: tuple[float, float] = (4.0, 12.0)
     soft_edge_m: float = 50.0
-    max_draws: int = 10_000
+    max_draws: int = 200_000
     detection: str = "overlap"
     clear_m: float = 0.0  # margin between a zone's edge and a kept-clear point [m]
 
@@ -188,12 +188,11 @@ def sample_ground_truth(
             if np.any(d <= rad[None, :] + p.soft_edge_m / 2 + p.clear_m):
                 continue
         ok = True
-        for rx, ry in on_xy:
-            on = 0
-            for i in range(p.n_threats):
-                d2 = (rx - cx[i]) ** 2 + (ry - cy[i]) ** 2
-                on += bool(np.any(d2 <= rad[i] ** 2))
-            ok = ok and on >= p.min_on_route
+        for rx, ry in on_xy:  # how many zones cover a cell of each route
+            d2 = (rx[None, :] - cx[:, None]) ** 2 + (ry[None, :] - cy[:, None]) ** 2
+            if int(np.count_nonzero((d2 <= (rad**2)[:, None]).any(axis=1))) < p.min_on_route:
+                ok = False
+                break
         if ok:
             threats = tuple(
                 Threat(i, float(cx[i]), float(cy[i]), float(rad[i]), float(mult[i]))

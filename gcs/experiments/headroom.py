@@ -168,7 +168,10 @@ def world_label(spec: ExperimentSpec) -> str:
     if spec.osm is not None:
         window = "" if spec.bbox is None else " bbox=" + ",".join(f"{v:g}" for v in spec.bbox)
         return f"OpenStreetMap {Path(spec.osm).name}{window}"
-    return f"procedural seed={spec.world_seed} size={spec.world_size_m:g} m"
+    return (
+        f"procedural seed={spec.world_seed} size={spec.world_size_m:g} m "
+        f"road_mapping={spec.road_mapping}"
+    )
 
 
 def _road_share(route: Route, road: NDArray[np.bool_], cell_size_m: float) -> float:

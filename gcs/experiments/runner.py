@@ -12,6 +12,8 @@ An experiment is a TOML file (``missions/experiments/*.toml``)::
     [experiment.world]           # the terrain: the procedural default, or an OSM file
     seed = 0                     # procedural world seed (default 0)
     size_m = 5000.0              # procedural world size (default 5 km)
+    road_mapping = 2             # 2: tracks and paths keep their land's class (PARAMETERS.md);
+                                 # 1: they are road, as in the first experiments' worlds
     # osm = "path/to/file.osm.pbf" and bbox = [south, west, north, east] instead
 
     [experiment.trial]           # how each trial is drawn
@@ -191,6 +193,8 @@ def _check_same_experiment(spec: ExperimentSpec, out: Path) -> None:
         raise ValidationError(f"{where}: not an experiment description; use --fresh")
     if "setup" not in stored:  # written before [experiment.setup] existed: the v1 setup ran
         stored["setup"] = json.loads(json.dumps(dataclasses.asdict(V1_SETUP)))
+    if "road_mapping" not in stored:  # written before road_mapping existed: tracks were road
+        stored["road_mapping"] = None if stored.get("osm") else 1
 
     def same(a: Any, b: Any) -> bool:  # keys an older file lacks hold their default (None/{})
         if isinstance(a, dict) and isinstance(b, dict):

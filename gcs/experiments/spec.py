@@ -113,6 +113,10 @@ class ExperimentSpec:
     max_time_s: float = 1500.0
     world_seed: int = 0
     world_size_m: float = 5000.0
+    # the procedural world's road mapping (planners.worldgen.WorldGenParams.road_mapping): 2,
+    # PARAMETERS.md "Road mapping", or 1 (tracks are road: the worlds docs/results ran on);
+    # None on an OSM world, which planners.osm maps (TAG_MAPPING_VERSION)
+    road_mapping: int | None = 2
     osm: str | None = None
     bbox: tuple[float, float, float, float] | None = None
     start_goal_m: tuple[float, float] = (2000.0, 3000.0)
@@ -220,9 +224,19 @@ def _parse(data: dict[str, Any], source: str) -> ExperimentSpec:
         )
     max_time = float(_get(exp, "max_time_s", (int, float), "experiment", 1500.0))
     world = _get(exp, "world", dict, "experiment", {})
-    extra = sorted(set(world) - {"seed", "size_m", "osm", "bbox"})
+    extra = sorted(set(world) - {"seed", "size_m", "road_mapping", "osm", "bbox"})
     if extra:
         raise ValidationError(f"experiment.world: unknown key(s) {', '.join(extra)}")
+    road_mapping: int | None = _get(world, "road_mapping", int, "experiment.world", 2)
+    if road_mapping not in (1, 2):
+        raise ValidationError(f"experiment.world.road_mapping: must be 1 or 2, got {road_mapping}")
+    if "osm" in world:
+        if "road_mapping" in world:
+            raise ValidationError(
+                "experiment.world.road_mapping: sets the procedural world's road mapping; an OSM "
+                "world is mapped by planners.osm (TAG_MAPPING_VERSION), leave it out"
+            )
+        road_mapping = None
     bbox = _get(world, "bbox", list, "experiment.world", None)
     if bbox is not None:
         if len(bbox) != 4 or not all(isinstance(v, (int, float)) for v in bbox):
@@ -303,6 +317,7 @@ def _parse(data: dict[str, Any], source: str) -> ExperimentSpec:
         max_time_s=max_time,
         world_seed=int(_get(world, "seed", int, "experiment.world", 0)),
         world_size_m=float(_get(world, "size_m", (int, float), "experiment.world", 5000.0)),
+        road_mapping=road_mapping,
         osm=_get(world, "osm", str, "experiment.world", None),
         bbox=bbox,
         start_goal_m=(float(sg[0]), float(sg[1])),

@@ -28,7 +28,8 @@ def load_terrain(spec: ExperimentSpec) -> TerrainMap:
     """The experiment's world (:func:`gcs.worlds.load_world`, cached)."""
     if spec.osm is not None:
         return load_world(osm_file=spec.osm, bbox=spec.bbox)
-    return load_world(seed=spec.world_seed, size_m=spec.world_size_m)
+    mapping = 2 if spec.road_mapping is None else spec.road_mapping
+    return load_world(seed=spec.world_seed, size_m=spec.world_size_m, road_mapping=mapping)
 
 
 @dataclass(frozen=True, eq=False)

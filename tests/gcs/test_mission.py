@@ -85,7 +85,9 @@ def test_the_default_mission_writes_out_the_controller_defaults() -> None:
     m = load_mission(mission_path("default"))
     w = mission_world(m)
     assert controller_config(m, w) == ControllerConfig(w.start_cell, w.goal_cell)
-    assert (w.start_cell, w.goal_cell) == ((440, 47), (49, 450))  # what outrider sim always did
+    # the road cells nearest the points 10 % from the SW and NE corners of seed 0 under road
+    # mapping 2 (main roads and streets; under mapping 1, tracks included: (440, 47), (49, 450))
+    assert (w.start_cell, w.goal_cell) == ((326, 171), (82, 412))
     assert w.source == "procedural world seed=0 size=5000 m"
 
 
@@ -151,6 +153,20 @@ def test_world_sources(tmp_path: Path) -> None:
     assert (m.world.kind, m.world.place) == ("download", "Vaduz")
     m = load(tmp_path, SMALL + UGV)
     assert (m.world.kind, m.world_seed, m.world_size_m) == ("procedural", 1, 1500.0)
+    assert m.world.road_mapping == 2
+    m = load(tmp_path, "[world]\nseed = 1\nroad_mapping = 1\n" + UGV)
+    assert (m.world.kind, m.world.road_mapping) == ("procedural", 1)
+    assert m.world.describe() == "procedural world seed=1 size=5000 m road_mapping=1"
+
+
+def test_the_road_mapping_reaches_the_world(tmp_path: Path) -> None:
+    text = "[world]\nseed = 1\nsize_m = 1500.0\n"
+    w2 = mission_world(load(tmp_path, text + UGV))
+    w1 = mission_world(load(tmp_path, text + "road_mapping = 1\n" + UGV))
+    assert w1.terrain is not w2.terrain  # the cache tells the two apart
+    road1 = w1.terrain.classes == TerrainClass.ROAD
+    road2 = w2.terrain.classes == TerrainClass.ROAD
+    assert road2.sum() < road1.sum() and not (road2 & ~road1).any()
 
 
 def test_osm_paths_expand_the_home_folder(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -167,13 +183,16 @@ def test_osm_paths_expand_the_home_folder(tmp_path: Path, monkeypatch: pytest.Mo
         ("bbox = [47.0, 9.0, 47.1, 9.1]\nplace = 'V'", r"world\.place: conflicts with world\.bbox"),
         ("seed = 2\nosm = 'a.osm'", r"world\.seed: conflicts with world\.osm"),
         ("size_m = 2e3\nbbox = [47.0, 9.0, 47.1, 9.1]", r"world\.size_m: conflicts with world\.bb"),
+        ("road_mapping = 1\nosm = 'a.osm'", r"world\.road_mapping: conflicts with world\.osm"),
+        ("road_mapping = 3", r"world\.road_mapping: 3 is not in 1\.\.2"),
+        ("road_mapping = 'v2'", r"world\.road_mapping: must be an integer"),
         ("osm = 'nowhere.osm'", r"world\.osm: .*nowhere\.osm: no such file"),
         ("osm = ''", r"world\.osm: must be a path"),
         ("bbox = [47.1, 9.0, 47.0, 9.1]", r"world\.bbox: needs -90 <= south < north"),
         ("bbox = [47.0, 9.0, 47.1]", r"world\.bbox: must be \[south, west, north, east\]"),
         ("place = 3", r"world\.place: must be a place name"),
         ("cell_size_m = 0", r"world\.cell_size_m: 0 is not in 1\.\.1000"),
-        ("map = 'x'", r"world\.map: unknown key \(known: bbox, cell_size_m, osm, place, seed, si"),
+        ("map = 'x'", r"world\.map: unknown key \(known: bbox, cell_size_m, osm, place, road_m"),
     ],
 )  # fmt: skip
 def test_world_errors(tmp_path: Path, world: str, message: str) -> None:
@@ -207,7 +226,7 @@ def test_a_world_the_generator_rejects_names_the_file(tmp_path: Path) -> None:
 def test_the_world_is_deterministic_and_cached(tmp_path: Path) -> None:
     a = mission_world(load(tmp_path, SMALL + UGV))
     b = mission_world(load(tmp_path, SMALL + UAV + UGV))  # vehicles do not change the world
-    assert (a.start_cell, a.goal_cell) == (b.start_cell, b.goal_cell) == ((117, 7), (15, 128))
+    assert (a.start_cell, a.goal_cell) == (b.start_cell, b.goal_cell) == ((143, 52), (15, 128))
     assert a.terrain is b.terrain
     worlds._CACHE.clear()
     c = mission_world(load(tmp_path, SMALL + UGV))
@@ -247,10 +266,10 @@ def test_start_and_goal_snap_to_the_nearest_passable_cell(tmp_path: Path) -> Non
 
 def test_start_and_goal_errors(tmp_path: Path) -> None:
     auto = mission_world(load(tmp_path, SMALL + UGV))
-    far = _latlon(auto, auto.start_cell, -3000.0)
+    far = _latlon(auto, auto.start_cell, -3000.0)  # the start lies 520 m from the west edge
     m = load(tmp_path, SMALL + f"[ugv]\nstart = [{far[0]!r}, {far[1]!r}]\n" + UGV)
     message = (
-        r"m\.toml: ugv\.start: \[.*\] is (2[89]|30)\d\d m from the nearest passable cell "
+        r"m\.toml: ugv\.start: \[.*\] is 24\d\d m from the nearest passable cell "
         r"\(at most 200 m\), outside the world"
     )
     with pytest.raises(MissionFileError, match=message):

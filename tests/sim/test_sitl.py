@@ -279,7 +279,7 @@ def test_the_shipped_sitl_mission_maps_to_instances_0_to_3() -> None:
         ("plane3", "arduplane", 3, 4),
     ]
     cmd = fleet["plane1"].command()
-    assert cmd[1:4] == ["--model", "plane", "-I"] and "49.5034098,11.2520854,300,0" in cmd
+    assert cmd[1:4] == ["--model", "plane", "-I"] and "49.5133213,11.2696727,300,0" in cmd
 
 
 # ---- the launcher --------------------------------------------------------------------------------

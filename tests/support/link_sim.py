@@ -18,6 +18,8 @@ from typing import Any
 from gcs.clock import WallClock
 from gcs.link import FleetConfig, LinkTiming, MavlinkFleet, MissionItem, VehicleSpec
 from gcs.link.signing import SigningConfig
+from gcs.worlds import default_start_goal
+from planners.worldgen import WorldGenParams, generate_world
 from sim.mavlink.simulator import SimConfig, Simulator, SimWorld
 from sim.mavlink.vehicle import VehicleSpec as _SimVehicleSpec
 
@@ -34,8 +36,13 @@ __all__ = [
 
 @cache
 def world() -> SimWorld:
-    """A small world, built once per test session (~0.4 s)."""
-    return SimWorld.build(seed=1, size_m=2000.0)
+    """A small world, built once per test session (~0.4 s). Its tracks are road (the first
+    road mapping, ``road_mapping=1``): these tests fly missions of every 4th-8th cell of the
+    prior route, and on the default mapping's sparser roads such straight legs cut through
+    forest, where the UGV slows to forest speed, which is not what they are about."""
+    terrain = generate_world(seed=1, params=WorldGenParams(size_m=2000.0, road_mapping=1))
+    start, goal = default_start_goal(terrain)
+    return SimWorld.on_terrain(terrain, start, goal, truth_seed=0)
 
 
 @contextmanager

@@ -15,7 +15,7 @@ from pymavlink.dialects.v20 import ardupilotmega as apm
 
 from gcs.clock import WallClock
 
-HOME = (49.5034259, 11.2512573, 300.0, 0.0)  # missions/ardupilot_sitl.toml's rover
+HOME = (49.5034259, 11.2512573, 300.0, 0.0)  # where the SITL instances of these tests boot
 LAT7, LON7 = round(HOME[0] * 1e7), round(HOME[1] * 1e7)
 CONNECT_TIMEOUT_S = 60.0  # first HEARTBEAT: < 1 s measured
 BOOT_TIMEOUT_S = 60.0  # uploads refused (MISSION_ACK NO_SPACE) until init: < 1 s measured

@@ -24,6 +24,7 @@ from gcs.experiments.trial import load_terrain, run_trial_full, setup_trial
 from missions import experiment_names, experiment_path
 from planners.coordination import Regime
 from planners.errors import ValidationError
+from planners.terrain import TerrainClass
 from planners.ugv import Route, UgvPlanner
 
 V1_EXPERIMENTS = {
@@ -74,6 +75,7 @@ def test_shipped_experiment_files_load() -> None:
         assert spec.conditions
         if name in V1_EXPERIMENTS:  # they made docs/results: the first setup, stated in the file
             assert spec.setup == V1_SETUP
+            assert spec.road_mapping == 1  # and the world they ran on (tracks are road)
     assert load_experiment(experiment_path("calibration")).seed not in (0,)  # not evaluation
 
 
@@ -87,6 +89,20 @@ def test_the_setup_table_and_its_presets(tmp_path: Path) -> None:
     )
     setup = load_experiment(f).setup
     assert setup == replace(V1_SETUP, detection="overlap", threat_radius_m=(100.0, 200.0))
+
+
+def test_the_world_table_sets_the_road_mapping(tmp_path: Path) -> None:
+    f = tmp_path / "e.toml"
+    f.write_text("[experiment]\nname = 'x'\n[[condition]]\nname = 'a'\n")
+    assert load_experiment(f).road_mapping == 2  # PARAMETERS.md's, by default
+    assert load_experiment(f, ["experiment.world.road_mapping=1"]).road_mapping == 1
+    f.write_text(
+        "[experiment]\nname = 'x'\n[experiment.world]\nosm = 'a.osm'\n[[condition]]\nname = 'a'\n"
+    )
+    assert load_experiment(f).road_mapping is None  # an OSM world is mapped by planners.osm
+    t1, t2 = load_terrain(replace(TINY, road_mapping=1)), load_terrain(TINY)
+    road1, road2 = t1.classes == TerrainClass.ROAD, t2.classes == TerrainClass.ROAD
+    assert road2.sum() < road1.sum() and not (road2 & ~road1).any()
 
 
 def test_the_paper_setup_draws_trials_as_parameters_md_says() -> None:
@@ -189,6 +205,16 @@ def test_the_paper_setup_draws_trials_as_parameters_md_says() -> None:
         (
             "[experiment]\nname = 'x'\n[experiment.setup]\nzones = 3\n[[condition]]\nname='a'\n",
             r"experiment\.setup: unknown key\(s\) zones",
+        ),
+        (
+            "[experiment]\nname = 'x'\n[experiment.world]\nroad_mapping = 3\n"
+            "[[condition]]\nname='a'\n",
+            r"experiment\.world\.road_mapping: must be 1 or 2, got 3",
+        ),
+        (
+            "[experiment]\nname = 'x'\n[experiment.world]\nosm = 'a.osm'\nroad_mapping = 2\n"
+            "[[condition]]\nname='a'\n",
+            r"experiment\.world\.road_mapping: sets the procedural world's road mapping",
         ),
     ],
 )
@@ -332,9 +358,7 @@ def test_paired_differences_and_the_papers_claims_in_the_table() -> None:
 
 def test_settings_override_the_file_and_are_validated_like_it(tmp_path: Path) -> None:
     f = tmp_path / "e.toml"
-    f.write_text(
-        "[experiment]\nname = 'x'\n[[condition]]\nname = 'a'\n[[condition]]\nname = 'b'\n"
-    )
+    f.write_text("[experiment]\nname = 'x'\n[[condition]]\nname = 'a'\n[[condition]]\nname = 'b'\n")
     spec = load_experiment(
         f,
         [

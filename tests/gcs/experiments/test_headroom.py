@@ -77,7 +77,7 @@ def test_the_numbers_are_consistent(small: HeadroomResult) -> None:
     gain, ci = small.paired_gain
     assert math.isclose(gain, float(np.mean([t.gain for t in small.trials])))
     assert ci > 0 and math.isfinite(ci)
-    assert small.beta_s == 1500.0 and small.world == "procedural seed=0 size=1500 m"
+    assert small.beta_s == 1500.0 and small.world == "procedural seed=0 size=1500 m road_mapping=2"
     assert math.isclose(sum(small.shares.values()), 1.0)
 
 

@@ -186,7 +186,8 @@ def test_the_simulator_builds_the_missions_world() -> None:
 
     m = load_mission(mission_path("default"))
     a, b = SimWorld.from_mission(m), SimWorld.build(seed=0, size_m=5000.0, truth_seed=0)
-    assert (a.start_cell, a.goal_cell) == (b.start_cell, b.goal_cell) == ((440, 47), (49, 450))
+    # seed 0 under road mapping 2 (under mapping 1, tracks included: (440, 47), (49, 450))
+    assert (a.start_cell, a.goal_cell) == (b.start_cell, b.goal_cell) == ((326, 171), (82, 412))
     assert np.array_equal(a.route_cells, b.route_cells)
     assert a.truth.threats == b.truth.threats
     assert np.array_equal(a.truth.base_log_rate, b.truth.base_log_rate)
