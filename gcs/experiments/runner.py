@@ -53,6 +53,7 @@ An experiment is a TOML file (``missions/experiments/*.toml``)::
     regime = "soft"              # none | sampling_bias | soft | hard
     replan_belief_change = 0.1   # the controller's belief-change trigger (0: off)
     semantic_threat_cost = 20.0  # terrain-semantic: risk per beta inside detected zones
+    ipp_params = { budget_m = 6000.0 }  # IppParams fields for this condition (B_i, ...)
     reward_params = { delta_f = 0.1 }   # RewardParams fields for this condition
 
 Each trial draws, from ``numpy.random.default_rng([seed, k])``: the UGV start and goal (road
@@ -237,6 +238,7 @@ def _spec_dict(spec: ExperimentSpec) -> dict[str, Any]:
             "regime": c.regime.value,
             "replan_belief_change": c.replan_belief_change,
             "semantic_threat_cost": c.semantic_threat_cost,
+            "ipp_params": dict(c.ipp_params),
             "reward_params": dict(c.reward_params),
         }
         for c in spec.conditions

@@ -14,6 +14,7 @@ from gcs.controller import Method
 from planners.belief import BeliefParams
 from planners.coordination import Regime
 from planners.errors import ValidationError
+from planners.ipp import IppParams
 from planners.reward import RewardKind, RewardParams
 from sim.local import OBSERVED_RATES
 from sim.world import DETECTION_MODES, WorldParams
@@ -31,6 +32,7 @@ class Condition:
     # terrain-semantic: the risk value (per beta) inside detected zones, None: the
     # controller's (20: a step inside costs 1 + 1500 * 20 * 0.003 = 91 times its time)
     semantic_threat_cost: float | None = None
+    ipp_params: tuple[tuple[str, Any], ...] = ()  # IppParams overrides (B_i = budget_m, ...)
 
     @property
     def slug(self) -> str:
@@ -282,6 +284,7 @@ def _parse(data: dict[str, Any], source: str) -> ExperimentSpec:
                 "replan_belief_change",
                 "reward_params",
                 "semantic_threat_cost",
+                "ipp_params",
             }
         )
         if extra:
@@ -299,6 +302,11 @@ def _parse(data: dict[str, Any], source: str) -> ExperimentSpec:
                 replan_belief_change=_fraction(c, "replan_belief_change", where),
                 reward_params=_reward_params(_get(c, "reward_params", dict, where, {}), where),
                 semantic_threat_cost=_fraction(c, "semantic_threat_cost", where),
+                ipp_params=tuple(
+                    _overrides(
+                        IppParams, _get(c, "ipp_params", dict, where, {}), f"{where}.ipp_params"
+                    ).items()
+                ),
             )
         except ValidationError as exc:
             raise ValidationError(f"{where}: {exc}") from None
@@ -365,6 +373,10 @@ def _overrides(
             out[k] = tuple(float(x) for x in v)
         elif not number(v):
             raise ValidationError(f"{where}.{k}: must be a number, got {v!r}")
+        elif isinstance(default, int):
+            if not isinstance(v, int):
+                raise ValidationError(f"{where}.{k}: must be an integer, got {v!r}")
+            out[k] = v
         else:
             out[k] = float(v)
     try:

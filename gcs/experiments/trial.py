@@ -16,6 +16,7 @@ from gcs.worlds import load_world, random_start_goal
 from planners.belief import ExposureBelief
 from planners.coordination import CoordinationParams
 from planners.errors import ValidationError
+from planners.ipp import IppParams
 from planners.metrics import trial_metrics
 from planners.reward import RewardParams
 from planners.terrain import TerrainMap
@@ -118,6 +119,7 @@ def run_trial_full(
             **dict(condition.reward_params),
         ),
         coordination=CoordinationParams(regime=condition.regime),
+        ipp=IppParams(**dict(condition.ipp_params)),
         belief=spec.belief,
         seed=int(np.random.default_rng([spec.seed, k, 1]).integers(2**62)),
     )

@@ -53,6 +53,7 @@ def test_per_condition_reward_parameters_reach_the_controller(tmp_path: Path) ->
         "[experiment]\nname = 'x'\n[[condition]]\nname = 'a'\nreward = 'additive'\n"
         "reward_params = { corridor_width_m = 400, additive_weights = [2, 1, 0] }\n"
         "replan_belief_change = 0\nsemantic_threat_cost = 0.5\n"
+        "ipp_params = { budget_m = 4000, n_samples = 60 }\n"
     )
     cond = load_experiment(f).conditions[0]
     assert dict(cond.reward_params) == {
@@ -65,13 +66,17 @@ def test_per_condition_reward_parameters_reach_the_controller(tmp_path: Path) ->
     assert ctl.config.reward.additive_weights == (2.0, 1.0, 0.0)
     assert ctl.config.replan_belief_change == 0.0 and ctl.belief_replans == 0
     assert ctl.config.semantic_threat_cost == 0.5
+    assert ctl.config.ipp.budget_m == 4000.0 and ctl.config.ipp.n_samples == 60
 
 
 def test_shipped_experiment_files_load() -> None:
     assert {"exposure", "reward", "coordination", "scalability"} <= set(experiment_names())
     for name in experiment_names():
         spec = load_experiment(experiment_path(name))
-        assert spec.trials == {"reward_tuning": 30, "calibration": 20}.get(name, 100)
+        tuning = 30 if "tuning" in name else None  # tuning trials, seed 1
+        assert spec.trials == {"calibration": 20}.get(name, tuning or 100)
+        if tuning:
+            assert spec.seed == 1
         assert spec.conditions
         if name in V1_EXPERIMENTS:  # they made docs/results: the first setup, stated in the file
             assert spec.setup == V1_SETUP
@@ -172,6 +177,10 @@ def test_the_paper_setup_draws_trials_as_parameters_md_says() -> None:
         (
             "[experiment]\nname = 'x'\n[[condition]]\nname='a'\nreward_params = {delta_f = 2}\n",
             r"condition\[0\]\.reward_params: .*delta_f",
+        ),
+        (
+            "[experiment]\nname = 'x'\n[[condition]]\nname='a'\nipp_params = {n_samples = 1.5}\n",
+            r"condition\[0\]\.ipp_params\.n_samples: must be an integer",
         ),
         (
             "[experiment]\nname = 'x'\n[[condition]]\nname='a'\nreplan_belief_change = -1\n",
