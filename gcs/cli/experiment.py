@@ -58,12 +58,6 @@ class ExperimentCmdConfig:
     settings: tuple[str, ...] = ()  # KEY=VALUE overrides of the experiment file
 
 
-def _bbox(text: str) -> tuple[float, float, float, float]:
-    from gcs.worlds import parse_bbox  # heavy (the terrain loaders): only when --bbox is given
-
-    return parse_bbox(text)
-
-
 def add_parser(sub: Any) -> None:
     p = sub.add_parser(
         "experiment",
@@ -96,7 +90,7 @@ def add_parser(sub: Any) -> None:
     )
     p.add_argument(
         "--bbox",
-        type=options.checked(_bbox),
+        type=options.bbox,
         metavar="S,W,N,E",
         help="crop the OSM world to this window [deg] (default: the named window's, or the "
         "experiment file's)",

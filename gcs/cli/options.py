@@ -39,6 +39,7 @@ __all__ = [
     "add_signing",
     "add_speedup",
     "add_view",
+    "bbox",
     "checked",
     "default_mission",
     "existing_dir",
@@ -163,6 +164,13 @@ def checked(parse: Callable[[str], T]) -> Callable[[str], T]:
 
     wrapped.__name__ = parse.__name__
     return wrapped
+
+
+def bbox(text: str) -> tuple[float, float, float, float]:
+    """``S,W,N,E`` in degrees (:func:`gcs.worlds.parse_bbox`), as an argparse ``type=``."""
+    from gcs.worlds import parse_bbox  # heavy (the terrain loaders): only when a bbox is given
+
+    return checked(parse_bbox)(text)
 
 
 # -- the shared options

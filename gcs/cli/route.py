@@ -40,12 +40,6 @@ class RouteConfig:
     as_json: bool = False
 
 
-def _bbox(text: str) -> tuple[float, float, float, float]:
-    from gcs.worlds import parse_bbox  # heavy (the terrain loaders): only when --bbox is given
-
-    return parse_bbox(text)
-
-
 def _latlon(text: str) -> tuple[float, float]:
     from gcs.worlds import parse_latlon  # heavy: only when --start/--goal is given
 
@@ -67,7 +61,7 @@ def add_parser(sub: Any) -> None:
         help="OSM extract (.osm/.osm.bz2/.osm.gz/.osm.pbf)",
     )
     p.add_argument(
-        "--bbox", type=options.checked(_bbox), metavar="S,W,N,E", help="area to crop/download [deg]"
+        "--bbox", type=options.bbox, metavar="S,W,N,E", help="area to crop/download [deg]"
     )
     p.add_argument("--place", help="place name to download from OpenStreetMap (network)")
     p.add_argument(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 import tomllib
@@ -352,7 +353,6 @@ def _overrides(
     """Fields of the parameter dataclass ``cls`` given in table ``t`` (at ``where``): numbers,
     or for a tuple-valued field a list of as many numbers as its default has; validated by
     building ``cls`` from them. Errors name ``where`` and the key."""
-    import dataclasses
 
     defaults = cls()
     names = {f.name for f in dataclasses.fields(cls)} - exclude
@@ -400,7 +400,6 @@ def _reward_params(t: dict[str, Any], where: str) -> tuple[tuple[str, Any], ...]
 def _setup(t: dict[str, Any]) -> SetupParams:
     """``[experiment.setup]``: ``preset`` (``paper``, the default, or ``v1``) and any field of
     :class:`SetupParams` over it, validated; errors name the key."""
-    import dataclasses
 
     where = "experiment.setup"
     preset = _get(t, "preset", str, where, "paper")
