@@ -15,6 +15,30 @@ One step (ARCHITECTURE.md, "Data flow of one tick"):
 4. each active UAV whose planning period has come replans on its effective reward
    ``R_i = m_i R`` (its tree recycled) and gets new waypoints.
 
+Operator inputs (``step(..., operator=[...])``, issue 18): a person at the GCS reports a
+threat zone, adds or removes a no-go area for the UGV, moves the UGV's goal, holds or releases a
+UAV, or ends the mission. They are inputs like telemetry (logged with the step, so ``replay
+--verify`` reproduces every decision made after them) and each gets an
+:class:`OperatorOutcome` in the step's result: applied, or refused with the reason.
+
+* :class:`ReportThreat` -- a zone the belief takes as detected, id ``-1, -2, ...`` (payload
+  detections keep their own ids); ``confidence`` c in (0, 1] scales its effect on the rate,
+  ``k_eff = 1 + c (k - 1)``. The UGV replans as for a detection.
+* :class:`AddNoGo` / :class:`RemoveNoGo` -- a named circle or polygon the UGV must not enter
+  (on top of impassable terrain). Refused when it covers the goal, the UGV, or the end of the
+  UGV's committed prefix (the UGV is already committed to drive there), or when no route
+  around it exists. The UGV replans; a route that does not cross it is kept (nothing sent).
+* :class:`SetGoal` -- a new goal for the UGV; refused when it is outside the grid, impassable,
+  in a no-go area or unreachable. The UGV replans to it from its committed prefix.
+* :class:`HoldUav` / :class:`ReleaseUav` -- a held UAV gets one command, its position when the
+  hold was applied (it flies there and stays: the autopilot's end-of-mission behaviour,
+  loiter/hover), is not replanned and owns no region (its regions go to the others);
+  released, it is replanned at once from scratch.
+* :class:`EndMission` -- the result says ``ended``; the live GCS then ends the mission as at
+  the goal (UAVs return to launch, the UGV holds).
+
+The static and oracle baselines never replan: they refuse the inputs that move the route.
+
 Methods (the exposure experiment's conditions, Table II): ``exposure`` is the paper's method;
 ``semantic`` plans the UGV on terrain traversability only, with a fixed high cost inside
 detected threat zones and no exposure model (UAVs still scout, with the reward's exposure term
@@ -28,6 +52,7 @@ import enum
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -46,13 +71,30 @@ from planners.errors import ValidationError
 from planners.ipp import CycleStats, IppParams, IppPlanner
 from planners.reward import RewardMap, RewardParams
 from planners.terrain import TerrainMap, TerrainTable
-from planners.ugv import NoPath, Route, UgvParams, UgvPlanner, route_waypoint_indices
+from planners.ugv import (
+    NoPath,
+    Route,
+    UgvParams,
+    UgvPlanner,
+    blocked_cost,
+    route_waypoint_indices,
+)
 
 __all__ = [
+    "OPERATOR_INPUTS",
+    "AddNoGo",
     "ControllerConfig",
+    "EndMission",
+    "HoldUav",
     "Method",
     "MissionController",
     "Observation",
+    "OperatorInput",
+    "OperatorOutcome",
+    "ReleaseUav",
+    "RemoveNoGo",
+    "ReportThreat",
+    "SetGoal",
     "StepResult",
     "Telemetry",
     "UavPathCommand",
@@ -155,6 +197,134 @@ class Observation:
     threats: tuple[Threat, ...] = ()
 
 
+# ---- operator inputs -------------------------------------------------------------------------
+
+
+def _finite(what: str, **values: float) -> None:
+    for name, v in values.items():
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
+            raise ValidationError(f"{what}: {name} must be a finite number, got {v!r}")
+
+
+@dataclass(frozen=True)
+class ReportThreat:
+    """A threat zone the operator reports (world metres); see the module docstring."""
+
+    input_id: int
+    x_m: float
+    y_m: float
+    radius_m: float
+    multiplier: float
+    confidence: float = 1.0
+    kind: ClassVar[str] = "report_threat"
+
+    def __post_init__(self) -> None:
+        _finite(
+            "report_threat", x_m=self.x_m, y_m=self.y_m, radius_m=self.radius_m,
+            multiplier=self.multiplier, confidence=self.confidence,
+        )  # fmt: skip
+        if self.radius_m <= 0:
+            raise ValidationError(f"report_threat: radius_m must be > 0, got {self.radius_m}")
+        if self.multiplier < 1:
+            raise ValidationError(
+                f"report_threat: multiplier must be >= 1 (a factor on the rate), "
+                f"got {self.multiplier}"
+            )
+        if not 0 < self.confidence <= 1:
+            raise ValidationError(
+                f"report_threat: confidence must be in (0, 1], got {self.confidence}"
+            )
+
+
+@dataclass(frozen=True)
+class AddNoGo:
+    """A named area the UGV must not enter: a circle (``radius_m`` > 0 around ``x_m, y_m``)
+    or a polygon (``polygon_xy``, at least 3 world vertices)."""
+
+    input_id: int
+    name: str
+    x_m: float = 0.0
+    y_m: float = 0.0
+    radius_m: float = 0.0
+    polygon_xy: tuple[tuple[float, float], ...] = ()
+    kind: ClassVar[str] = "add_no_go"
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name.strip() or len(self.name) > 64:
+            raise ValidationError(f"add_no_go: name must be 1-64 characters, got {self.name!r}")
+        if self.polygon_xy:
+            if self.radius_m:
+                raise ValidationError("add_no_go: give a circle or a polygon, not both")
+            if len(self.polygon_xy) < 3:
+                raise ValidationError(
+                    f"add_no_go: a polygon needs at least 3 vertices, got {len(self.polygon_xy)}"
+                )
+            for k, v in enumerate(self.polygon_xy):
+                if len(v) != 2:
+                    raise ValidationError(f"add_no_go: vertex {k} is not a point: {v!r}")
+                _finite(f"add_no_go vertex {k}", x=v[0], y=v[1])
+        else:
+            _finite("add_no_go", x_m=self.x_m, y_m=self.y_m, radius_m=self.radius_m)
+            if self.radius_m <= 0:
+                raise ValidationError("add_no_go: a circle needs radius_m > 0 (or give polygon_xy)")
+
+
+@dataclass(frozen=True)
+class RemoveNoGo:
+    input_id: int
+    name: str
+    kind: ClassVar[str] = "remove_no_go"
+
+
+@dataclass(frozen=True)
+class SetGoal:
+    input_id: int
+    x_m: float
+    y_m: float
+    kind: ClassVar[str] = "set_goal"
+
+    def __post_init__(self) -> None:
+        _finite("set_goal", x_m=self.x_m, y_m=self.y_m)
+
+
+@dataclass(frozen=True)
+class HoldUav:
+    input_id: int
+    uav: int  # 1..N
+    kind: ClassVar[str] = "hold_uav"
+
+
+@dataclass(frozen=True)
+class ReleaseUav:
+    input_id: int
+    uav: int  # 1..N
+    kind: ClassVar[str] = "release_uav"
+
+
+@dataclass(frozen=True)
+class EndMission:
+    input_id: int
+    reason: str = "ended by the operator"
+    kind: ClassVar[str] = "end_mission"
+
+
+OperatorInput = ReportThreat | AddNoGo | RemoveNoGo | SetGoal | HoldUav | ReleaseUav | EndMission
+OPERATOR_INPUTS: dict[str, type[OperatorInput]] = {
+    c.kind: c for c in (ReportThreat, AddNoGo, RemoveNoGo, SetGoal, HoldUav, ReleaseUav, EndMission)
+}
+
+
+@dataclass(frozen=True)
+class OperatorOutcome:
+    """What became of one operator input: ``applied``, and ``detail`` (what it did, or why
+    it was refused)."""
+
+    input_id: int
+    kind: str
+    applied: bool
+    detail: str
+
+
 @dataclass(frozen=True)
 class UgvRouteCommand:
     """Drive this route: waypoints (world x, y) from the UGV's position to the goal.
@@ -185,6 +355,8 @@ class StepResult:
     uavs: tuple[UavPathCommand, ...]
     replanned: bool
     new_threats: tuple[int, ...]
+    operator: tuple[OperatorOutcome, ...] = ()
+    ended: bool = False  # an operator ended the mission (this step or before)
 
 
 class MissionController:
@@ -238,6 +410,13 @@ class MissionController:
         self._belief_moved = False
         self.detected: dict[int, float] = {}  # threat id -> mission time of detection
         self.plan_stats: list[CycleStats] = []
+        # operator inputs (module docstring)
+        self.goal_cell: tuple[int, int] = (int(config.goal_cell[0]), int(config.goal_cell[1]))
+        self.no_go: dict[str, NDArray[np.bool_]] = {}  # name -> cells (grid-shaped)
+        self._blocked: NDArray[np.bool_] | None = None  # union of no_go, None when empty
+        self.held: set[int] = set()  # UAV vehicle indices (1..N) on hold
+        self.reported = 0  # operator-reported threats so far (ids -1, -2, ...)
+        self.ended: str | None = None  # why the operator ended the mission
 
     # ---- the UGV's view of the belief ---------------------------------------------------------
     def _ugv_lambda(self) -> FloatArray:
@@ -292,6 +471,8 @@ class MissionController:
 
     def _simplify(self, cells: NDArray[np.intp]) -> list[int]:
         cost = self.ugv_planner.cost(self._ugv_lambda())
+        if self._blocked is not None:
+            cost = blocked_cost(cost, self._blocked, keep=(int(cells[0, 0]), int(cells[0, 1])))
         idx = route_waypoint_indices(cells, cost, tolerance=self.config.ugv.waypoint_cost_tolerance)
         return [int(i) for i in idx]
 
@@ -326,17 +507,11 @@ class MissionController:
         UGV drives on along the same legs, never back) and replan from the last one kept.
         ``keep_if_same``: if the new route is the old one, send nothing (take the reference)."""
         assert self.route is not None
-        j = self._ugv_leg(ugv)
-        wps, idx = self._wp_xy, self._wp_idx
-        ahead = math.hypot(wps[j][0] - ugv.x_m, wps[j][1] - ugv.y_m)
-        m = j
-        while m + 1 < len(idx) and ahead < self.config.ugv.committed_prefix_m:
-            ahead += math.hypot(wps[m + 1][0] - wps[m][0], wps[m + 1][1] - wps[m][1])
-            m += 1
+        j, m, end_cell = self._prefix_end(ugv)
+        idx = self._wp_idx
         old = self.route.cells
         start = idx[j - 1] if j > 0 else idx[0]
-        end_cell = (int(old[idx[m], 0]), int(old[idx[m], 1]))
-        suffix = self.ugv_planner.plan(end_cell, self.config.goal_cell, self._ugv_lambda())
+        suffix = self._plan_from(end_cell)
         if isinstance(suffix, NoPath):
             return None
         cells = np.concatenate([old[start : idx[m]], suffix.cells], axis=0)
@@ -352,19 +527,238 @@ class MissionController:
         rest = [offset + i for i in self._simplify(suffix.cells)[1:]]
         return self._command(cells, kept + rest, continues_from=j)
 
+    def _prefix_end(self, ugv: Telemetry) -> tuple[int, int, tuple[int, int]]:
+        """The leg ``j`` the UGV drives, the last waypoint ``m`` of its committed prefix (the
+        next ``committed_prefix_m`` of the commanded route) and that waypoint's cell."""
+        assert self.route is not None
+        j = self._ugv_leg(ugv)
+        wps, idx = self._wp_xy, self._wp_idx
+        ahead = math.hypot(wps[j][0] - ugv.x_m, wps[j][1] - ugv.y_m)
+        m = j
+        while m + 1 < len(idx) and ahead < self.config.ugv.committed_prefix_m:
+            ahead += math.hypot(wps[m + 1][0] - wps[m][0], wps[m + 1][1] - wps[m][1])
+            m += 1
+        cells = self.route.cells
+        return j, m, (int(cells[idx[m], 0]), int(cells[idx[m], 1]))
+
+    def _plan_from(
+        self,
+        start: tuple[int, int],
+        goal: tuple[int, int] | None = None,
+        blocked: NDArray[np.bool_] | bool | None = True,
+    ) -> Route | NoPath:
+        """The UGV planner's route from ``start`` to the goal on the current belief, around
+        the no-go areas (``blocked`` True: the current ones; False or None: none)."""
+        mask = self._blocked if blocked is True else blocked
+        return self.ugv_planner.plan(
+            start,
+            self.goal_cell if goal is None else goal,
+            self._ugv_lambda(),
+            blocked=mask if isinstance(mask, np.ndarray) else None,
+        )
+
+    # ---- operator inputs -----------------------------------------------------------------------
+    def _uav_ok(self, uav: int) -> str | None:
+        if isinstance(uav, bool) or not isinstance(uav, int) or not 1 <= uav <= self.n_uavs:
+            return f"no UAV {uav!r} (this mission has UAVs 1..{self.n_uavs})"
+        return None
+
+    def _area_cells(self, a: AddNoGo) -> NDArray[np.bool_] | str:
+        if a.polygon_xy:
+            window = self.grid.polygon_window(a.polygon_xy)
+        else:
+            window = self.grid.disc_window(a.x_m, a.y_m, a.radius_m)
+        if window is None:
+            return "it covers no cell of the mission grid"
+        mask = np.zeros(self.grid.shape, dtype=bool)
+        mask[window[0], window[1]] = window[2]
+        return mask
+
+    def _cell_of(self, x: float, y: float) -> tuple[int, int] | None:
+        if not bool(self.grid.contains_world(x, y)):
+            return None
+        r, c = self.grid.world_to_cell(x, y)
+        return int(r), int(c)
+
+    def _apply_operator(
+        self,
+        now_s: float,
+        inputs: Sequence[OperatorInput],
+        by_id: dict[int, Telemetry],
+        new_threats: list[int],
+    ) -> tuple[list[OperatorOutcome], list[UavPathCommand], bool, bool]:
+        """Apply the inputs in order. Returns their outcomes, the hold commands, and whether
+        the route must be replanned (an area or the goal changed) and must change (the goal)."""
+        outcomes: list[OperatorOutcome] = []
+        holds: list[UavPathCommand] = []
+        route_changed = goal_changed = False
+        method = self.config.method
+        ugv = by_id.get(0)
+        frozen_route = method in (Method.STATIC, Method.ORACLE)
+
+        def done(inp: OperatorInput, applied: bool, detail: str) -> None:
+            outcomes.append(OperatorOutcome(inp.input_id, inp.kind, applied, detail))
+
+        def route_check(goal: tuple[int, int], blocked: NDArray[np.bool_] | None) -> str | None:
+            """Why the UGV could not follow this goal and these areas (None: it can)."""
+            if self.route is None:
+                return None  # the first route is planned with them (and fails loudly)
+            if ugv is None or not ugv.active:
+                return "the UGV's position is not known now (link lost?); try again"
+            _, _, end = self._prefix_end(ugv)
+            if blocked is not None:
+                here = self._cell_of(ugv.x_m, ugv.y_m)
+                if here is not None and blocked[here]:
+                    return "the UGV is inside it"
+                if blocked[end]:
+                    return (
+                        "the UGV is committed to drive into it (the end of its committed "
+                        f"prefix, {self.config.ugv.committed_prefix_m:g} m of route ahead, "
+                        "lies inside)"
+                    )
+            plan = self._plan_from(end, goal, blocked)
+            if isinstance(plan, NoPath):
+                return f"no UGV route would remain ({plan.reason})"
+            return None
+
+        for inp in inputs:
+            if self.ended is not None:
+                done(inp, False, "the mission has ended")
+            elif isinstance(inp, EndMission):
+                self.ended = inp.reason or "ended by the operator"
+                done(inp, True, self.ended)
+            elif isinstance(inp, ReportThreat):
+                if method in (Method.STATIC, Method.ORACLE):
+                    done(inp, False, f"the {method.value} baseline takes no detections")
+                    continue
+                if not bool(self.grid.contains_world(inp.x_m, inp.y_m)):
+                    done(inp, False, "its centre is outside the mission grid")
+                    continue
+                self.reported += 1
+                k = 1.0 + inp.confidence * (inp.multiplier - 1.0)
+                threat = Threat(-self.reported, inp.x_m, inp.y_m, inp.radius_m, k)
+                if self.belief.add_threat(threat):
+                    new_threats.append(threat.threat_id)
+                    self.detected.setdefault(threat.threat_id, now_s)
+                    window = self.grid.disc_window(threat.x_m, threat.y_m, threat.radius_m)
+                    if window is not None:
+                        self._dirty.append((window[0], window[1]))
+                    self._belief_moved = True
+                done(inp, True, f"threat {threat.threat_id}, multiplier {k:.6g}")
+            elif isinstance(inp, AddNoGo):
+                if frozen_route:
+                    done(inp, False, f"the {method.value} baseline never replans")
+                    continue
+                if inp.name in self.no_go:
+                    done(inp, False, f"a no-go area named {inp.name!r} exists; remove it first")
+                    continue
+                cells = self._area_cells(inp)
+                if isinstance(cells, str):
+                    done(inp, False, cells)
+                    continue
+                if cells[self.goal_cell]:
+                    done(inp, False, "it covers the UGV's goal")
+                    continue
+                blocked = cells if self._blocked is None else (self._blocked | cells)
+                why = route_check(self.goal_cell, blocked)
+                if why is not None:
+                    done(inp, False, why)
+                    continue
+                self.no_go[inp.name] = cells
+                self._blocked = blocked
+                route_changed = True
+                done(inp, True, f"no-go area {inp.name!r}: {int(cells.sum())} cells")
+            elif isinstance(inp, RemoveNoGo):
+                if inp.name not in self.no_go:
+                    known = ", ".join(sorted(self.no_go)) or "none"
+                    done(inp, False, f"no no-go area named {inp.name!r} (known: {known})")
+                    continue
+                del self.no_go[inp.name]
+                self._blocked = None
+                for m in self.no_go.values():
+                    self._blocked = m.copy() if self._blocked is None else (self._blocked | m)
+                route_changed = True
+                done(inp, True, f"no-go area {inp.name!r} removed")
+            elif isinstance(inp, SetGoal):
+                if frozen_route:
+                    done(inp, False, f"the {method.value} baseline never replans")
+                    continue
+                cell = self._cell_of(inp.x_m, inp.y_m)
+                if cell is None:
+                    done(inp, False, "it is outside the mission grid")
+                    continue
+                if not np.isfinite(self.ugv_planner.speed_fraction[cell]) or not (
+                    self.ugv_planner.speed_fraction[cell] > 0
+                ):
+                    done(inp, False, f"cell {cell} is impassable terrain")
+                    continue
+                if self._blocked is not None and self._blocked[cell]:
+                    done(inp, False, f"cell {cell} is in a no-go area")
+                    continue
+                why = route_check(cell, self._blocked)
+                if why is not None:
+                    done(inp, False, why)
+                    continue
+                self.goal_cell = cell
+                route_changed = goal_changed = True
+                done(inp, True, f"goal cell {cell}")
+            elif isinstance(inp, HoldUav):
+                why = self._uav_ok(inp.uav)
+                if why is None and inp.uav in self.held:
+                    why = f"UAV {inp.uav} is already on hold"
+                t = by_id.get(inp.uav)
+                if why is None and (t is None or not t.active):
+                    why = f"UAV {inp.uav}'s position is not known now (link lost?)"
+                if why is not None:
+                    done(inp, False, why)
+                    continue
+                assert t is not None
+                i = inp.uav - 1
+                self.held.add(inp.uav)
+                self._plan_version[i] += 1
+                holds.append(
+                    UavPathCommand(
+                        inp.uav, self._plan_version[i], ((t.x_m, t.y_m, self.config.uav_alt_m),)
+                    )
+                )
+                done(inp, True, f"UAV {inp.uav} holds at ({t.x_m:.1f}, {t.y_m:.1f})")
+            elif isinstance(inp, ReleaseUav):
+                why = self._uav_ok(inp.uav)
+                if why is None and inp.uav not in self.held:
+                    why = f"UAV {inp.uav} is not on hold"
+                if why is not None:
+                    done(inp, False, why)
+                    continue
+                self.held.discard(inp.uav)
+                self._next_plan_s[inp.uav - 1] = now_s
+                self._odometer_at_plan[inp.uav - 1] = None
+                done(inp, True, f"UAV {inp.uav} released")
+            else:  # pragma: no cover - the union is closed
+                raise ValidationError(f"unknown operator input {inp!r}")
+        return outcomes, holds, route_changed, goal_changed
+
     # ---- one step ------------------------------------------------------------------------------
     def step(
         self,
         now_s: float,
         telemetry: Sequence[Telemetry],
         observations: Sequence[Observation] = (),
+        operator: Sequence[OperatorInput] = (),
     ) -> StepResult:
-        """Advance the mission to ``now_s`` given what the vehicles reported; returns commands."""
+        """Advance the mission to ``now_s`` given what the vehicles reported and what the
+        operator asked (applied first, in order); returns commands."""
         if not math.isfinite(now_s):
             raise ValidationError(f"mission time must be finite, got {now_s}")
         by_id = {t.vehicle: t for t in telemetry}
         method = self.config.method
         new_threats: list[int] = []
+        outcomes: list[OperatorOutcome] = []
+        holds: list[UavPathCommand] = []
+        route_changed = goal_changed = False
+        if operator:
+            outcomes, holds, route_changed, goal_changed = self._apply_operator(
+                now_s, operator, by_id, new_threats
+            )
         for obs in observations:
             if method in (Method.STATIC, Method.ORACLE):
                 continue
@@ -386,21 +780,22 @@ class MissionController:
                     window = self.grid.disc_window(threat.x_m, threat.y_m, threat.radius_m)
                     if window is not None:
                         self._dirty.append((window[0], window[1]))
+        if self.ended is not None:
+            return StepResult(None, tuple(holds), False, tuple(new_threats), tuple(outcomes), True)
         ugv_cmd: UgvRouteCommand | None = None
         replanned = False
         ugv = by_id.get(0)
         if self.route is None:
-            route = self.ugv_planner.plan(
-                self.config.start_cell, self.config.goal_cell, self._ugv_lambda()
-            )
+            route = self._plan_from(self.config.start_cell)
             if isinstance(route, NoPath):
                 raise ValidationError(f"no UGV route from start to goal: {route.reason}")
             self._set_route(route)
             ugv_cmd = self._command(route.cells, self._simplify(route.cells))
         elif ugv is not None and ugv.active:
             self._ugv_leg(ugv)
-            if new_threats and method in (Method.EXPOSURE, Method.SEMANTIC):
-                ugv_cmd = self._replan(ugv)
+            if (new_threats and method in (Method.EXPOSURE, Method.SEMANTIC)) or route_changed:
+                # an area that the route does not cross changes nothing (nothing is sent)
+                ugv_cmd = self._replan(ugv, keep_if_same=not (new_threats or goal_changed))
                 if ugv_cmd is not None:
                     self.replans += 1
                     replanned = True
@@ -416,8 +811,10 @@ class MissionController:
                     self.belief_replans += 1
                     replanned = True
             self._belief_moved = False
-        uav_cmds = self._plan_uavs(now_s, by_id)
-        return StepResult(ugv_cmd, tuple(uav_cmds), replanned, tuple(new_threats))
+        uav_cmds = holds + self._plan_uavs(now_s, by_id)
+        return StepResult(
+            ugv_cmd, tuple(uav_cmds), replanned, tuple(new_threats), tuple(outcomes), False
+        )
 
     def _plan_uavs(self, now_s: float, by_id: dict[int, Telemetry]) -> list[UavPathCommand]:
         if self.n_uavs == 0:
@@ -427,6 +824,7 @@ class MissionController:
             for i in range(self.n_uavs)
             if (t := by_id.get(i + 1)) is not None
             and t.active
+            and i + 1 not in self.held
             and now_s >= self._next_plan_s[i] - 1e-9
         ]
         if not due:
@@ -439,8 +837,10 @@ class MissionController:
             self.rewards.set_belief(H, lam, windows=self._dirty)
         self._dirty.clear()
         self._reward_stale = False
-        poses = [
-            (t.x_m, t.y_m, t.yaw_rad) if (t := by_id.get(i + 1)) is not None and t.active else None
+        poses = [  # a held UAV scouts no region: its regions go to the others
+            (t.x_m, t.y_m, t.yaw_rad)
+            if (t := by_id.get(i + 1)) is not None and t.active and i + 1 not in self.held
+            else None
             for i in range(self.n_uavs)
         ]
         assert self.regions is not None

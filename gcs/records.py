@@ -3,9 +3,13 @@
 One controller step is logged as two records:
 
 * input  ``{"now_s", "telemetry": [...], "observations": [...]}`` -- everything
-  :meth:`gcs.controller.MissionController.step` was given;
+  :meth:`gcs.controller.MissionController.step` was given; with ``"operator": [...]`` when
+  the step carried operator inputs (``{"kind", "input_id", <its fields>}``, world metres);
 * output ``{"now_s", "ugv": {...} | null, "uavs": [...], "replanned", "new_threats"}`` --
-  everything it decided.
+  everything it decided; with ``"operator": [{"input_id", "kind", "applied", "detail"}]``
+  when inputs came, and ``"ended": true`` once an operator ended the mission.
+
+Version 2 added the operator keys; a version-1 log is a version-2 log without them.
 
 Floats are written as JSON numbers (Python's ``repr``: they read back bit for bit), so a
 controller fed the decoded inputs of a log decides exactly what the log says it decided.
@@ -21,25 +25,37 @@ stands for "not known".
 from __future__ import annotations
 
 import base64
+import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
-from gcs.controller import Observation, StepResult, Telemetry
+from gcs.controller import (
+    OPERATOR_INPUTS,
+    AddNoGo,
+    Observation,
+    OperatorInput,
+    StepResult,
+    Telemetry,
+)
 from planners.belief import Threat
 from planners.errors import ValidationError
 
 __all__ = [
+    "READABLE_RECORD_VERSIONS",
     "RECORD_VERSION",
     "decode_input",
+    "decode_operator",
     "encode_input",
+    "encode_operator",
     "encode_output",
     "first_difference",
 ]
 
-RECORD_VERSION = 1
+RECORD_VERSION = 2
+READABLE_RECORD_VERSIONS = (1, 2)
 
 Record = dict[str, Any]
 
@@ -148,24 +164,90 @@ def decode_observation(r: Mapping[str, Any]) -> Observation:
     )
 
 
+def encode_operator(inp: OperatorInput) -> Record:
+    """One operator input as ``{"kind", "input_id", <its fields>}``."""
+    out: Record = {"kind": inp.kind}
+    for f in dataclasses.fields(inp):
+        v = getattr(inp, f.name)
+        if f.name == "polygon_xy":
+            v = [[_num(x, "polygon x"), _num(y, "polygon y")] for x, y in v]
+        elif isinstance(v, float):
+            v = _num(v, f"operator {f.name}")
+        out[f.name] = v
+    return out
+
+
+def decode_operator(r: Mapping[str, Any]) -> OperatorInput:
+    """The operator input a record holds (its fields validated as on input)."""
+    if not isinstance(r, Mapping):
+        raise ValidationError(f"an operator input must be an object, got {type(r).__name__}")
+    kind = r.get("kind")
+    cls = OPERATOR_INPUTS.get(kind) if isinstance(kind, str) else None
+    if cls is None:
+        raise ValidationError(
+            f"unknown operator input kind {kind!r} (known: {', '.join(OPERATOR_INPUTS)})"
+        )
+    names = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(r) - set(names) - {"kind"})
+    if unknown:
+        raise ValidationError(f"{kind}: unknown field(s) {unknown} (fields: {sorted(names)})")
+    args: dict[str, Any] = {}
+    for name, v in r.items():
+        if name == "kind":
+            continue
+        if name == "polygon_xy" and cls is AddNoGo:
+            if not isinstance(v, (list, tuple)):
+                raise ValidationError(f"{kind}: polygon_xy must be a list of [x, y]")
+            v = tuple(tuple(p) if isinstance(p, (list, tuple)) else (p,) for p in v)
+        args[name] = v
+    missing = [
+        n
+        for n, f in names.items()
+        if n not in args
+        and f.default is dataclasses.MISSING
+        and f.default_factory is dataclasses.MISSING
+    ]
+    if missing:
+        raise ValidationError(f"{kind}: missing field(s) {missing}")
+    for n in ("input_id", "uav"):
+        if n in args and (isinstance(args[n], bool) or not isinstance(args[n], int)):
+            raise ValidationError(f"{kind}: {n} must be an integer, got {args[n]!r}")
+    for n in ("name", "reason"):
+        if n in args and not isinstance(args[n], str):
+            raise ValidationError(f"{kind}: {n} must be a string, got {args[n]!r}")
+    try:
+        return cls(**args)
+    except TypeError as exc:
+        raise ValidationError(f"{kind}: {exc}") from None
+
+
 def encode_input(
-    now_s: float, telemetry: Sequence[Telemetry], observations: Sequence[Observation]
+    now_s: float,
+    telemetry: Sequence[Telemetry],
+    observations: Sequence[Observation],
+    operator: Sequence[OperatorInput] = (),
 ) -> Record:
-    """The record of one ``step(now_s, telemetry, observations)`` call."""
-    return {
+    """The record of one ``step(now_s, telemetry, observations, operator)`` call."""
+    out: Record = {
         "now_s": _num(now_s, "mission time"),
         "telemetry": [encode_telemetry(t) for t in telemetry],
         "observations": [encode_observation(o) for o in observations],
     }
+    if operator:
+        out["operator"] = [encode_operator(o) for o in operator]
+    return out
 
 
-def decode_input(r: Mapping[str, Any]) -> tuple[float, list[Telemetry], list[Observation]]:
+def decode_input(
+    r: Mapping[str, Any],
+) -> tuple[float, list[Telemetry], list[Observation], list[OperatorInput]]:
     """The arguments of the step an input record logged."""
     try:
         return (
             float(r["now_s"]),
             [decode_telemetry(t) for t in r["telemetry"]],
             [decode_observation(o) for o in r["observations"]],
+            [decode_operator(o) for o in r.get("operator", ())],
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise ValidationError(
@@ -183,7 +265,7 @@ def encode_output(now_s: float, result: StepResult) -> Record:
             "continues_from": result.ugv.continues_from,
             "waypoints_xy": [[float(x), float(y)] for x, y in result.ugv.waypoints_xy],
         }
-    return {
+    out: Record = {
         "now_s": _num(now_s, "mission time"),
         "ugv": ugv,
         "uavs": [
@@ -197,6 +279,14 @@ def encode_output(now_s: float, result: StepResult) -> Record:
         "replanned": bool(result.replanned),
         "new_threats": [int(t) for t in result.new_threats],
     }
+    if result.operator:
+        out["operator"] = [
+            {"input_id": o.input_id, "kind": o.kind, "applied": o.applied, "detail": o.detail}
+            for o in result.operator
+        ]
+    if result.ended:
+        out["ended"] = True
+    return out
 
 
 def first_difference(logged: Any, rerun: Any, path: str = "") -> str | None:

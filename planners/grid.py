@@ -281,3 +281,38 @@ class Grid:
         if not mask.any():
             return None
         return slice(r0, r1 + 1), slice(c0, c1 + 1), mask
+
+    def polygon_window(self, xy: ArrayLike) -> tuple[slice, slice, NDArray[np.bool_]] | None:
+        """Cells whose centres lie inside a simple polygon of world vertices ``xy`` (K, 2),
+        K >= 3, by the even-odd rule (the closing edge is implied).
+
+        Returns ``(row_slice, col_slice, mask)`` over the polygon's bounding window, or
+        ``None`` if it covers no cell centre of the grid.
+        """
+        pts = np.asarray(xy, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 3:
+            raise GridError(f"a polygon needs (K >= 3, 2) vertices, got shape {pts.shape}")
+        if not np.all(np.isfinite(pts)):
+            raise GridError("polygon vertices must be finite")
+        rf, cf = self.world_to_cell_float(pts[:, 0], pts[:, 1])
+        rf, cf = np.asarray(rf, dtype=np.float64), np.asarray(cf, dtype=np.float64)
+        r0 = max(0, math.ceil(float(rf.min())))
+        r1 = min(self.rows - 1, math.floor(float(rf.max())))
+        c0 = max(0, math.ceil(float(cf.min())))
+        c1 = min(self.cols - 1, math.floor(float(cf.max())))
+        if r0 > r1 or c0 > c1:
+            return None
+        rr = np.arange(r0, r1 + 1, dtype=np.float64)[:, None]
+        cc = np.arange(c0, c1 + 1, dtype=np.float64)[None, :]
+        inside = np.zeros((r1 - r0 + 1, c1 - c0 + 1), dtype=bool)
+        for k in range(len(pts)):
+            ra, ca = rf[k - 1], cf[k - 1]
+            rb, cb = rf[k], cf[k]
+            if ra == rb:
+                continue  # a horizontal edge (in rows) never crosses a row's ray
+            crosses = (ra > rr) != (rb > rr)
+            c_at = ca + (rr - ra) * (cb - ca) / (rb - ra)
+            inside ^= crosses & (cc < c_at)
+        if not inside.any():
+            return None
+        return slice(r0, r1 + 1), slice(c0, c1 + 1), inside

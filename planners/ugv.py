@@ -40,6 +40,7 @@ __all__ = [
     "UgvParams",
     "UgvPlanner",
     "astar",
+    "blocked_cost",
     "cost_per_metre",
     "grid_graph",
     "polyline_cost",
@@ -432,6 +433,24 @@ class CostToGo:
         return rho
 
 
+def blocked_cost(
+    cost: NDArray[np.float64], blocked: NDArray[np.bool_], *, keep: tuple[int, int] | None = None
+) -> NDArray[np.float64]:
+    """A copy of ``cost`` with the ``blocked`` cells impassable (+inf), except ``keep``."""
+    mask = np.asarray(blocked, dtype=bool)
+    if mask.shape != cost.shape:
+        raise ValidationError(f"blocked mask {mask.shape} and cost grid {cost.shape} differ")
+    out = np.array(cost, dtype=np.float64, copy=True)
+    if keep is not None:
+        r, c = _check_cell("start", keep, cost.shape)
+        was = out[r, c]
+        out[mask] = np.inf
+        out[r, c] = was
+    else:
+        out[mask] = np.inf
+    return out
+
+
 def astar(
     cost: NDArray[np.float64],
     start: tuple[int, int],
@@ -715,6 +734,7 @@ class UgvPlanner:
         lambda_risk: NDArray[np.float64],
         *,
         warm: bool = True,
+        blocked: NDArray[np.bool_] | None = None,
     ) -> Route | NoPath:
         """Optimal route from ``start`` to ``goal`` under ``lambda_risk``.
 
@@ -722,11 +742,18 @@ class UgvPlanner:
         by one backward Dijkstra on the first query for that goal, on the costs of
         ``lambda_floor`` or, without one, on the current costs. ``warm=False`` is a cold
         octile-heuristic search that keeps no state. Both return an optimal route.
+
+        ``blocked`` (grid-shaped booleans): cells the route must not enter (an operator's no-go
+        areas), on top of the impassable terrain; the start cell is never blocked (a route may
+        leave an area it starts in). The heuristic is built on the costs without the blocks,
+        which are a floor of the blocked costs, so it stays admissible when blocks come and go.
         """
         cost = self.cost(lambda_risk)
         heuristic = None
         if warm:
             heuristic = self._heuristic(_check_cell("goal", goal, cost.shape), cost)
+        if blocked is not None:
+            cost = blocked_cost(cost, blocked, keep=start)
         result = astar(cost, start, goal, cell_size_m=self.cell_size_m, heuristic=heuristic)
         if isinstance(result, NoPath):
             return result

@@ -821,7 +821,7 @@ class LiveGcs:
     def _at_goal(self, ugv: Telemetry | None) -> bool:
         if ugv is None:
             return False
-        gx, gy = self.grid.cell_to_world(*self.controller.config.goal_cell)
+        gx, gy = self.grid.cell_to_world(*self.controller.goal_cell)
         return math.hypot(ugv.x_m - float(gx), ugv.y_m - float(gy)) <= self.opt.goal_tolerance_m
 
     def _integrate_exposure(self, now: float, ugv: Telemetry) -> None:

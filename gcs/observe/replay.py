@@ -27,7 +27,12 @@ from typing import Any
 import numpy as np
 
 from gcs.observe.log import MissionLogData, outrider_version
-from gcs.records import RECORD_VERSION, decode_input, encode_output, first_difference
+from gcs.records import (
+    READABLE_RECORD_VERSIONS,
+    decode_input,
+    encode_output,
+    first_difference,
+)
 from planners.errors import ValidationError
 
 __all__ = ["Builder", "Mismatch", "VerifyResult", "draw", "summarize", "verify"]
@@ -221,17 +226,23 @@ def verify(data: MissionLogData, build: Builder) -> VerifyResult:
     """Re-run the controller built by ``build(mission_text, mission_source)`` on every logged
     input, in order, and compare each decision with the logged one
     (:func:`gcs.records.first_difference`); stops at the first difference."""
-    if data.record_version != RECORD_VERSION:
+    if data.record_version not in READABLE_RECORD_VERSIONS:
+        known = ", ".join(str(v) for v in READABLE_RECORD_VERSIONS)
         raise ValidationError(
             f"{data.path}: records of version {data.record_version}; this Outrider reads "
-            f"version {RECORD_VERSION}"
+            f"versions {known}"
         )
     controller, _world = build(data.mission_text, data.mission_source)
     logged_version, current = data.outrider_version, outrider_version()
     for k, (inp, out) in enumerate(data.steps):
-        now_s, telemetry, observations = decode_input(inp)
         try:
-            result = controller.step(now_s, telemetry, observations)
+            now_s, telemetry, observations, operator = decode_input(inp)
+        except ValidationError as exc:
+            return VerifyResult(k + 1, len(data.steps),
+                                Mismatch(k, float(inp.get("now_s", math.nan)), str(exc)),
+                                logged_version, current)  # fmt: skip
+        try:
+            result = controller.step(now_s, telemetry, observations, operator)
             where = first_difference(out, encode_output(now_s, result))
         except Exception as exc:  # the re-run failing where the logged run decided is a difference
             where = f"the re-run raised {type(exc).__name__}: {exc}"

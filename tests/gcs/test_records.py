@@ -37,7 +37,7 @@ def _inputs() -> tuple[float, list[Telemetry], list[Observation]]:
 def test_an_input_record_reads_back_bit_for_bit_through_json() -> None:
     now, tel, obs = _inputs()
     rec = json.loads(json.dumps(encode_input(now, tel, obs)))
-    now2, tel2, obs2 = decode_input(rec)
+    now2, tel2, obs2, _ = decode_input(rec)
     assert now2 == now and tel2 == tel
     for a, b in zip(obs, obs2, strict=True):
         assert (a.uav, a.x_m, a.y_m, a.radius_m, a.threats) == (
