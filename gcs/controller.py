@@ -413,6 +413,7 @@ class MissionController:
         # operator inputs (module docstring)
         self.goal_cell: tuple[int, int] = (int(config.goal_cell[0]), int(config.goal_cell[1]))
         self.no_go: dict[str, NDArray[np.bool_]] = {}  # name -> cells (grid-shaped)
+        self.no_go_areas: dict[str, AddNoGo] = {}  # name -> the input that added it
         self._blocked: NDArray[np.bool_] | None = None  # union of no_go, None when empty
         self.held: set[int] = set()  # UAV vehicle indices (1..N) on hold
         self.reported = 0  # operator-reported threats so far (ids -1, -2, ...)
@@ -665,6 +666,7 @@ class MissionController:
                     done(inp, False, why)
                     continue
                 self.no_go[inp.name] = cells
+                self.no_go_areas[inp.name] = inp
                 self._blocked = blocked
                 route_changed = True
                 done(inp, True, f"no-go area {inp.name!r}: {int(cells.sum())} cells")
@@ -674,6 +676,7 @@ class MissionController:
                     done(inp, False, f"no no-go area named {inp.name!r} (known: {known})")
                     continue
                 del self.no_go[inp.name]
+                del self.no_go_areas[inp.name]
                 self._blocked = None
                 for m in self.no_go.values():
                     self._blocked = m.copy() if self._blocked is None else (self._blocked | m)

@@ -11,7 +11,7 @@ import logging
 import sys
 from collections.abc import Sequence
 
-from gcs.cli import bench, demo, experiment, gcs, replay, route, scout, sim, sitl
+from gcs.cli import bench, ctl, demo, experiment, gcs, replay, route, scout, sim, sitl
 from planners.errors import OutriderError
 
 
@@ -26,6 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     demo.add_parser(sub)
     gcs.add_parser(sub)
+    ctl.add_parser(sub)
     replay.add_parser(sub)
     route.add_parser(sub)
     scout.add_parser(sub)

@@ -15,6 +15,11 @@ One loop, on the caller's thread:
 4. log inputs, outputs, positions, routes and belief layers (:class:`gcs.observe.log.MissionLog`),
    draw the Rerun view (:class:`gcs.observe.view.MissionView`), print a status block.
 
+Operator inputs (:mod:`gcs.live.operator`: from Foxglove, :mod:`gcs.live.foxglove_server`, or
+``outrider ctl``) are taken from the desk at each step and go into that step's controller
+call and its logged input; their outcomes are events (``/gcs/events``, ``/gcs/log``). An
+operator's end of the mission ends it as at the goal, and the run says why.
+
 Start: wait for every vehicle of the mission and its position; plan; upload and start every
 vehicle as its autopilot wants (:meth:`Vehicle.fly_mission`: arm, take off, AUTO / mission).
 End: the UGV within ``goal_tolerance_m`` of its goal -- UAVs return to launch, the UGV holds.
@@ -50,13 +55,21 @@ from typing import Any, TextIO
 import numpy as np
 
 from gcs.clock import Clock, WallClock
-from gcs.controller import MissionController, Observation, StepResult, Telemetry
+from gcs.controller import (
+    MissionController,
+    Observation,
+    OperatorInput,
+    OperatorOutcome,
+    StepResult,
+    Telemetry,
+)
 from gcs.link import MissionItem, Vehicle, VehicleLink, VehicleState
 from gcs.link.errors import LinkError, VehicleNotFound
 from gcs.link.events import LinkLostEvent, LinkRecoveredEvent, VehicleRebooted
 from gcs.link.messages import Footprint as FootprintMsg
 from gcs.link.messages import FootprintRates, ThreatDetection
 from gcs.link.modes import Autopilot, Role
+from gcs.live.operator import OperatorDesk
 from gcs.observe.qgc_plan import write_plan
 from gcs.records import encode_input, encode_output
 from planners.belief import Footprint, Threat
@@ -540,8 +553,13 @@ class LiveGcs:
         plans_dir: Path | None = None,
         home: Mapping[str, tuple[float, float, float]] | None = None,
         autopilots: Mapping[str, str] | None = None,
+        desk: OperatorDesk | None = None,
+        resend: Callable[[], set[str]] | None = None,
     ) -> None:
-        """vehicles : (name, type) in controller order -- the UGV first, then the UAVs."""
+        """vehicles : (name, type) in controller order -- the UGV first, then the UAVs.
+        desk : where operator inputs wait for the next step (None: no operator inputs).
+        resend : the topics a live client subscribed to since the last call (their latest
+            GeoJSON state is logged again)."""
         if not vehicles or vehicles[0][1] != "ugv" or any(t == "ugv" for _, t in vehicles[1:]):
             raise ValidationError("the GCS drives one UGV (first) and its UAVs")
         self.controller = controller
@@ -580,6 +598,12 @@ class LiveGcs:
         self._link_up = [True] * len(vehicles)
         self.assembler: PayloadAssembler | None = None
         self._rx_prev: dict[int, tuple[int, int]] = {}
+        self._rx_prev_status: dict[int, tuple[int, int]] = {}
+        self.desk = desk
+        self.resend = resend
+        self._geo_latest: dict[str, dict[str, Any]] = {}  # topic -> its latest GeoJSON
+        self._next_status_log = 0.0
+        self.operator_inputs = 0
 
     # -- control from outside (signal handlers) --
     def request_stop(self, reason: str = "interrupted") -> None:
@@ -751,6 +775,7 @@ class LiveGcs:
                 break
             tel = [self._telemetry(i, s) for i, s in enumerate(states)]
             self._log_fixes(now, states, tel)
+            self._log_status(now, states)
             if first or now >= next_step - 1e-9:
                 telemetry = [t for t in tel if t is not None]
                 obs, self._buffer = self._buffer, []
@@ -773,13 +798,27 @@ class LiveGcs:
     ) -> None:
         ctl = self.controller
         ugv_before = next((t for t in telemetry if t.vehicle == 0), None)
-        result = ctl.step(now, telemetry, obs)
+        ops: list[OperatorInput] = self.desk.take() if self.desk is not None else []
+        result = ctl.step(now, telemetry, obs, ops)
         self._steps += 1
-        if self.log is not None:
-            self.log.step(encode_input(now, telemetry, obs), encode_output(now, result))
-        if self.view is not None:
-            self.view.step(encode_input(now, telemetry, obs), encode_output(now, result))
+        if self.log is not None or self.view is not None:
+            inp, out = encode_input(now, telemetry, obs, ops), encode_output(now, result)
+            if self.log is not None:
+                self.log.step(inp, out)
+            if self.view is not None:
+                self.view.step(inp, out)
+        if result.operator:
+            self._operator_outcomes(now, ops, result.operator)
+        if result.new_threats:
+            self._log_threats(now)
+        if self.resend is not None:
+            for topic in self.resend():
+                fc = self._geo_latest.get(topic)
+                if fc is not None and self.log is not None:
+                    self.log.geojson(now, topic, fc)
         self._dispatch(now, result, start=start)
+        if result.ended:
+            self.request_stop(f"ended by the operator: {ctl.ended}")
         if ugv_before is not None and ugv_armed:
             self._integrate_exposure(now, ugv_before)
         else:
@@ -817,6 +856,116 @@ class LiveGcs:
             for i in range(1, len(self.senders)):
                 if i not in started:  # the controller had nothing for it yet
                     log.warning("%s: no initial plan", self.names[i])
+
+    def _operator_outcomes(
+        self, now: float, ops: Sequence[OperatorInput], outcomes: Sequence[OperatorOutcome]
+    ) -> None:
+        self.operator_inputs += len(outcomes)
+        if self.desk is not None:
+            self.desk.settle(outcomes, now)
+        by_id = {o.input_id: o for o in ops}
+        for o in outcomes:
+            word = "applied" if o.applied else "REFUSED"
+            text = f"operator {o.kind} #{o.input_id} {word}: {o.detail}"
+            (log.info if o.applied else log.warning)("%s", text)
+            if self.log is not None:
+                inp = by_id.get(o.input_id)
+                fields = {} if inp is None else {
+                    k: v for k, v in vars(inp).items() if isinstance(v, (int, float, str))
+                }  # fmt: skip
+                self.log.event(
+                    now,
+                    "operator",
+                    {**fields, "kind": o.kind, "applied": o.applied, "detail": o.detail},
+                    message=text,
+                    level="info" if o.applied else "warning",
+                )
+            if o.applied and o.kind in ("add_no_go", "remove_no_go"):
+                self._log_no_go(now)
+
+    def _log_geo(self, now: float, topic: str, fc: dict[str, Any]) -> None:
+        self._geo_latest[topic] = fc
+        if self.log is not None:
+            self.log.geojson(now, topic, fc)
+
+    def _circle(self, x: float, y: float, r: float, n: int = 48) -> list[list[float]]:
+        a = np.linspace(0.0, 2 * math.pi, n + 1)
+        lat, lon = self.grid.world_to_latlon(x + r * np.cos(a), y + r * np.sin(a))
+        return [[float(b), float(c)] for b, c in zip(lon, lat, strict=True)]
+
+    def _log_threats(self, now: float) -> None:
+        features = []
+        for t in self.controller.belief.threats:
+            features.append(
+                {
+                    "type": "Feature",
+                    "geometry": {"type": "Polygon", "coordinates": [self._circle(
+                        t.x_m, t.y_m, t.radius_m)]},
+                    "properties": {
+                        "name": f"T{t.threat_id} x{t.multiplier:.3g}",
+                        "threat_id": t.threat_id,
+                        "multiplier": t.multiplier,
+                        "radius_m": t.radius_m,
+                        "source": "operator" if t.threat_id < 0 else "payload",
+                        "detected_s": self.controller.detected.get(t.threat_id),
+                    },
+                }
+            )  # fmt: skip
+        self._log_geo(now, "/threats", {"type": "FeatureCollection", "features": features})
+
+    def _log_no_go(self, now: float) -> None:
+        features = []
+        for name, area in self.controller.no_go_areas.items():
+            if area.polygon_xy:
+                xy = [*area.polygon_xy, area.polygon_xy[0]]
+                lat, lon = self.grid.world_to_latlon([p[0] for p in xy], [p[1] for p in xy])
+                ring = [[float(b), float(c)] for b, c in zip(lon, lat, strict=True)]
+            else:
+                ring = self._circle(area.x_m, area.y_m, area.radius_m)
+            features.append(
+                {
+                    "type": "Feature",
+                    "geometry": {"type": "Polygon", "coordinates": [ring]},
+                    "properties": {"name": name, "cells": int(self.controller.no_go[name].sum())},
+                }
+            )
+        self._log_geo(now, "/operator/no_go", {"type": "FeatureCollection", "features": features})
+
+    def _log_status(self, now: float, states: Sequence[VehicleState]) -> None:
+        if self.log is None or now < self._next_status_log:
+            return
+        self._next_status_log = now + self.opt.fix_period_s
+        vehicles: dict[str, Any] = {}
+        for i, st in enumerate(states):
+            rx = None
+            stats = self.fleet.link_stats_of(self.names[i])
+            if stats is not None:
+                got, lost = stats.rx.get("messages", 0), stats.rx.get("lost", 0)
+                g0, l0 = self._rx_prev_status.get(i, (0, 0))
+                self._rx_prev_status[i] = (got, lost)
+                if (got - g0) + (lost - l0) > 0:
+                    rx = round(100.0 * (got - g0) / ((got - g0) + (lost - l0)), 1)
+            vehicles[self.names[i]] = {
+                "mode": str(st.mode),
+                "armed": bool(st.armed),
+                "link_up": bool(st.link_up),
+                "rx_percent": rx,
+                "mission_index": st.mission_index,
+                "held": i in self.controller.held,
+            }
+        ctl = self.controller
+        self.log.status(
+            now,
+            {
+                "coverage": round(self.coverage(), 5),
+                "estimated_exposure": self._est_exposure,
+                "steps": self._steps,
+                "replans": ctl.replans,
+                "threats": len(ctl.belief.threats),
+                "operator_inputs": self.operator_inputs,
+                "vehicles": vehicles,
+            },
+        )
 
     def _at_goal(self, ugv: Telemetry | None) -> bool:
         if ugv is None:
@@ -867,13 +1016,11 @@ class LiveGcs:
         }
 
     def _log_route(self, now: float, waypoints: Sequence[tuple[float, float]]) -> None:
-        if self.log is not None:
-            self.log.geojson(now, "/ugv/route", self._geo_line(waypoints, {"name": "UGV route"}))
+        self._log_geo(now, "/ugv/route", self._geo_line(waypoints, {"name": "UGV route"}))
 
     def _log_plan(self, now: float, uav: int, waypoints: Sequence[Sequence[float]]) -> None:
-        if self.log is not None:
-            name = self.names[uav]
-            self.log.geojson(now, f"/{name}/plan", self._geo_line(waypoints, {"name": name}))
+        name = self.names[uav]
+        self._log_geo(now, f"/{name}/plan", self._geo_line(waypoints, {"name": name}))
 
     def _log_fixes(
         self, now: float, states: Sequence[VehicleState], tel: Sequence[Telemetry | None]
@@ -975,6 +1122,8 @@ class LiveGcs:
     # -- end --
     def _finish(self) -> None:
         """UAVs return to launch, the UGV holds; wait (10 s at most) for the senders."""
+        if self.desk is not None:
+            self.desk.close(self._abort_reason or "the mission ended")
         if not self.senders:
             return
         for i, sender in enumerate(self.senders):

@@ -26,6 +26,13 @@ topic                       schema (schema encoding)    encoding    what
 /gcs/events                 outrider.Event (jsonschema) json        ``{now_s, kind, data}``
 /gcs/summary                outrider.Summary            json        once, at the end
                             (jsonschema)
+/gcs/status                 outrider.Status             json        coverage, exposure
+                            (jsonschema)                            estimate, replans, threats,
+                                                                    per-vehicle mode and link
+                                                                    quality (every second)
+/gcs/log                    foxglove.Log (protobuf)     protobuf    each event as a log line
+                                                                    (Foxglove's Log panel)
+/operator/no_go             foxglove.GeoJSON            protobuf    the operator's no-go areas
 /mavlink/<link>/<rx|tx>     mavlink.Frame (mavlink)     mavlink     one raw MAVLink frame per
                                                                     message, signature stripped
 ==========================  ==========================  ==========  =========================
@@ -96,11 +103,13 @@ from typing import Any, NamedTuple
 
 import foxglove
 import numpy as np
-from foxglove.channels import GeoJsonChannel, GridChannel, LocationFixChannel
+from foxglove.channels import GeoJsonChannel, GridChannel, LocationFixChannel, LogChannel
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 from foxglove.messages import (
     GeoJson,
     LocationFix,
+    Log,
+    LogLevel,
     PackedElementField,
     PackedElementFieldNumericType,
     Pose,
@@ -146,6 +155,8 @@ OUTPUT_TOPIC = "/controller/output"
 SNAPSHOT_TOPIC = "/belief/snapshot"
 EVENTS_TOPIC = "/gcs/events"
 SUMMARY_TOPIC = "/gcs/summary"
+STATUS_TOPIC = "/gcs/status"
+LOG_TOPIC = "/gcs/log"
 _NOW_KEY = "_now_s"
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_\-]*$")
 _TOPIC = re.compile(r"^(/[A-Za-z0-9_.:\-]+)+$")
@@ -221,6 +232,15 @@ INPUT_SCHEMA: dict[str, Any] = {
                 },
             },
         },
+        "operator": {
+            "type": "array",
+            "description": "operator inputs of the step (record version 2)",
+            "items": {
+                "type": "object",
+                "properties": {"kind": {"type": "string"}, "input_id": {"type": "integer"}},
+                "required": ["kind", "input_id"],
+            },
+        },
     },
     "required": ["now_s", "telemetry", "observations"],
 }
@@ -255,6 +275,19 @@ OUTPUT_SCHEMA: dict[str, Any] = {
         },
         "replanned": {"type": "boolean"},
         "new_threats": {"type": "array", "items": {"type": "integer"}},
+        "operator": {
+            "type": "array",
+            "items": {
+                "type": "object",
+                "properties": {
+                    "input_id": {"type": "integer"},
+                    "kind": {"type": "string"},
+                    "applied": {"type": "boolean"},
+                    "detail": {"type": "string"},
+                },
+            },
+        },
+        "ended": {"type": "boolean"},
     },
     "required": ["now_s", "ugv", "uavs", "replanned", "new_threats"],
 }
@@ -268,6 +301,35 @@ SUMMARY_SCHEMA: dict[str, Any] = {
     "title": "outrider.Summary",
     "description": "the GCS's summary of the mission (written once, at the end)",
     "type": "object",
+}
+STATUS_SCHEMA: dict[str, Any] = {
+    "title": "outrider.Status",
+    "description": "the GCS's state once a second of mission time (gcs/live/loop.py)",
+    "type": "object",
+    "properties": {
+        "now_s": _NUM,
+        "coverage": {**_NUM, "description": "share of the grid observed"},
+        "estimated_exposure": {**_NUM, "description": "the UGV's exposure, as believed"},
+        "steps": {"type": "integer"},
+        "replans": {"type": "integer"},
+        "threats": {"type": "integer", "description": "threat zones known"},
+        "operator_inputs": {"type": "integer"},
+        "vehicles": {
+            "type": "object",
+            "additionalProperties": {
+                "type": "object",
+                "properties": {
+                    "mode": {"type": "string"},
+                    "armed": {"type": "boolean"},
+                    "link_up": {"type": "boolean"},
+                    "rx_percent": {"type": ["number", "null"]},
+                    "mission_index": {"type": ["integer", "null"]},
+                    "held": {"type": "boolean"},
+                },
+            },
+        },
+    },
+    "required": ["now_s", "coverage", "vehicles"],
 }
 SNAPSHOT_SCHEMA = foxglove.Schema(
     name="outrider.BeliefSnapshot",
@@ -697,11 +759,31 @@ class MissionLog:
             )
             ch.log(snapshot, log_time=ns)
 
-    def event(self, now_s: float, kind: str, data: Mapping[str, Any] = _NO_META) -> None:
-        """One GCS event on ``/gcs/events`` (link lost/recovered, mission started, goal
-        reached, abort, ...)."""
+    @property
+    def context(self) -> foxglove.Context:
+        """The foxglove context every channel of the log lives in: a live server started on it
+        (:func:`foxglove.start_server`) serves the same channels as the file."""
+        return self._ctx
+
+    def event(
+        self,
+        now_s: float,
+        kind: str,
+        data: Mapping[str, Any] = _NO_META,
+        *,
+        message: str | None = None,
+        level: str = "info",
+    ) -> None:
+        """One GCS event on ``/gcs/events`` (link lost/recovered, operator inputs, ...), and
+        as a line on ``/gcs/log`` (``message``, default ``kind`` and its data; ``level`` one
+        of debug, info, warning, error)."""
         record = {"now_s": float(now_s), "kind": str(kind), "data": _jsonable(dict(data))}
         payload = _dumps(record)
+        levels = {"debug": LogLevel.Debug, "info": LogLevel.Info,
+                  "warning": LogLevel.Warning, "error": LogLevel.Error}  # fmt: skip
+        if level not in levels:
+            raise ValidationError(f"log level must be one of {sorted(levels)}, got {level!r}")
+        text = message or " ".join([str(kind)] + [f"{k}={v}" for k, v in record["data"].items()])
         with self._lock:
             self._open()
             ns = self._ns(now_s)
@@ -710,6 +792,27 @@ class MissionLog:
                 lambda: foxglove.Channel(EVENTS_TOPIC, schema=EVENT_SCHEMA, context=self._ctx),
             )
             ch.log(payload, log_time=ns)
+            line = self._channel(LOG_TOPIC, lambda: LogChannel(LOG_TOPIC, context=self._ctx))
+            line.log(
+                Log(
+                    timestamp=_timestamp(ns),
+                    level=levels[level],
+                    message=text,
+                    name="outrider.gcs",
+                ),
+                log_time=ns,
+            )
+
+    def status(self, now_s: float, record: Mapping[str, Any]) -> None:
+        """The GCS's state (``outrider.Status``) on ``/gcs/status``."""
+        payload = _dumps({"now_s": float(now_s), **_jsonable(dict(record))})
+        with self._lock:
+            self._open()
+            ch = self._channel(
+                STATUS_TOPIC,
+                lambda: foxglove.Channel(STATUS_TOPIC, schema=STATUS_SCHEMA, context=self._ctx),
+            )
+            ch.log(payload, log_time=self._ns(now_s))
 
     def summary(self, data: Mapping[str, Any]) -> None:
         """The mission's summary, once, at the end: on ``/gcs/summary`` (at the last log time
@@ -804,6 +907,7 @@ class MissionLogData:
     fixes: dict[str, list[Fix]] = field(default_factory=dict)
     geojson: dict[str, list[tuple[float, Any]]] = field(default_factory=dict)
     events: list[dict[str, Any]] = field(default_factory=list)
+    status: list[dict[str, Any]] = field(default_factory=list)  # /gcs/status records
     summary: dict[str, Any] | None = None
     topics: dict[str, TopicInfo] = field(default_factory=dict)
     frames: dict[str, list[tuple[float, bytes]]] = field(default_factory=dict)
@@ -1024,6 +1128,8 @@ def read_log(path: str | Path, *, frames: bool = True) -> MissionLogData:
                 data.events.append(json.loads(m.data))
             elif topic == SUMMARY_TOPIC:
                 data.summary = json.loads(m.data)
+            elif topic == STATUS_TOPIC:
+                data.status.append(json.loads(m.data))
             elif topic.startswith("/mavlink/"):
                 if frames:
                     data.frames.setdefault(topic, []).append((now, bytes(m.data)))
