@@ -1,5 +1,6 @@
-"""The Rerun view of a mission: live in a spawned viewer (``--view``) and/or an ``.rrd`` file
-(``--rrd FILE``).
+"""The Rerun view of a mission: live in a spawned native viewer (``--view``), live in a web
+browser on any machine (``--view-web [[HOST:]PORT]``), and/or an ``.rrd`` file (``--rrd FILE``);
+any of them together.
 
 :class:`MissionView` is fed what the live GCS and ``outrider replay`` have anyway: the JSON
 records of each controller step (:mod:`gcs.records`), the belief layers every few seconds of
@@ -42,7 +43,27 @@ Entity layout::
     legend                         colours of vehicles, terrain and layers (static text)
 
 The default blueprint shows one 2D map per layer (tabs; vehicles, trails, route, plans and
-threats drawn over each), the map view and the time series.
+threats drawn over each), the map view and the time series. :func:`blueprint_entity_paths`
+lists the entity paths it names and :func:`missing_entity_paths` those that match nothing in a
+recording (the tests check the blueprint against a recorded mission with them).
+
+Web viewer (``--view-web``, for a headless GCS). The GCS process serves the recording over gRPC
+itself (rerun's relay server sink on ``HOST:PORT+1``); a child ``rerun`` process (the
+binary of rerun-sdk) serves the Rerun web viewer -- HTML and Wasm only -- over HTTP on
+``HOST:PORT``; the browser loads the page from there and reads the data from the gRPC port, so
+both must be reachable from it. :class:`MissionView` says where to point the browser in
+``web_url`` (the command line prints it: one line, on the status stream). Defaults: HOST
+``127.0.0.1`` (this machine only; give ``0.0.0.0`` -- or ``[::]`` -- to let other machines in,
+the URL then names this machine by its host name), PORT 9090 (Rerun's web viewer port) and
+the gRPC server on PORT+1 (9091: off 9876, the port of the native viewer that ``--view``
+spawns, so both work together); PORT 0 takes two free ports. A port already in use is a
+:class:`ValidationError` naming it. The gRPC server keeps what was logged for viewers that
+connect late, at most WEB_MEMORY_LIMIT (512 MiB: hours of a mission; beyond it the oldest
+messages are dropped, static data never); it accepts browser requests from pages served on
+PORT of any host (CORS). The server stops when the view is closed (the end of the mission);
+a browser keeps what it received. ``outrider replay --view-web`` serves the finished re-drawn
+recording instead (:func:`serve_recording`: the child ``rerun`` serves the file over gRPC as
+well) until Ctrl-C.
 
 Cost: a step logs the vehicles' positions (one call) and, only when something changed, a
 trail segment, footprints, threats, route or plans; lat/lon points once a second of mission
@@ -54,18 +75,29 @@ again. A view is used from one thread.
 
 from __future__ import annotations
 
+import errno
+import http.client
+import importlib.util
 import io
 import logging
 import math
-from collections.abc import Mapping, Sequence
+import re
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import Any
+from urllib.parse import quote
 
 import numpy as np
 import rerun as rr
 from numpy.typing import ArrayLike, NDArray
 
+from gcs.clock import WallClock
 from planners.errors import ValidationError
 from planners.grid import Grid
 from planners.terrain import TerrainClass, TerrainMap
@@ -73,8 +105,15 @@ from planners.terrain import TerrainClass, TerrainMap
 __all__ = [
     "LAYER_NAMES",
     "TIMELINE",
+    "WEB_MEMORY_LIMIT",
     "MissionView",
+    "WebViewer",
+    "blueprint_entity_paths",
+    "missing_entity_paths",
+    "serve_recording",
+    "view_entity_paths",
     "view_to_world",
+    "web_ports",
     "world_to_view",
 ]
 
@@ -116,6 +155,12 @@ _Z = {
 
 _TRANSPARENT = 255  # palette index of "no value"
 _log = logging.getLogger(__name__)
+
+
+def _relay_sink() -> Any:
+    """rerun's gRPC server sink: ``RelayServerSink`` (0.47 renamed it), ``GrpcServerSink``
+    before."""
+    return getattr(rr, "RelayServerSink", None) or rr.GrpcServerSink
 
 
 def world_to_view(grid: Grid, x: ArrayLike, y: ArrayLike) -> tuple[NDArray[Any], NDArray[Any]]:
@@ -179,7 +224,8 @@ def _block_sample(a: NDArray[Any], f: int) -> NDArray[Any]:
     rows, cols = a.shape
     ri = np.minimum(np.arange(math.ceil(rows / f)) * f + f // 2, rows - 1)
     ci = np.minimum(np.arange(math.ceil(cols / f)) * f + f // 2, cols - 1)
-    return a[np.ix_(ri, ci)]
+    sampled: NDArray[Any] = a[np.ix_(ri, ci)]
+    return sampled
 
 
 def _cmap_palette(name: str) -> NDArray[np.uint8]:
@@ -252,20 +298,319 @@ def colour_index(
     return idx.astype(np.uint8), lo, hi
 
 
+# ---- what a blueprint names -------------------------------------------------------------------
+def view_entity_paths(origin: str, contents: str | Iterable[str] | None = None) -> set[str]:
+    """The entity paths one view names: its ``origin`` (as ``origin/**``: the view needs
+    something at or under it) and each ``+`` rule of its ``contents`` query (``$origin``
+    substituted; a rule without a sign is a ``+`` rule; ``/**`` kept: something at or under
+    that path). ``-`` rules only take entities out and name nothing that must exist. ``contents``
+    None: Rerun's default, ``$origin/**``."""
+    root = "/" + str(origin).strip().strip("/")
+    rules: list[str] = []
+    for expr in [contents] if contents is None or isinstance(contents, str) else contents:
+        rules += str("$origin/**" if expr is None else expr).splitlines()
+    out = {root.rstrip("/") + "/**"}
+    for rule in rules:
+        rule = rule.strip()
+        if not rule or rule.startswith("-"):
+            continue
+        path = rule.removeprefix("+").strip().replace("$origin", root.rstrip("/"))
+        out.add("/" + path.lstrip("/"))
+    return out
+
+
+def blueprint_entity_paths(blueprint: Any) -> set[str]:
+    """Every entity path a Rerun blueprint (``rerun.blueprint.Blueprint``, a container or a
+    view) names, over all its views (:func:`view_entity_paths`)."""
+    import rerun.blueprint as rrb
+
+    out: set[str] = set()
+    stack: list[Any]
+    if isinstance(blueprint, rrb.Blueprint):  # no root container: automatic views, no names
+        stack = [blueprint.root_container] if hasattr(blueprint, "root_container") else []
+    else:
+        stack = [blueprint]
+    while stack:
+        part = stack.pop()
+        if isinstance(part, rrb.Container):
+            stack.extend(part.contents)
+        elif isinstance(part, rrb.View):
+            contents = part.contents
+            if not (contents is None or isinstance(contents, str | list | tuple)):
+                raise ValidationError(f"cannot read the contents of view {part.name!r}")
+            out |= view_entity_paths(str(part.origin), contents)
+        else:
+            raise ValidationError(f"not a blueprint part: {type(part).__name__}")
+    return out
+
+
+def missing_entity_paths(named: Iterable[str], recorded: Iterable[str]) -> list[str]:
+    """The names of :func:`blueprint_entity_paths` that match no entity of ``recorded`` (the
+    entity paths of a recording), sorted: an exact path must be recorded; ``P/**`` needs an
+    entity ``P`` or one under it."""
+    paths = {"/" + str(p).strip("/") for p in recorded}
+    missing = []
+    for name in named:
+        if name.endswith("/**"):
+            prefix = "/" + name[:-3].strip("/")
+            under = "/" if prefix == "/" else prefix + "/"
+            if not any(p == prefix or p.startswith(under) for p in paths):
+                missing.append(name)
+        elif "/" + name.strip("/") not in paths:
+            missing.append(name)
+    return sorted(missing)
+
+
+# ---- the web viewer ---------------------------------------------------------------------------
+WEB_MEMORY_LIMIT = "512MiB"  # what the gRPC server keeps for late viewers (oldest dropped first)
+_WILDCARDS = ("0.0.0.0", "::")
+_ANSI = re.compile(r"\x1b\[[0-9;]*m")
+
+
+def _family(host: str) -> socket.AddressFamily:
+    return socket.AF_INET6 if ":" in host else socket.AF_INET
+
+
+def _url_host(host: str) -> str:
+    """The host a browser reaches: this machine's name for a wildcard bind, IPv6 bracketed."""
+    name = socket.gethostname() if host in _WILDCARDS else host
+    return f"[{name}]" if ":" in name else name
+
+
+def _local_host(host: str) -> str:
+    """Where this process reaches a server bound to ``host``."""
+    return {"0.0.0.0": "127.0.0.1", "::": "::1"}.get(host, host)
+
+
+def _check_port_free(host: str, port: int, what: str) -> None:
+    with socket.socket(_family(host), socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the servers bind
+        try:
+            s.bind((host, port))
+        except OSError as exc:
+            if exc.errno == errno.EADDRINUSE:
+                raise ValidationError(
+                    f"port {port} on {host} is already in use: the Rerun web view cannot serve "
+                    f"its {what} there (choose another port)"
+                ) from None
+            raise ValidationError(
+                f"the Rerun web view cannot listen on {host}:{port} ({what}): {exc.strerror}"
+            ) from None
+
+
+def _free_ports(host: str, n: int) -> list[int]:
+    socks = [socket.socket(_family(host), socket.SOCK_STREAM) for _ in range(n)]
+    try:
+        for s in socks:
+            s.bind((host, 0))
+        return [int(s.getsockname()[1]) for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+def web_ports(host: str, port: int) -> tuple[int, int]:
+    """``(web viewer HTTP port, gRPC port)`` for ``--view-web HOST:PORT``: ``PORT`` and
+    ``PORT + 1`` (PORT 0: two free ports), both checked free (:class:`ValidationError` naming
+    a port in use)."""
+    port = int(port)
+    if not 0 <= port <= 65534:
+        raise ValidationError(f"web viewer port must be in 0..65534, got {port}")
+    if port == 0:
+        web, grpc = _free_ports(host, 2)
+    else:
+        web, grpc = port, port + 1
+    _check_port_free(host, web, "web viewer (HTTP)")
+    _check_port_free(host, grpc, "recording (gRPC)")
+    return web, grpc
+
+
+def _serves_http(host: str, port: int) -> bool:
+    """``GET /`` on ``host:port`` answers 200 (no proxy in between)."""
+    conn = http.client.HTTPConnection(host, port, timeout=2.0)
+    try:
+        conn.request("GET", "/")
+        response = conn.getresponse()
+        response.read()
+        return response.status == 200
+    except (OSError, http.client.HTTPException):
+        return False
+    finally:
+        conn.close()
+
+
+def _accepts(host: str, port: int) -> bool:
+    try:
+        with socket.create_connection((host, port), timeout=2.0):
+            return True
+    except OSError:
+        return False
+
+
+def _rerun_executable() -> str:
+    """The ``rerun`` binary that rerun-sdk ships (not the Python wrapper on PATH: stopping the
+    wrapper would leave the binary running)."""
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec is not None and spec.origin is not None:
+        exe = Path(spec.origin).parent / ("rerun.exe" if sys.platform == "win32" else "rerun")
+        if exe.is_file():
+            return str(exe)
+    raise ValidationError("the Rerun web viewer needs the rerun binary of rerun-sdk (rerun_cli)")
+
+
+def _die_with_parent() -> Callable[[], None] | None:
+    """Linux: a function for ``preexec_fn`` that makes the child get SIGTERM when the thread
+    that started it ends (the process killed, even by SIGKILL): no web server left behind."""
+    if not sys.platform.startswith("linux"):
+        return None
+    import ctypes
+
+    prctl = ctypes.CDLL(None, use_errno=True).prctl  # resolved here, before the fork
+    pr_set_pdeathsig = 1
+
+    def preexec() -> None:
+        prctl(pr_set_pdeathsig, int(signal.SIGTERM))
+
+    return preexec
+
+
+class WebViewer:
+    """The Rerun web viewer served over HTTP on ``host:web_port`` by a child ``rerun`` process,
+    pointed at the gRPC server on ``host:grpc_port``: this process's (``recording`` None; see
+    :class:`MissionView`) or, with ``recording`` (an .rrd), the child's own, serving that file
+    (at most ``memory_limit`` of it kept). Ready when constructed (:class:`ValidationError` when
+    it did not come up, naming a port in use); ``url`` is the page to open; :meth:`close` stops
+    it. The ports are taken as given (see :func:`web_ports`)."""
+
+    START_TIMEOUT_S = 60.0  # the first start of the ~300 MB binary can be slow on a cold disk
+    STOP_TIMEOUT_S = 10.0
+
+    def __init__(
+        self,
+        host: str,
+        web_port: int,
+        grpc_port: int,
+        *,
+        recording: Path | None = None,
+        memory_limit: str = WEB_MEMORY_LIMIT,
+    ) -> None:
+        self.host = host
+        self.web_port = int(web_port)
+        self.grpc_port = int(grpc_port)
+        self.grpc_url = f"rerun+http://{_url_host(host)}:{self.grpc_port}/proxy"
+        self.url = f"http://{_url_host(host)}:{self.web_port}/?url={quote(self.grpc_url, safe='')}"
+        args = [_rerun_executable(), "--serve-web", "--bind", host]
+        args += ["--web-viewer-port", str(self.web_port)]
+        if recording is None:  # only the page: its data comes from the gRPC server named
+            args.append(self.grpc_url)
+        else:
+            if not Path(recording).is_file():
+                raise ValidationError(f"no such Rerun recording: {recording}")
+            args += ["--port", str(self.grpc_port), "--server-memory-limit", memory_limit]
+            args += ["--cors-allow-origin", f"http://*:{self.web_port}", str(recording)]
+        self._log = tempfile.TemporaryFile()  # the child's output, for the error of a failed start
+        self._closed = False
+        self._proc = subprocess.Popen(
+            args,
+            stdin=subprocess.DEVNULL,
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,  # a Ctrl-C at the terminal is for the GCS, which stops this
+            preexec_fn=_die_with_parent(),
+        )
+        try:
+            self._wait_ready(grpc=recording is not None)
+        except BaseException:
+            self.close()
+            raise
+
+    def _wait_ready(self, grpc: bool) -> None:
+        """Until the page is served by the child (an HTTP 200 from its port while it runs: a
+        foreign program on the port does not count) and, with ``grpc``, its gRPC port accepts;
+        a :class:`ValidationError` when the child ended or START_TIMEOUT_S passed."""
+        clock = WallClock()
+        here = _local_host(self.host)
+        while True:
+            up = _serves_http(here, self.web_port) and (not grpc or _accepts(here, self.grpc_port))
+            rc = self._proc.poll()
+            if up and rc is None:
+                return
+            if rc is not None or clock.now() > self.START_TIMEOUT_S:
+                raise ValidationError(self._start_error(rc))
+            clock.sleep(0.05)
+
+    def _start_error(self, rc: int | None) -> str:
+        self._log.seek(0)
+        text = _ANSI.sub("", self._log.read().decode("utf-8", "replace"))
+        where = f"{self.host}:{self.web_port}"
+        if "address already in use" in text.lower():
+            taken = self.grpc_port if re.search(rf":{self.grpc_port}\b", text) else self.web_port
+            return (
+                f"port {taken} on {self.host} is already in use: the Rerun web viewer cannot "
+                "serve there (choose another port)"
+            )
+        lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+        errors = [ln for ln in lines if "ERROR" in ln or "error:" in ln.lower()] or lines[-1:]
+        why = f" (exit status {rc})" if rc is not None else f" within {self.START_TIMEOUT_S:g} s"
+        return f"the Rerun web viewer did not start on {where}{why}" + (
+            f": {errors[-1]}" if errors else ""
+        )
+
+    def close(self) -> None:
+        """Stop the child (its ports are free afterwards); idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._proc.poll() is None:
+            self._proc.terminate()
+            try:
+                self._proc.wait(timeout=self.STOP_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                self._proc.kill()
+                self._proc.wait()
+        self._log.close()
+
+    def __enter__(self) -> WebViewer:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
+def serve_recording(
+    rrd: Path, web: tuple[str, int], *, memory_limit: str = WEB_MEMORY_LIMIT
+) -> WebViewer:
+    """Serve a finished recording (an .rrd, its blueprint with it) to the web viewer at
+    ``web = (host, port)`` (:func:`web_ports`) until the returned viewer is closed."""
+    host, port = web
+    web_port, grpc_port = web_ports(host, port)
+    return WebViewer(host, web_port, grpc_port, recording=Path(rrd), memory_limit=memory_limit)
+
+
 class MissionView:
     """A Rerun recording of one mission (see the module docstring for what goes where).
 
     ``names``: the vehicles in controller order (index 0 the UGV, 1..N the UAVs). ``spawn``
-    starts (or reuses) a local Rerun viewer and streams to it; ``rrd`` writes that file; both
-    may be given. With neither the view is disabled and every call is a cheap no-op.
+    starts (or reuses) a local Rerun viewer and streams to it; ``rrd`` writes that file;
+    ``web = (host, port)`` serves the recording over gRPC from this process (on ``port + 1``,
+    at most WEB_MEMORY_LIMIT kept for late viewers) and the Rerun web viewer over HTTP (on
+    ``port``; 0: free ports), the page to open in ``web_url`` (see the module docstring). Any
+    of them may be given together. With none the view is disabled and every call is a cheap
+    no-op.
     """
 
     TRAIL_STEP_M = 20.0  # a flown trail gains a point when the vehicle moved this far
     TRAIL_SEGMENT_POINTS = 32  # points per trail segment entity (older ones are never re-sent)
     GEO_PERIOD_S = 1.0  # lat/lon vehicle points at most this often (mission time)
     MAX_LAYER_PX = 1024  # rasters bigger than this a side are block-averaged
-    VIEWER_PORT = 9876
+    VIEWER_PORT = 9876  # the native viewer that ``spawn`` starts
     FLUSH_TIMEOUT_S = 5.0
+    WEB_MEMORY_LIMIT = WEB_MEMORY_LIMIT
 
     def __init__(
         self,
@@ -275,6 +620,7 @@ class MissionView:
         *,
         spawn: bool = False,
         rrd: Path | None = None,
+        web: tuple[str, int] | None = None,
         start_xy: tuple[float, float] | None = None,
         goal_xy: tuple[float, float] | None = None,
         application_id: str = "outrider",
@@ -288,8 +634,10 @@ class MissionView:
         self.grid = grid
         self.names = [str(n) for n in names]
         self._paths = [_entity_part(n) for n in self.names]
-        self.enabled = bool(spawn) or rrd is not None
+        self.enabled = bool(spawn) or rrd is not None or web is not None
         self.rrd = None if rrd is None else Path(rrd)
+        self.web_url: str | None = None  # the page to open with ``web``
+        self.web_viewer: WebViewer | None = None  # serving ``web``
         self._closed = False
         self.factor = downsample_factor(grid.shape, self.MAX_LAYER_PX)
         self.scale_m = grid.cell_size_m * self.factor  # metres per raster pixel
@@ -313,6 +661,10 @@ class MissionView:
             return
         if self.rrd is not None and self.rrd.is_dir():
             raise ValidationError(f"cannot write the Rerun recording {self.rrd}: it is a folder")
+        host, web_port, grpc_port = "", 0, 0
+        if web is not None:  # checked before anything starts
+            host = str(web[0])
+            web_port, grpc_port = web_ports(host, int(web[1]))
         rec = rr.RecordingStream(application_id)
         self._rec = rec
         rec.set_log_time_enabled(False)
@@ -321,15 +673,36 @@ class MissionView:
         if spawn:
             rr.spawn(port=self.VIEWER_PORT, connect=False, recording=rec)
             sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{self.VIEWER_PORT}/proxy"))
+        if web is not None:
+            sinks.append(
+                _relay_sink()(
+                    host,
+                    grpc_port,
+                    server_memory_limit=self.WEB_MEMORY_LIMIT,
+                    cors_allow_origin=[f"http://*:{web_port}"],  # the page, from any host
+                )
+            )
         try:
             if self.rrd is not None:
                 self.rrd.parent.mkdir(parents=True, exist_ok=True)
                 sinks.append(rr.FileSink(self.rrd))
             rec.set_sinks(*sinks, default_blueprint=blueprint)
         except (OSError, RuntimeError) as exc:  # rerun reports file errors as RuntimeError
+            if web is not None and "listen" in str(exc).lower():  # taken since web_ports()
+                raise ValidationError(
+                    f"the Rerun web view cannot serve its recording (gRPC) on "
+                    f"{host}:{grpc_port}: {exc}"
+                ) from None
             if self.rrd is None:
                 raise
             raise ValidationError(f"cannot write the Rerun recording {self.rrd}: {exc}") from None
+        if web is not None:
+            try:
+                self.web_viewer = WebViewer(host, web_port, grpc_port)
+            except BaseException:
+                rec.disconnect()  # the gRPC server goes with it
+                raise
+            self.web_url = self.web_viewer.url
         self._log_static(terrain, start_xy, goal_xy)
 
     # ---- helpers ----------------------------------------------------------------------------
@@ -854,7 +1227,8 @@ class MissionView:
 
     # ---- lifetime ------------------------------------------------------------------------------
     def close(self) -> None:
-        """Flush everything and close the recording (the .rrd is complete afterwards).
+        """Flush everything and close the recording (the .rrd is complete afterwards), stop
+        the web viewer's servers (their ports are free afterwards).
 
         A viewer that went away (closed by its user, never started) does not make this fail:
         the flush gives up after FLUSH_TIMEOUT_S, says so in the log, and the file is still
@@ -865,10 +1239,14 @@ class MissionView:
         if self._rec is None:
             return
         try:
-            self._rec.flush(timeout_sec=self.FLUSH_TIMEOUT_S)
-        except RuntimeError as exc:  # rerun reports an unreachable viewer this way
-            _log.warning("Rerun view: could not flush everything to the viewer: %s", exc)
-        self._rec.disconnect()
+            try:
+                self._rec.flush(timeout_sec=self.FLUSH_TIMEOUT_S)
+            except RuntimeError as exc:  # rerun reports an unreachable viewer this way
+                _log.warning("Rerun view: could not flush everything to the viewer: %s", exc)
+            self._rec.disconnect()  # closes the file, stops the gRPC server
+        finally:
+            if self.web_viewer is not None:
+                self.web_viewer.close()
 
     def __enter__(self) -> MissionView:
         return self
