@@ -1,10 +1,10 @@
 """``outrider ctl RUN_DIR ...``: steer a running mission from the GCS machine's shell.
 
-    outrider ctl runs/demo threat 49.97 11.58 --radius 150 --multiplier 10 --confidence 0.8
-    outrider ctl runs/demo no-go bridge --circle 49.96 11.57 120
-    outrider ctl runs/demo no-go field --polygon 49.96,11.57 49.97,11.57 49.97,11.58
+    outrider ctl runs/demo threat 49.515 11.27 --radius 150 --multiplier 10 --confidence 0.8
+    outrider ctl runs/demo no-go bridge --circle 49.52 11.275 120
+    outrider ctl runs/demo no-go field --polygon 49.51,11.27 49.515,11.27 49.515,11.28
     outrider ctl runs/demo clear-no-go bridge
-    outrider ctl runs/demo goal 49.98 11.60
+    outrider ctl runs/demo goal 49.535 11.30
     outrider ctl runs/demo hold uav1          # and: release uav1
     outrider ctl runs/demo end --reason "weather"
 

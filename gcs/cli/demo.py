@@ -33,6 +33,8 @@ class DemoConfig:
     out: Path | None = None
     view: bool = False
     rrd: bool = True
+    view_web: tuple[str, int] | None = None  # (host, port) of --view-web
+    foxglove: tuple[str, int] | None = None  # (host, port) of --foxglove
     max_time_s: float | None = None
     status: bool = True
     as_json: bool = False
@@ -50,6 +52,7 @@ def add_parser(sub: Any) -> None:
     options.add_out_folder(p, default="runs/demo-<UTC time>")
     options.add_view(p)
     p.add_argument("--no-rrd", action="store_true", help="do not record view.rrd")
+    options.add_foxglove(p)
     options.add_max_time(p)
     options.add_quiet(p)
     options.add_json(p)
@@ -63,6 +66,8 @@ def config_from_args(a: argparse.Namespace) -> DemoConfig:
         out=a.out,
         view=a.view,
         rrd=not a.no_rrd,
+        view_web=a.view_web,
+        foxglove=a.foxglove,
         max_time_s=a.max_time,
         status=not a.quiet,
         as_json=a.json,
@@ -77,6 +82,8 @@ def run(config: DemoConfig) -> int:
         out=config.out,
         view=config.view,
         rrd=config.rrd,
+        view_web=config.view_web,
+        foxglove=config.foxglove,
         max_time_s=config.max_time_s,
         status=config.status,
     )
@@ -117,6 +124,8 @@ def run_demo(
     out: Path | None = None,
     view: bool = False,
     rrd: bool = True,
+    view_web: tuple[str, int] | None = None,
+    foxglove: tuple[str, int] | None = None,
     max_time_s: float | None = None,
     status: bool = True,
     status_stream: TextIO | None = None,
@@ -168,6 +177,8 @@ def run_demo(
                     speedup=speedup,
                     view=view,
                     rrd=out / "view.rrd" if rrd else None,
+                    view_web=view_web,
+                    foxglove=foxglove,
                     max_time_s=max_time_s,
                     status=status,
                 ),
@@ -211,7 +222,13 @@ def print_summary(s: dict[str, Any], stream: TextIO) -> None:
         f"  realised exposure   E = {e['E']:.3f}  (base {e['E_base']:.3f}, threat "
         f"{e['E_threat']:.3f}; simulator ground truth)",
         f"  GCS's estimate      {s['estimated_exposure']:.3f}",
-        f"  threats detected    {len(s['detections'])} of {s['threats_total']}",
+        f"  threats detected    {sum(int(k) >= 0 for k in s['detections'])} of "
+        f"{s['threats_total']}"
+        + (
+            f" (and {reported} reported by the operator)"
+            if (reported := sum(int(k) < 0 for k in s["detections"]))
+            else ""
+        ),
         f"  UGV replans         {s['replans']}  (route versions sent: {s['route_versions']})",
         f"  UAV plans sent      {s['uav_plans']}",
         f"  coverage            {100 * s['coverage']:.1f}% of the grid",

@@ -3,6 +3,7 @@
     outrider gcs --mission missions/default.toml            # vehicles at the file's endpoints
     outrider gcs --endpoints tcp:127.0.0.1:5760,...         # or somewhere else, in file order
     outrider gcs --view                                     # with the live Rerun viewer
+    outrider gcs --view-web 0.0.0.0:9090                    # or in a browser on any machine
 
 Every run writes into ``--out`` (default ``runs/gcs-<UTC time>``): ``gcs.mcap`` (every
 controller input and output, positions, routes, belief layers, raw MAVLink frames; opens in
@@ -10,6 +11,21 @@ Foxglove), ``plans/<vehicle>.plan`` (the current plans as QGroundControl files),
 ``summary.json``, and ``view.rrd`` with ``--rrd``. The mission ends when the UGV reaches its
 goal (UAVs return to launch, the UGV holds) or on Ctrl-C / ``--max-time`` (the same, marked
 aborted; exit status 3).
+
+``--view-web [[HOST:]PORT]`` serves the live Rerun view to web browsers, for a GCS without a
+screen: the web viewer on HTTP PORT (default 9090), the recording over gRPC on PORT+1 from
+this process, both on HOST (default 127.0.0.1, this machine only; ``0.0.0.0:9090`` lets other
+machines in: open both ports to them). The URL to open is printed when the servers are up;
+they stop at the end of the mission.
+
+``--foxglove [HOST:]PORT`` serves the mission live to Foxglove (a WebSocket server on the
+log's own channels and schemas; default port 8765, HOST default 127.0.0.1); the run folder
+gets ``foxglove_layout.json``, the layout to import. The operator steers the mission from
+Foxglove's service and publish panels or, on this machine, with ``outrider ctl RUN_DIR ...``
+(the control socket is always served; its token is in ``RUN_DIR/control.json``): report a
+threat, add or remove a no-go area, move the goal, hold or release a UAV, end the mission.
+Each input is logged and applied or refused at the next controller step; a mission ended by
+the operator exits with status 3 like an aborted one.
 
 Mission time is the UGV's clock. ``--speedup K`` tells the link layer that the vehicles' clock
 runs K times faster than the wall (a simulator's ``--speedup``): heartbeats and link-loss
@@ -23,6 +39,7 @@ import argparse
 import datetime
 import json
 import logging
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -45,6 +62,8 @@ class GcsCmdConfig:
     speedup: float = 1.0
     view: bool = False
     rrd: Path | None = None
+    view_web: tuple[str, int] | None = None  # (host, port) of --view-web
+    foxglove: tuple[str, int] | None = None  # (host, port) of --foxglove
     max_time_s: float | None = None
     backends: tuple[tuple[str, str], ...] = ()
     connect_timeout_s: float = 30.0
@@ -77,6 +96,7 @@ def add_parser(sub: Any) -> None:
     options.add_speedup(p, default=1.0, note="the vehicles' clock: a simulator's --speedup")
     options.add_view(p)
     options.add_rrd(p)
+    options.add_foxglove(p)
     options.add_max_time(p)
     p.add_argument(
         "--backend",
@@ -108,6 +128,8 @@ def config_from_args(a: argparse.Namespace) -> GcsCmdConfig:
         speedup=a.speedup,
         view=a.view,
         rrd=a.rrd,
+        view_web=a.view_web,
+        foxglove=a.foxglove,
         max_time_s=a.max_time,
         backends=tuple(a.backend),
         connect_timeout_s=a.connect_timeout,
@@ -132,7 +154,10 @@ def fly(cfg: GcsCmdConfig, *, stream: Any = None) -> dict[str, Any]:
     from gcs.link import LinkTiming, MavlinkFleet
     from gcs.live.fleet_config import fleet_config
     from gcs.live.loop import GcsOptions, LiveGcs, StatusBoard
+    from gcs.live.operator import OperatorDesk
     from gcs.mission import build_controller, controller_vehicles, load_mission
+    from gcs.net.control import ControlServer
+    from gcs.observe.layout import layout_json, mission_layout
     from gcs.observe.log import MissionLog
 
     mission = load_mission(cfg.mission)  # validated before anything starts
@@ -176,8 +201,17 @@ def fly(cfg: GcsCmdConfig, *, stream: Any = None) -> dict[str, Any]:
                 )
             )
         view = None
+        foxglove: Any = None
+        control: ControlServer | None = None
+        layout_path = out / "foxglove_layout.json"
+        g = world.terrain.grid
+        lat, lon = g.cell_to_latlon(*world.start_cell)
+        layout_path.write_text(
+            layout_json(mission_layout(vehicles, (round(float(lat), 6), round(float(lon), 6)))),
+            encoding="utf-8",
+        )
         try:
-            if cfg.view or cfg.rrd is not None:
+            if cfg.view or cfg.rrd is not None or cfg.view_web is not None:
                 from gcs.observe.view import MissionView
 
                 g = world.terrain.grid
@@ -189,9 +223,25 @@ def fly(cfg: GcsCmdConfig, *, stream: Any = None) -> dict[str, Any]:
                     [n for n, _ in vehicles],
                     spawn=cfg.view,
                     rrd=cfg.rrd,
+                    web=cfg.view_web,
                     start_xy=(float(sx), float(sy)),
                     goal_xy=(float(gx), float(gy)),
                 )
+                if view.web_url is not None:  # one line on the status stream
+                    where = stream or sys.stderr
+                    print(f"Rerun web viewer: {view.web_url}", file=where, flush=True)
+            desk = OperatorDesk(world.terrain.grid, [n for n, _ in vehicles[1:]])
+            info: dict[str, Any] = {}
+            if cfg.foxglove is not None:
+                from gcs.live.foxglove_server import FoxgloveLive
+
+                foxglove = FoxgloveLive(
+                    mlog.context, desk, host=cfg.foxglove[0], port=cfg.foxglove[1]
+                )
+                info["foxglove"] = foxglove.url
+                print(f"Foxglove live: {foxglove.url} (layout: {layout_path})",
+                      file=stream or sys.stderr, flush=True)  # fmt: skip
+            control = ControlServer(out, lambda req: _operator_request(desk, req), info=info)
             gcs = live = LiveGcs(
                 controller,
                 world,
@@ -205,11 +255,17 @@ def fly(cfg: GcsCmdConfig, *, stream: Any = None) -> dict[str, Any]:
                 ),
                 plans_dir=out / "plans",
                 autopilots={v.name: v.autopilot for v in mission.vehicles},
+                desk=desk,
+                resend=None if foxglove is None else foxglove.take_resend,
             )
             with stop_on_signals(lambda name: live.request_stop(f"signal {name}")):
                 result = live.run()
         finally:
             fleet.set_frame_tap(None)
+            if control is not None:
+                control.close()
+            if foxglove is not None:
+                foxglove.close()
             mlog.close()
             if view is not None:
                 view.close()
@@ -239,3 +295,12 @@ def _signing(mission: Any) -> Any:
     v = mission.vehicles[0]
     p = Path(v.signing_key_file)
     return SigningConfig(v.signing_key, p.with_name(p.name + ".gcs.timestamp"))
+
+
+def _operator_request(desk: Any, req: Any, wait_s: float = 10.0) -> dict[str, Any]:
+    """``outrider ctl``'s request: queued on the desk, answered with its outcome (or
+    ``queued`` if no step took it within ``wait_s``); a bad request raises its reason."""
+    ticket = desk.submit(req, source="outrider ctl")
+    ticket.wait(wait_s)
+    result: dict[str, Any] = ticket.as_dict()
+    return result

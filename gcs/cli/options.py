@@ -18,6 +18,7 @@ import argparse
 import ast
 import importlib
 import importlib.util
+import ipaddress
 import math
 from collections.abc import Callable
 from pathlib import Path
@@ -28,6 +29,7 @@ from planners.errors import ValidationError
 
 __all__ = [
     "add_duration",
+    "add_foxglove",
     "add_json",
     "add_max_time",
     "add_mission",
@@ -44,6 +46,7 @@ __all__ = [
     "default_mission",
     "existing_dir",
     "existing_file",
+    "foxglove_address",
     "fraction",
     "module_doc",
     "non_negative_float",
@@ -53,6 +56,7 @@ __all__ = [
     "positive_int",
     "set_run",
     "sysid",
+    "view_web_address",
 ]
 
 C = TypeVar("C")
@@ -223,9 +227,97 @@ def add_quiet(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no status lines")
 
 
-def add_view(p: argparse.ArgumentParser) -> None:
-    """``--view`` (``args.view``)."""
-    p.add_argument("--view", action="store_true", help="spawn a Rerun viewer showing the mission")
+VIEW_WEB_HOST = "127.0.0.1"
+VIEW_WEB_PORT = 9090  # Rerun's web viewer port; the gRPC server takes the next one
+
+
+def _host_port(text: str, *, default_port: int, max_port: int, why: str = "") -> tuple[str, int]:
+    """``[[HOST:]PORT]``: ``(host, port)``. HOST is an IP address (IPv6 in brackets, ``[::]``)
+    or ``localhost``, default 127.0.0.1; PORT 0..``max_port`` (0: a free port)."""
+    usage = f"expected [HOST:]PORT (e.g. {default_port} or 0.0.0.0:{default_port}), got {text!r}"
+    t = text.strip()
+    host_text, sep, port_text = t.rpartition(":")
+    if not sep:
+        host_text, port_text = VIEW_WEB_HOST, t
+    elif host_text.startswith("[") and host_text.endswith("]"):
+        host_text = host_text[1:-1]
+    elif ":" in host_text:  # an IPv6 address without brackets: where does the port start?
+        raise argparse.ArgumentTypeError(f"{usage} (write an IPv6 HOST in brackets: [::1]:PORT)")
+    try:
+        port_value = int(port_text)
+    except ValueError:
+        hint = ""
+        if not sep:
+            try:
+                ipaddress.ip_address(t.strip("[]"))
+                hint = f" (a HOST needs a PORT: {t}:{default_port})"
+            except ValueError:
+                pass
+        raise argparse.ArgumentTypeError(usage + hint) from None
+    if not 0 <= port_value <= max_port:
+        raise argparse.ArgumentTypeError(f"PORT must be in 0..{max_port}{why}, got {port_text}")
+    if host_text.lower() == "localhost":
+        host_text = "127.0.0.1"
+    try:
+        host = str(ipaddress.ip_address(host_text))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"HOST must be an IP address to listen on (0.0.0.0: every interface; "
+            f"127.0.0.1: this machine only) or localhost, got {host_text!r}"
+        ) from None
+    return host, port_value
+
+
+def view_web_address(text: str) -> tuple[str, int]:
+    """``[[HOST:]PORT]`` of ``--view-web``: ``(host, port)`` (:func:`_host_port`); PORT
+    0..65534 (the gRPC server takes PORT+1; 0: free ports)."""
+    return _host_port(
+        text, default_port=VIEW_WEB_PORT, max_port=65534, why=" (the gRPC server takes PORT+1)"
+    )
+
+
+FOXGLOVE_PORT = 8765  # Foxglove's default WebSocket port
+
+
+def foxglove_address(text: str) -> tuple[str, int]:
+    """``[[HOST:]PORT]`` of ``--foxglove``: ``(host, port)`` (:func:`_host_port`)."""
+    return _host_port(text, default_port=FOXGLOVE_PORT, max_port=65535)
+
+
+def add_foxglove(p: argparse.ArgumentParser) -> None:
+    """``--foxglove [[HOST:]PORT]`` (``args.foxglove``: ``(host, port)`` or None)."""
+    p.add_argument(
+        "--foxglove",
+        type=foxglove_address,
+        nargs="?",
+        const=(VIEW_WEB_HOST, FOXGLOVE_PORT),
+        default=None,
+        metavar="[HOST:]PORT",
+        help="serve the mission live to Foxglove (WebSocket, the log's topics; operator inputs "
+        f"by service call or on /operator/input) on PORT (default {FOXGLOVE_PORT}) of HOST "
+        f"(default {VIEW_WEB_HOST}: this machine only; 0.0.0.0 lets other machines in, "
+        "unauthenticated: only on a network you trust)",
+    )
+
+
+def add_view(p: argparse.ArgumentParser, *, web_note: str | None = None) -> None:
+    """``--view`` (``args.view``) and ``--view-web [[HOST:]PORT]`` (``args.view_web``: ``(host,
+    port)`` or None; :func:`view_web_address`). ``web_note``: the command's own word on it."""
+    p.add_argument(
+        "--view", action="store_true", help="spawn a native Rerun viewer on this machine"
+    )
+    p.add_argument(
+        "--view-web",
+        type=view_web_address,
+        nargs="?",
+        const=(VIEW_WEB_HOST, VIEW_WEB_PORT),
+        default=None,
+        metavar="[HOST:]PORT",
+        help="serve the Rerun view to a web browser: the web viewer on HTTP PORT (default "
+        f"{VIEW_WEB_PORT}), the recording over gRPC on PORT+1, both on HOST (default "
+        f"{VIEW_WEB_HOST}: this machine only; 0.0.0.0 lets other machines in); prints the URL "
+        "to open; PORT 0: free ports" + (f"; {web_note}" if web_note else ""),
+    )
 
 
 def add_rrd(p: argparse.ArgumentParser) -> None:

@@ -1,9 +1,17 @@
-"""``outrider replay LOG``: summarise, re-draw or re-run a mission log (gcs/observe/replay.py)."""
+"""``outrider replay LOG``: summarise, re-draw or re-run a mission log (gcs/observe/replay.py).
+
+``--view-web [[HOST:]PORT]`` re-draws the mission (into ``--rrd FILE``, or a temporary file),
+then serves that recording to the Rerun web viewer until Ctrl-C (see ``outrider gcs --help``).
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
+import tempfile
+import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -22,6 +30,7 @@ class ReplayConfig:
     rrd: Path | None = None
     view: bool = False
     as_json: bool = False
+    view_web: tuple[str, int] | None = None  # (host, port) of --view-web
 
 
 def _default_builder() -> Builder:
@@ -48,28 +57,54 @@ def add_parser(sub: Any) -> None:
         help="re-run the controller on the logged inputs; exit 1 at the first differing decision",
     )  # fmt: skip
     options.add_rrd(p)
-    options.add_view(p)
+    options.add_view(p, web_note="re-draws the log, then serves it until Ctrl-C")
     options.add_json(p)
     options.set_run(p, config_from_args, run)
 
 
 def config_from_args(a: argparse.Namespace) -> ReplayConfig:
-    return ReplayConfig(log=a.log, verify=a.verify, rrd=a.rrd, view=a.view, as_json=a.json)
+    return ReplayConfig(
+        log=a.log, verify=a.verify, rrd=a.rrd, view=a.view, as_json=a.json, view_web=a.view_web
+    )
 
 
-def run(config: ReplayConfig, *, build: Builder | None = None) -> int:
+def _until_stopped() -> None:
+    """Block until Ctrl-C / SIGTERM."""
+    from gcs.signals import stop_on_signals
+
+    stopped = threading.Event()
+    with stop_on_signals(lambda _name: stopped.set()):
+        while not stopped.wait(0.5):
+            pass
+
+
+def run(
+    config: ReplayConfig,
+    *,
+    build: Builder | None = None,
+    serve: Callable[[str], None] | None = None,
+) -> int:
     """0, or 1 when ``--verify`` found a differing decision. ``build``: the controller builder
-    (default :func:`gcs.mission.build_controller`)."""
+    (default :func:`gcs.mission.build_controller`). ``serve(url)`` runs while ``--view-web``
+    serves the re-drawn recording (default: print the URL, wait for Ctrl-C)."""
     from gcs.observe import replay
     from gcs.observe.log import read_log
 
     data = read_log(config.log, frames=False)
     summary = replay.summarize(data)
     result: replay.VerifyResult | None = None
-    if config.verify or config.rrd is not None or config.view:
+    rrd, tmp = config.rrd, None
+    if config.view_web is not None:
+        from gcs.observe.view import web_ports
+
+        web_ports(*config.view_web)  # a port in use fails here, before the drawing
+        if rrd is None:
+            tmp = tempfile.TemporaryDirectory(prefix="outrider-replay-")
+            rrd = Path(tmp.name) / "replay.rrd"
+    if config.verify or rrd is not None or config.view:
         builder = build or _default_builder()
-        if config.rrd is not None or config.view:
-            replay.draw(data, builder, rrd=config.rrd, spawn=config.view)
+        if rrd is not None or config.view:
+            replay.draw(data, builder, rrd=rrd, spawn=config.view)
         if config.verify:
             result = replay.verify(data, builder)
     if config.as_json:
@@ -81,4 +116,16 @@ def run(config: ReplayConfig, *, build: Builder | None = None) -> int:
         print(replay.format_summary(summary))
         if result is not None:
             print(result.message())
+    if config.view_web is not None and rrd is not None:
+        from gcs.observe.view import serve_recording
+
+        sys.stdout.flush()
+        with serve_recording(rrd, config.view_web) as viewer:
+            if serve is None:
+                print(f"Rerun web viewer: {viewer.url}  (Ctrl-C to stop)", file=sys.stderr)
+                _until_stopped()
+            else:
+                serve(viewer.url)
+    if tmp is not None:
+        tmp.cleanup()
     return 0 if result is None or result.ok else 1

@@ -1,7 +1,7 @@
 """A local control socket: one JSON request per line in, one JSON reply per line out, on a
 loopback TCP port, for ``outrider ctl`` to talk to a running GCS.
 
-The server writes ``control.json`` (``{"host", "port", "token", "pid"}``, mode 0600, written
+The server writes ``control.json`` (``{"host", "port", "token", "pid", ...}``, mode 0600, written
 atomically) into the run folder and removes it when it stops. Every request carries the token
 (``{"token": ..., "request": {...}}``): another local user who cannot read the run folder
 cannot steer the mission. The reply is whatever the handler returns, or ``{"error": ...}``.
@@ -16,7 +16,7 @@ import os
 import secrets
 import socket
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +35,15 @@ class ControlUnavailable(OSError):
 class ControlServer:
     """Serves ``handler(request) -> reply`` on a loopback port (see the module docstring)."""
 
-    def __init__(self, run_dir: Path, handler: Handler, *, host: str = "127.0.0.1") -> None:
+    def __init__(
+        self,
+        run_dir: Path,
+        handler: Handler,
+        *,
+        host: str = "127.0.0.1",
+        info: Mapping[str, Any] | None = None,
+    ) -> None:
+        """``info``: more keys for control.json (e.g. the live Foxglove server's URL)."""
         self.run_dir = Path(run_dir)
         self.handler = handler
         self.token = secrets.token_hex(16)
@@ -47,8 +55,8 @@ class ControlServer:
         tmp = self.path.with_suffix(".json.tmp")
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
         with os.fdopen(fd, "w", encoding="utf-8") as f:
-            json.dump({"host": self.host, "port": self.port, "token": self.token,
-                       "pid": os.getpid()}, f)  # fmt: skip
+            json.dump({**(info or {}), "host": self.host, "port": self.port,
+                       "token": self.token, "pid": os.getpid()}, f)  # fmt: skip
         os.replace(tmp, self.path)
         self._thread = threading.Thread(target=self._serve, name="control", daemon=True)
         self._thread.start()
