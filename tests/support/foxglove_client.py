@@ -8,12 +8,14 @@ from __future__ import annotations
 import base64
 import json
 import struct
-import time
 from typing import Any
 
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from websockets.sync.client import ClientConnection, connect
 
+from gcs.clock import WallClock
+
+_WALL = WallClock()
 SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
 
 
@@ -50,9 +52,9 @@ class FoxgloveClient:
     # -- receiving --
     def pump(self, timeout_s: float = 0.2) -> None:
         """Handle what arrives within ``timeout_s``."""
-        end = time.monotonic() + timeout_s
+        end = _WALL.now() + timeout_s
         while True:
-            left = end - time.monotonic()
+            left = end - _WALL.now()
             if left <= 0:
                 return
             try:
@@ -93,9 +95,9 @@ class FoxgloveClient:
             self._responses[call] = (enc, bytes(msg[13 + n :]))
 
     def wait_for(self, what: Any, timeout_s: float = 60.0) -> None:
-        end = time.monotonic() + timeout_s
+        end = _WALL.now() + timeout_s
         while not what():
-            if time.monotonic() > end:
+            if _WALL.now() > end:
                 raise TimeoutError("the Foxglove server did not send what was expected")
             self.pump(0.2)
 
@@ -150,7 +152,7 @@ class FoxgloveClient:
                         }
                     ],
                 }
-            )  # fmt: skip
+            )
         )
 
     def publish(self, channel_id: int, payload: bytes) -> None:

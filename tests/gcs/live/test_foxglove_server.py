@@ -104,7 +104,7 @@ def test_the_server_streams_the_log_channels_with_their_schemas(served) -> None:
 
 
 def test_a_threat_reported_by_service_call_replans_the_ugv(served) -> None:
-    live, loop, mlog = served
+    live, loop, _mlog = served
     cells = loop.ctl.route.cells
     r, c_ = cells[len(cells) // 2]
     x, y = loop.ctl.grid.cell_to_world(r, c_)

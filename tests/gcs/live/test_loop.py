@@ -142,12 +142,16 @@ class Records:
         self.events: list[tuple[float, str, dict[str, Any]]] = []
         self.summary_data: dict[str, Any] | None = None
         self.layer_times: list[float] = []
+        self.status_records: list[tuple[float, dict[str, Any]]] = []
 
     def step(self, inp: dict[str, Any], out: dict[str, Any]) -> None:
         self.steps.append((inp, out))
 
-    def event(self, now_s: float, kind: str, data: dict[str, Any]) -> None:
+    def event(self, now_s: float, kind: str, data: dict[str, Any], **_: Any) -> None:
         self.events.append((now_s, kind, dict(data)))
+
+    def status(self, now_s: float, record: dict[str, Any]) -> None:
+        self.status_records.append((now_s, dict(record)))
 
     def summary(self, data: dict[str, Any]) -> None:
         self.summary_data = dict(data)
@@ -247,6 +251,14 @@ def test_the_gcs_flies_a_mission_to_the_goal_without_stopping_or_turning_back(
     assert len(result.detections) >= 3, result
     assert result.coverage > 0.3, result
     assert rec.summary_data is not None and rec.summary_data["reached_goal"]
+    # /gcs/status at most once a second of mission time and all through the mission (how
+    # often exactly depends on how often the loop runs), every vehicle in it, coverage growing
+    times = np.array([t for t, _ in rec.status_records])
+    assert len(times) >= result.duration_s / 10 and np.all(np.diff(times) >= 1.0 - 1e-6)
+    assert times[-1] >= result.duration_s - 10.0
+    last = rec.status_records[-1][1]
+    assert set(last["vehicles"]) == {n for n, _ in NAMES} and last["coverage"] > 0.3
+    assert rec.status_records[0][1]["coverage"] <= last["coverage"]
     # the UGV drove on: its mission item never went back, and once moving it never stood
     # still for more than a second of simulated time until the GCS ended the mission
     armed = np.flatnonzero(track.ugv_armed)

@@ -27,6 +27,7 @@ from gcs.observe.log import (
     read_log,
     strip_signature,
 )
+from gcs.records import RECORD_VERSION
 from planners.errors import OutriderError
 from planners.grid import Grid
 from tests.support.link_sim import SimVehicle, fleet_for, poll, running_sim
@@ -71,7 +72,7 @@ def test_a_lockstep_log_reads_back_exactly(lockstep: tuple[Path, object]) -> Non
     ctl, _ = build_small(data.mission_text, data.mission_source)
     assert data.grid == ctl.grid
     assert data.vehicles == [("ugv", "ugv"), ("uav1", "fixed_wing"), ("uav2", "fixed_wing")]
-    assert data.record_version == 1 and data.outrider_version
+    assert data.record_version == RECORD_VERSION and data.outrider_version
     assert data.metadata["test"] == "lockstep"
     assert data.attachments == ["test.toml"]
     assert len(data.fixes["ugv"]) == 121 and data.fixes["uav1"][0].heading_rad is not None
