@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from gcs.cli import options
-from gcs.cli.gcs import GcsCmdConfig, default_out, fly
+from gcs.cli.gcs import GcsCmdConfig, check_ports, default_out, fly
 from planners.errors import OutriderError
 
 DEFAULT_SPEEDUP = 20.0
@@ -134,7 +134,8 @@ def run_demo(
     from gcs.mission import load_mission
     from sim.truth_log import exposure_between, read_truth_log
 
-    load_mission(mission)  # a bad file fails here, before anything starts
+    load_mission(mission)  # a bad file or a port in use fails here, before anything starts
+    check_ports(foxglove, view_web)
     out = out or default_out("demo")
     out.mkdir(parents=True, exist_ok=True)
     truth_path = out / "truth.json"

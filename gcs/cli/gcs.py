@@ -46,6 +46,7 @@ from typing import Any
 
 from gcs.cli import options
 from gcs.clock import UnixClock, WallClock
+from gcs.net.ports import check_port_free
 from gcs.signals import stop_on_signals
 from planners.errors import ValidationError
 
@@ -149,6 +150,17 @@ def run(cfg: GcsCmdConfig, *, stream: Any = None) -> int:
     return 0 if result["reached_goal"] else 3
 
 
+def check_ports(foxglove: tuple[str, int] | None, view_web: tuple[str, int] | None) -> None:
+    """:class:`ValidationError` if the port of ``--foxglove`` or those of ``--view-web``
+    (PORT and PORT + 1) are in use: checked before anything starts or is written."""
+    if foxglove is not None:
+        check_port_free(*foxglove, "the Foxglove live server")
+    if view_web is not None and view_web[1] != 0:
+        host, port = view_web
+        check_port_free(host, port, "the Rerun web view's viewer (HTTP)")
+        check_port_free(host, port + 1, "the Rerun web view's recording (gRPC)")
+
+
 def fly(cfg: GcsCmdConfig, *, stream: Any = None) -> dict[str, Any]:
     """``outrider gcs`` as a function: returns the summary (also written to summary.json)."""
     from gcs.link import LinkTiming, MavlinkFleet
@@ -182,7 +194,9 @@ def fly(cfg: GcsCmdConfig, *, stream: Any = None) -> dict[str, Any]:
     def gcs_now() -> float:
         return gcs._now if gcs is not None else 0.0
 
-    # the links first: an endpoint that cannot be opened fails here, before any file exists
+    # the servers' ports and the links first: a port in use or an endpoint that cannot be
+    # opened fails here, before any file exists
+    check_ports(cfg.foxglove, cfg.view_web)
     with MavlinkFleet(fleet_cfg, clock=WallClock(speedup=cfg.speedup)) as fleet:
         out.mkdir(parents=True, exist_ok=True)
         mlog = MissionLog(

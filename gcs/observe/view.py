@@ -75,7 +75,6 @@ again. A view is used from one thread.
 
 from __future__ import annotations
 
-import errno
 import http.client
 import importlib.util
 import io
@@ -98,6 +97,7 @@ import rerun as rr
 from numpy.typing import ArrayLike, NDArray
 
 from gcs.clock import WallClock
+from gcs.net.ports import check_port_free, free_ports
 from planners.errors import ValidationError
 from planners.grid import Grid
 from planners.terrain import TerrainClass, TerrainMap
@@ -367,10 +367,6 @@ _WILDCARDS = ("0.0.0.0", "::")
 _ANSI = re.compile(r"\x1b\[[0-9;]*m")
 
 
-def _family(host: str) -> socket.AddressFamily:
-    return socket.AF_INET6 if ":" in host else socket.AF_INET
-
-
 def _url_host(host: str) -> str:
     """The host a browser reaches: this machine's name for a wildcard bind, IPv6 bracketed."""
     name = socket.gethostname() if host in _WILDCARDS else host
@@ -382,33 +378,6 @@ def _local_host(host: str) -> str:
     return {"0.0.0.0": "127.0.0.1", "::": "::1"}.get(host, host)
 
 
-def _check_port_free(host: str, port: int, what: str) -> None:
-    with socket.socket(_family(host), socket.SOCK_STREAM) as s:
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the servers bind
-        try:
-            s.bind((host, port))
-        except OSError as exc:
-            if exc.errno == errno.EADDRINUSE:
-                raise ValidationError(
-                    f"port {port} on {host} is already in use: the Rerun web view cannot serve "
-                    f"its {what} there (choose another port)"
-                ) from None
-            raise ValidationError(
-                f"the Rerun web view cannot listen on {host}:{port} ({what}): {exc.strerror}"
-            ) from None
-
-
-def _free_ports(host: str, n: int) -> list[int]:
-    socks = [socket.socket(_family(host), socket.SOCK_STREAM) for _ in range(n)]
-    try:
-        for s in socks:
-            s.bind((host, 0))
-        return [int(s.getsockname()[1]) for s in socks]
-    finally:
-        for s in socks:
-            s.close()
-
-
 def web_ports(host: str, port: int) -> tuple[int, int]:
     """``(web viewer HTTP port, gRPC port)`` for ``--view-web HOST:PORT``: ``PORT`` and
     ``PORT + 1`` (PORT 0: two free ports), both checked free (:class:`ValidationError` naming
@@ -417,11 +386,11 @@ def web_ports(host: str, port: int) -> tuple[int, int]:
     if not 0 <= port <= 65534:
         raise ValidationError(f"web viewer port must be in 0..65534, got {port}")
     if port == 0:
-        web, grpc = _free_ports(host, 2)
+        web, grpc = free_ports(host, 2)
     else:
         web, grpc = port, port + 1
-    _check_port_free(host, web, "web viewer (HTTP)")
-    _check_port_free(host, grpc, "recording (gRPC)")
+    check_port_free(host, web, "the Rerun web view's viewer (HTTP)")
+    check_port_free(host, grpc, "the Rerun web view's recording (gRPC)")
     return web, grpc
 
 

@@ -120,3 +120,25 @@ def test_foxglove_and_ctl_steer_a_live_mission_and_the_decisions_replay(tmp_path
     result = verify(data, build_controller)
     assert result.mismatch is None, result.message()
     assert os.path.exists(out / "foxglove_layout.json")
+
+
+@pytest.mark.parametrize(
+    ("flag", "service"),
+    [("--foxglove", "the Foxglove live server"), ("--view-web", "the Rerun web view's viewer")],
+)
+def test_a_server_port_in_use_fails_before_anything_is_started_or_written(
+    tmp_path: Path, flag: str, service: str
+) -> None:
+    import socket
+
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        for command in ("demo", "gcs"):
+            out = tmp_path / command
+            run = _outrider(command, flag, f"127.0.0.1:{port}", "--out", str(out))
+            assert run.returncode == 2, run.stderr
+            assert f"port {port} on 127.0.0.1 is already in use: {service}" in run.stderr
+            assert "Traceback" not in run.stderr
+            assert not out.exists()  # no half-written run folder
