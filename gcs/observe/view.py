@@ -33,12 +33,14 @@ Entity layout::
     world/vehicles                 all vehicles, one point each, coloured and labelled
     world/trails/<name>/<k>        flown trail, k-th segment (segments of TRAIL_SEGMENT_POINTS)
     world/footprints               the last sensor footprints (discs)
-    world/threats                  detected threat zones (circles), "T<id> x<multiplier>"
+    world/threats                  detected threat zones (circles), "T<id> x<multiplier>";
+                                   the operator's reports too (ids -1, -2, ...)
+    world/no_go                    the operator's no-go areas for the UGV, labelled by name
     world/ugv_route                commanded UGV route; world/ugv_route/waypoints its waypoints
     world/plans/<name>             each UAV's planned path
     map/area, map/start_goal       grid outline, start/goal (static, lat/lon)
     map/vehicles                   vehicles (GeoPoints, every GEO_PERIOD_S of mission time)
-    map/ugv_route, map/plans/<name>, map/threats   (GeoLineStrings)
+    map/ugv_route, map/plans/<name>, map/threats, map/no_go   (GeoLineStrings)
     metrics/<name>                 time series (Scalars)
     legend                         colours of vehicles, terrain and layers (static text)
 
@@ -134,6 +136,7 @@ UAV_COLORS = (
 )
 LOST_COLOR = "#808080"
 THREAT_COLOR = "#ff2020"
+NO_GO_COLOR = "#ff9900"
 START_COLOR = "#ffffff"
 GOAL_COLOR = "#ffd700"
 LAYER_CMAPS = {"exposure": "magma", "entropy": "viridis", "reward": "cividis"}
@@ -149,6 +152,7 @@ _Z = {
     "route": 15.0,
     "plans": 16.0,
     "threats": 20.0,
+    "no_go": 21.0,
     "start_goal": 25.0,
     "vehicles": 30.0,
 }
@@ -620,6 +624,8 @@ class MissionView:
         self._trail_seg = [0] * n
         self._trail_styled = [False] * n
         self._threats: dict[int, tuple[float, float, float, float]] = {}
+        self._reported = 0  # operator-reported threats so far (the controller's ids -1, -2, ..)
+        self._no_go: dict[str, NDArray[np.float64]] = {}  # name -> closed ring (world metres)
         self._last_geo_s = -math.inf
         self._plans_styled: set[int] = set()
         self._last_layer: dict[str, tuple[bytes, float, float]] = {}
@@ -729,6 +735,7 @@ class MissionView:
             "+ /world/trails/**",
             "+ /world/footprints",
             "+ /world/threats",
+            "+ /world/no_go",
             "+ /world/ugv_route/**",
             "+ /world/plans/**",
         ]
@@ -874,6 +881,23 @@ class MissionView:
             ),
             static=True,
         )
+        rec.log(
+            "world/no_go",
+            rr.LineStrips2D.from_fields(
+                colors=[_packed(NO_GO_COLOR)],
+                radii=rr.Radius.ui_points(2.0),
+                show_labels=True,
+                draw_order=_Z["no_go"],
+            ),
+            static=True,
+        )
+        rec.log(
+            "map/no_go",
+            rr.GeoLineStrings.from_fields(
+                colors=[_packed(NO_GO_COLOR)], radii=rr.Radius.ui_points(2.0)
+            ),
+            static=True,
+        )
         ugv = [_packed(UGV_COLOR)]
         rec.log(
             "world/ugv_route",
@@ -922,7 +946,12 @@ class MissionView:
         for i, name in enumerate(self.names):
             colour = UGV_COLOR if i == 0 else UAV_COLORS[(i - 1) % len(UAV_COLORS)]
             lines.append(f"- `{colour}` {name}" + (" (UGV)" if i == 0 else f" (UAV {i})"))
-        lines += ["", f"- `{THREAT_COLOR}` threat zones, `{LOST_COLOR}` lost vehicles", ""]
+        lines += [
+            "",
+            f"- `{THREAT_COLOR}` threat zones, `{NO_GO_COLOR}` no-go areas, `{LOST_COLOR}` lost "
+            "vehicles",
+            "",
+        ]
         lines += ["### Terrain", ""]
         lines += [f"- `{TERRAIN_COLORS[c]}` {c.key}" for c in TerrainClass]
         lines += [
@@ -999,6 +1028,7 @@ class MissionView:
         for i in went_lost:
             rec.log(f"world/plans/{self._paths[i]}", rr.Clear(recursive=False))
             rec.log(f"map/plans/{self._paths[i]}", rr.Clear(recursive=False))
+        self._log_operator(inp.get("operator") or (), out.get("operator") or ())
         self._log_observations(inp.get("observations") or ())
         ugv = out.get("ugv")
         if ugv is not None:
@@ -1073,17 +1103,74 @@ class MissionView:
             ),
         )
         if changed:
-            ids = sorted(self._threats)
-            rings = [self._circle(*self._threats[k][:3]) for k in ids]
-            labels = [f"T{k} x{self._threats[k][3]:g}" for k in ids]
+            self._draw_threats()
+
+    def _draw_threats(self) -> None:
+        rec = self._rec
+        assert rec is not None
+        ids = sorted(self._threats)
+        rings = [self._circle(*self._threats[k][:3]) for k in ids]
+        labels = [f"T{k} x{self._threats[k][3]:g}" for k in ids]
+        rec.log(
+            "world/threats",
+            rr.LineStrips2D.from_fields(
+                strips=np.stack([self._view_xy(r) for r in rings]), labels=labels
+            ),
+        )
+        rec.log(
+            "map/threats",
+            rr.GeoLineStrings.from_fields(line_strings=[self._latlon(r) for r in rings]),
+        )
+
+    def _log_operator(
+        self, inputs: Sequence[Mapping[str, Any]], outcomes: Sequence[Mapping[str, Any]]
+    ) -> None:
+        """The operator's applied threat reports and no-go areas (refused ones draw nothing)."""
+        rec = self._rec
+        assert rec is not None
+        applied = {int(o["input_id"]) for o in outcomes if o["applied"]}
+        threats = no_go = False
+        for i in inputs:
+            if int(i["input_id"]) not in applied:
+                continue
+            kind = i["kind"]
+            if kind == "report_threat":
+                self._reported += 1
+                self._threats[-self._reported] = (
+                    float(i["x_m"]),
+                    float(i["y_m"]),
+                    float(i["radius_m"]),
+                    float(i["multiplier"]),
+                )
+                threats = True
+            elif kind == "add_no_go":
+                poly = i.get("polygon_xy") or ()
+                if poly:
+                    ring = np.asarray(poly, dtype=np.float64).reshape(-1, 2)
+                    ring = np.vstack([ring, ring[:1]])
+                else:
+                    ring = self._circle(float(i["x_m"]), float(i["y_m"]), float(i["radius_m"]))
+                self._no_go[str(i["name"])] = ring
+                no_go = True
+            elif kind == "remove_no_go":
+                no_go = self._no_go.pop(str(i["name"]), None) is not None or no_go
+        if threats:
+            self._draw_threats()
+        if no_go:
+            names = sorted(self._no_go)
+            if not names:
+                rec.log("world/no_go", rr.Clear(recursive=False))
+                rec.log("map/no_go", rr.Clear(recursive=False))
+                return
+            rings = [self._no_go[n] for n in names]
             rec.log(
-                "world/threats",
+                "world/no_go",
                 rr.LineStrips2D.from_fields(
-                    strips=np.stack([self._view_xy(r) for r in rings]), labels=labels
+                    strips=[self._view_xy(r) for r in rings], labels=names
                 ),
             )
             rec.log(
-                "map/threats",
+                "map/no_go",
                 rr.GeoLineStrings.from_fields(line_strings=[self._latlon(r) for r in rings]),
             )
 

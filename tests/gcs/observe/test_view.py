@@ -348,6 +348,63 @@ def test_a_lost_uav_is_marked_and_its_plan_cleared(tmp_path: Path) -> None:
     assert column(chunks["/world/plans/uav1"], "Clear:is_recursive")
 
 
+def test_the_operators_threats_and_no_go_areas_are_drawn_as_the_controller_applied_them(
+    tmp_path: Path,
+) -> None:
+    from gcs.controller import AddNoGo, RemoveNoGo, ReportThreat
+
+    terrain = load_terrain(SMALL)
+    g = terrain.grid
+    setup = setup_trial(SMALL, terrain, 1, 1)
+    ctl = MissionController(
+        terrain, ControllerConfig(start_cell=setup.start, goal_cell=setup.goal, n_uavs=1)
+    )
+    ux, uy = g.cell_to_world(*setup.start)
+    gx, gy = g.cell_to_world(*setup.goal)
+    x, y, yaw = setup.uav_poses[0]
+    tel = [Telemetry(0, float(ux), float(uy), 0.0), Telemetry(1, x, y, yaw, 120.0)]
+    ctl.step(0.0, tel)
+    assert ctl.route is not None
+    r, c = ctl.route.cells[len(ctl.route.cells) // 2]
+    tx, ty = (float(v) for v in g.cell_to_world(r, c))
+    # two areas off the route: the far corners from the start, on either side of the route
+    (qx, qy), (fx, fy) = (
+        (float(v) for v in g.cell_to_world(rr, cc))
+        for rr, cc in ((g.rows // 5, g.cols // 5), (4 * g.rows // 5, 4 * g.cols // 5))
+    )
+    rrd = tmp_path / "operator.rrd"
+    steps = [
+        [ReportThreat(1, tx, ty, 150.0, 20.0)],
+        [
+            AddNoGo(2, "quarry", qx, qy, 80.0),
+            AddNoGo(3, "goal", float(gx), float(gy), 50.0),  # refused: it covers the goal
+            AddNoGo(
+                4, "field", polygon_xy=((fx - 100, fy - 100), (fx + 100, fy - 100), (fx, fy + 100))
+            ),
+        ],
+        [RemoveNoGo(5, "quarry")],
+    ]
+    outcomes = []
+    with MissionView(g, terrain, ["ugv", "uav1"], rrd=rrd) as view:
+        for k, ops in enumerate(steps):
+            now = 0.5 * (k + 1)
+            res = ctl.step(now, tel, operator=ops)
+            outcomes += [(o.input_id, o.applied) for o in res.operator]
+            view.step(encode_input(now, tel, [], ops), encode_output(now, res))
+    assert outcomes == [(1, True), (2, True), (3, False), (4, True), (5, True)], res.operator
+    assert set(ctl.no_go) == {"field"}
+    chunks = read_rrd(rrd)
+    assert latest(chunks["/world/threats"], "LineStrips2D:labels") == ["T-1 x20"]
+    assert latest(chunks["/world/no_go"], "LineStrips2D:labels") == ["field"]  # quarry removed
+    assert any(len(v) == 2 for v in column(chunks["/world/no_go"], "LineStrips2D:labels"))
+    ((ring,),) = [v for v in [latest(chunks["/map/no_go"], "GeoLineStrings:line_strings")]]
+    lat, lon = g.world_to_latlon(fx, fy - 100 / 3)  # the triangle's centroid
+    corners = np.asarray(ring)[:-1]  # the ring is closed
+    assert len(corners) == 3
+    assert np.mean(corners[:, 0]) == pytest.approx(float(lat), abs=1e-5)
+    assert np.mean(corners[:, 1]) == pytest.approx(float(lon), abs=1e-5)
+
+
 # ---- bad input ---------------------------------------------------------------------------------
 def test_a_layer_of_the_wrong_shape_is_refused_naming_both_shapes(tmp_path: Path) -> None:
     g, terrain = small_world()
