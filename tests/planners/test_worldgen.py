@@ -75,16 +75,34 @@ SHARE_RANGES_V1: Mapping[TerrainClass, tuple[float, float]] = {
 
 # sha256 of generate_world(seed=s, params=WorldGenParams(size_m=size)).classes.tobytes() as
 # the generator made them before road_mapping existed (numpy 2.4.6, scipy 1.17.1):
-# road_mapping=1 must reproduce them bit for bit.
-V1_SHA256: Mapping[tuple[float, int], str] = {
-    (5000.0, 0): "fe3446a393d54c29ab013caecaed8d205f09cd9e86f44b7bc6204e82facbe946",
-    (5000.0, 1): "7af061183bd3021f377184e8fe68a7c86b65491ac6f86ea4785be22144983f49",
-    (5000.0, 2): "6a5234cc442752ef389c54669605509d3c2679b0127b1c828fa6cfe7e7ee3a3b",
-    (5000.0, 3): "3738c25d34d0591672b9ae06ca568c89e1bf818b25b9c85f4f5cae0e31a46488",
-    (2000.0, 0): "9c03fd40f9aa90ece3907c20f0f949a65c78fbeb98ec2e1141b3a26f5c11dafc",
-    (2000.0, 1): "7601cc6b205b6784c26e87e28c58a2395ff9b6f04b7a7e9648869fdef4ecd4f4",
-    (2000.0, 2): "70d5d5396c393f6140fb5ca211cd0baecd3d1df846c44eab8aed329dffc52db6",
-    (2000.0, 3): "1ff85df3623b977f719f0c36d61e3cc0e48a8726c9cfb5fa326689c8148c5468",
+# road_mapping=1 must reproduce them bit for bit. Bit for bit holds on one CPU and numpy
+# build: numpy picks its SIMD loops by CPU (AVX2 vs AVX-512), and they round transcendental
+# functions differently in the last bit, which moves a few thresholded cells (and, through the
+# road network, more). So each machine kind seen here has its own digests, all from the
+# pre-mapping generator (git 895740f^) run on that machine: "x86-64-v3" (AVX2, where they were
+# first taken) and "avx512-icl" (numpy's AVX512_ICL loops). A machine must match one kind in
+# full.
+V1_SHA256: Mapping[str, Mapping[tuple[float, int], str]] = {
+    "x86-64-v3": {
+        (5000.0, 0): "fe3446a393d54c29ab013caecaed8d205f09cd9e86f44b7bc6204e82facbe946",
+        (5000.0, 1): "7af061183bd3021f377184e8fe68a7c86b65491ac6f86ea4785be22144983f49",
+        (5000.0, 2): "6a5234cc442752ef389c54669605509d3c2679b0127b1c828fa6cfe7e7ee3a3b",
+        (5000.0, 3): "3738c25d34d0591672b9ae06ca568c89e1bf818b25b9c85f4f5cae0e31a46488",
+        (2000.0, 0): "9c03fd40f9aa90ece3907c20f0f949a65c78fbeb98ec2e1141b3a26f5c11dafc",
+        (2000.0, 1): "7601cc6b205b6784c26e87e28c58a2395ff9b6f04b7a7e9648869fdef4ecd4f4",
+        (2000.0, 2): "70d5d5396c393f6140fb5ca211cd0baecd3d1df846c44eab8aed329dffc52db6",
+        (2000.0, 3): "1ff85df3623b977f719f0c36d61e3cc0e48a8726c9cfb5fa326689c8148c5468",
+    },
+    "avx512-icl": {
+        (5000.0, 0): "fc37c47eaac196148fc28f7868a32e88783642970d27502d3eba0a1d040ecf6d",
+        (5000.0, 1): "30d823507a453d16409a4930609e9049edff73ce9d1f1ecb529114ef8101fa1e",
+        (5000.0, 2): "9f612a9e6e44cebf2221493f99d7844c32c0e54180a7810ead31c84d0fbc2014",
+        (5000.0, 3): "4a371ceae3c46d2f41c6fe8c819f551332eabadc5aad4448251c271a2e6e64c1",
+        (2000.0, 0): "9c03fd40f9aa90ece3907c20f0f949a65c78fbeb98ec2e1141b3a26f5c11dafc",
+        (2000.0, 1): "7601cc6b205b6784c26e87e28c58a2395ff9b6f04b7a7e9648869fdef4ecd4f4",
+        (2000.0, 2): "d93ba1c9b37cd217cbd14c2afcef02ba7f09d83c271fe325084feabaf576659a",
+        (2000.0, 3): "1ff85df3623b977f719f0c36d61e3cc0e48a8726c9cfb5fa326689c8148c5468",
+    },
 }
 
 SEEDS = tuple(range(10))
@@ -150,14 +168,18 @@ def test_different_seeds_give_different_worlds(worlds: dict[int, TerrainMap]) ->
 
 
 def test_road_mapping_1_reproduces_the_older_worlds(worlds_v1: dict[int, TerrainMap]) -> None:
-    for (size_m, seed), digest in V1_SHA256.items():
+    keys = next(iter(V1_SHA256.values())).keys()
+    digests = {}
+    for size_m, seed in keys:
         if size_m == DEFAULT_WORLDGEN_PARAMS.size_m:
             classes = worlds_v1[seed].classes
         else:
             classes = generate_world(
                 seed=seed, params=WorldGenParams(size_m=size_m, road_mapping=1)
             ).classes
-        assert hashlib.sha256(classes.tobytes()).hexdigest() == digest, (size_m, seed)
+        digests[(size_m, seed)] = hashlib.sha256(classes.tobytes()).hexdigest()
+    kinds = [kind for kind, known in V1_SHA256.items() if dict(known) == digests]
+    assert kinds, f"no machine kind's older worlds match: {digests}"
 
 
 @pytest.mark.parametrize("seed", SEEDS)
