@@ -47,6 +47,7 @@ from typing import Any
 from gcs.cli import options
 from gcs.clock import UnixClock, WallClock
 from gcs.net.ports import check_port_free
+from gcs.observe.log import next_segment_path
 from gcs.signals import stop_on_signals
 from planners.errors import ValidationError
 
@@ -70,6 +71,7 @@ class GcsCmdConfig:
     connect_timeout_s: float = 30.0
     status: bool = True
     log_frames: bool = True
+    resume: Path | None = None  # --resume RUN_DIR: continue the mission logged there
 
 
 def _backend(text: str) -> tuple[str, str]:
@@ -88,6 +90,13 @@ def add_parser(sub: Any) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     options.add_mission(p)
+    p.add_argument(
+        "--resume",
+        type=Path,
+        metavar="RUN_DIR",
+        help="continue the mission whose GCS died, from its log in RUN_DIR (the mission is "
+        "the log's; the log goes on in RUN_DIR/gcs.1.mcap, ...)",
+    )
     p.add_argument(
         "--endpoints",
         help="comma-separated GCS-side endpoints, one per vehicle in file order "
@@ -122,7 +131,13 @@ def config_from_args(a: argparse.Namespace) -> GcsCmdConfig:
     eps = None
     if a.endpoints:
         eps = tuple(e.strip() for e in a.endpoints.split(",") if e.strip())
+    if a.resume is not None and (a.mission is not None or a.out is not None):
+        raise ValidationError(
+            "--resume RUN_DIR takes the mission and the output folder from the log: "
+            "give neither --mission nor --out"
+        )
     return GcsCmdConfig(
+        resume=a.resume,
         mission=options.default_mission(a.mission),
         endpoints=eps,
         out=a.out,
@@ -172,14 +187,30 @@ def fly(cfg: GcsCmdConfig, *, stream: Any = None) -> dict[str, Any]:
     from gcs.observe.layout import layout_json, mission_layout
     from gcs.observe.log import MissionLog
 
-    mission = load_mission(cfg.mission)  # validated before anything starts
-    text = Path(cfg.mission).read_text(encoding="utf-8")
-    order = controller_vehicles(mission)
-    controller, world = build_controller(text, str(cfg.mission))
-    out = cfg.out or default_out()
-    log_path = out / "gcs.mcap"
-    if log_path.exists():
-        raise ValidationError(f"{log_path} exists: give another --out")
+    resume = None
+    epoch_ns: int | None = None
+    segment_meta: dict[str, str] = {}
+    if cfg.resume is not None:
+        resumed = _resumed(cfg.resume, stream)
+        mission, text, source = resumed.mission, resumed.text, resumed.source
+        controller, world, resume = resumed.controller, resumed.world, resumed.state
+        order = controller_vehicles(mission)
+        out = cfg.resume
+        log_path = next_segment_path(out / "gcs.mcap")
+        epoch_ns = resumed.epoch_ns
+        segment_meta = {"segment": str(resume.segment), "resumes": "gcs.mcap"}
+    else:
+        mission = load_mission(cfg.mission)  # validated before anything starts
+        text = Path(cfg.mission).read_text(encoding="utf-8")
+        source = str(cfg.mission)
+        order = controller_vehicles(mission)
+        controller, world = build_controller(text, source)
+        out = cfg.out or default_out()
+        log_path = out / "gcs.mcap"
+        if log_path.exists():
+            raise ValidationError(
+                f"{log_path} exists: give another --out (or --resume {out} to continue it)"
+            )
     endpoints = None if cfg.endpoints is None else list(cfg.endpoints)
     fleet_cfg = fleet_config(
         mission,
@@ -202,11 +233,16 @@ def fly(cfg: GcsCmdConfig, *, stream: Any = None) -> dict[str, Any]:
         mlog = MissionLog(
             log_path,
             mission_text=text,
-            mission_source=str(cfg.mission),
+            mission_source=source,
             grid=world.terrain.grid,
             vehicles=vehicles,
-            meta={"speedup": f"{cfg.speedup:g}", "endpoints": json.dumps(endpoints or [])},
+            meta={
+                "speedup": f"{cfg.speedup:g}",
+                "endpoints": json.dumps(endpoints or []),
+                **segment_meta,
+            },
             unix_epoch_s=UnixClock().now(),
+            unix_epoch_ns=epoch_ns,
         )
         if cfg.log_frames:
             fleet.set_frame_tap(
@@ -271,6 +307,7 @@ def fly(cfg: GcsCmdConfig, *, stream: Any = None) -> dict[str, Any]:
                 autopilots={v.name: v.autopilot for v in mission.vehicles},
                 desk=desk,
                 resend=None if foxglove is None else foxglove.take_resend,
+                resume=resume,
             )
             with stop_on_signals(lambda name: live.request_stop(f"signal {name}")):
                 result = live.run()
@@ -290,6 +327,59 @@ def fly(cfg: GcsCmdConfig, *, stream: Any = None) -> dict[str, Any]:
         summary["rrd"] = str(cfg.rrd)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     return summary
+
+
+@dataclass(frozen=True)
+class _Resumed:
+    """What ``--resume`` continues from (:func:`_resumed`)."""
+
+    mission: Any  # the logged mission, parsed (keys loaded)
+    text: str
+    source: str
+    controller: Any  # re-run over every logged step
+    world: Any
+    state: Any  # gcs.live.resume.ResumeState
+    epoch_ns: int  # the log's epoch: mission times continue
+
+
+def _resumed(run_dir: Path, stream: Any) -> _Resumed:
+    """What ``--resume RUN_DIR`` continues from: the log read (every segment), its mission
+    parsed, the controller re-run over every logged step and checked against the log."""
+    import tomllib
+
+    from gcs.live.resume import resume_state
+    from gcs.mission import build_controller, parse_mission
+    from gcs.observe.log import read_log
+    from gcs.observe.replay import rerun
+
+    first = run_dir / "gcs.mcap"
+    if not run_dir.is_dir():
+        raise ValidationError(f"--resume {run_dir}: no such folder")
+    if not first.exists():
+        raise ValidationError(f"--resume {run_dir}: no mission log (gcs.mcap) in it")
+    data = read_log(first, frames=False)
+    try:
+        parsed = tomllib.loads(data.mission_text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ValidationError(f"{first}: the logged mission is not valid TOML ({exc})") from None
+    mission = parse_mission(
+        parsed, source=data.mission_source, base_dir=Path(data.mission_source).parent
+    )
+    print(f"resuming {run_dir}: re-running {len(data.steps)} logged steps"
+          + (f" ({data.problem})" if data.problem else ""),
+          file=stream or sys.stderr, flush=True)  # fmt: skip
+    wall = WallClock()
+    t0 = wall.now()
+    controller, world, check = rerun(data, build_controller)
+    if not check.ok:
+        raise ValidationError(f"cannot resume {run_dir}: {check.message()}")
+    print(f"  the controller is where the log left it (t={data.steps[-1][0]['now_s']:.1f} s; "
+          f"re-run in {wall.now() - t0:.1f} s)", file=stream or sys.stderr, flush=True)  # fmt: skip
+    state = resume_state(data, len(data.vehicles))
+    return _Resumed(
+        mission, data.mission_text, data.mission_source, controller, world, state,
+        data.unix_epoch_ns,
+    )  # fmt: skip
 
 
 def _signing(mission: Any) -> Any:

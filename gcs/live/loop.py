@@ -69,7 +69,9 @@ from gcs.link.events import LinkLostEvent, LinkRecoveredEvent, VehicleRebooted
 from gcs.link.messages import Footprint as FootprintMsg
 from gcs.link.messages import FootprintRates, ThreatDetection
 from gcs.link.modes import Autopilot, Role
+from gcs.link.stored import first_mismatch
 from gcs.live.operator import OperatorDesk
+from gcs.live.resume import MISSION_CLOCK_EVENT, ResumeState
 from gcs.observe.qgc_plan import write_plan
 from gcs.records import encode_input, encode_output
 from planners.belief import Footprint, Threat
@@ -412,7 +414,7 @@ class _Sender:
         waypoints are the ones it is driving on; carry on at the item it is driving to."""
         mark = self._reached_mark()
         old = list(self.vehicle.mission_items or ())
-        base = min(job.base, len(old))
+        base = min(max(job.base, 0), len(old))
         items = old[:base] + list(job.items)
         st = self.vehicle.state()
         current = st.mission_index if st.mission_index is not None else base
@@ -443,6 +445,37 @@ class _Sender:
 
 
 _NAV_WAYPOINT = 16  # MAV_CMD_NAV_WAYPOINT
+
+
+def _unpadded(items: list[MissionItem]) -> list[MissionItem]:
+    """A mission read back without the copies of its last item that a MAVLink FTP write pads
+    it with (ArduPilot's list cannot shrink that way: :meth:`Vehicle.upload_mission`)."""
+    n = len(items)
+    while n > 1 and items[n - 1].matches(items[n - 2]):
+        n -= 1
+    return items[:n]
+
+
+def _differs(
+    onboard: Sequence[MissionItem] | None, sent: Sequence[MissionItem], st: VehicleState
+) -> str | None:
+    """How the items onboard differ from those sent, as this autopilot stores them
+    (:func:`gcs.link.stored.first_mismatch`: ArduPilot keeps frame 6 as 3, NaN yaw as 0, ...);
+    None: they are the same."""
+    if onboard is None:
+        return "its mission could not be read back"
+    return first_mismatch(sent, onboard, st.autopilot, st.kind)
+
+
+def _in_mission_mode(v: VehicleLink, st: VehicleState) -> bool:
+    """The vehicle is in the mode that flies its mission (AUTO; PX4's AUTO.MISSION)."""
+    modes = getattr(v, "modes", None)
+    if modes is not None:
+        try:
+            return str(st.mode) == str(modes.role_mode(Role.MISSION))
+        except LinkError:
+            return False
+    return str(st.mode).upper() in ("AUTO", "AUTO.MISSION", "MISSION")
 
 
 # ---- status -----------------------------------------------------------------------------------
@@ -515,9 +548,11 @@ class GcsResult:
     ugv_distance_m: float
     errors: list[str]
     payload: dict[str, int]
+    resume: dict[str, Any] | None = None  # a resumed GCS: what it found and did
 
     def as_dict(self) -> dict[str, Any]:
         return {
+            **({} if self.resume is None else {"resume": self.resume}),
             "reached_goal": self.reached_goal,
             "aborted": self.aborted,
             "duration_s": round(self.duration_s, 3),
@@ -555,8 +590,11 @@ class LiveGcs:
         autopilots: Mapping[str, str] | None = None,
         desk: OperatorDesk | None = None,
         resend: Callable[[], set[str]] | None = None,
+        resume: ResumeState | None = None,
     ) -> None:
         """vehicles : (name, type) in controller order -- the UGV first, then the UAVs.
+        resume : continue the mission a dead GCS logged (:mod:`gcs.live.resume`; the
+            controller must be the re-run one): no start, the vehicles' missions read back.
         desk : where operator inputs wait for the next step (None: no operator inputs).
         resend : the topics a live client subscribed to since the last call (their latest
             GeoJSON state is logged again)."""
@@ -604,6 +642,25 @@ class LiveGcs:
         self._geo_latest: dict[str, dict[str, Any]] = {}  # topic -> its latest GeoJSON
         self._next_status_log = 0.0
         self.operator_inputs = 0
+        self.resume = resume
+        self.resume_report: dict[str, Any] | None = None
+        if resume is not None:
+            if len(resume.odometers) != len(vehicles):
+                raise ValidationError(
+                    f"the log to resume has {len(resume.odometers)} vehicles, the mission "
+                    f"{len(vehicles)}"
+                )
+            self._t0 = resume.t0_boot_s
+            self._last_boot = resume.t0_boot_s + resume.now_s
+            self._now = resume.now_s
+            self._steps = resume.steps
+            self._route_versions = resume.route_versions
+            self._uav_plans = resume.uav_plans
+            self._ugv_base = resume.ugv_base
+            self._odo = list(resume.odometers)
+            self._last_xy = list(resume.last_xy)
+            self._est_exposure = resume.estimated_exposure
+            self._next_layers = resume.now_s
 
     # -- control from outside (signal handlers) --
     def request_stop(self, reason: str = "interrupted") -> None:
@@ -616,11 +673,14 @@ class LiveGcs:
         boot = ugv.time_boot_s
         if boot is None:
             return None
+        t0 = self._t0
         if self._t0 is None:
             self._t0 = boot
         if self._last_boot is not None and boot + 5.0 < self._last_boot:
             # the UGV rebooted: carry mission time on from where it was
             self._t0 = boot - self._now
+        if self._t0 != t0 and self.log is not None:  # what a resumed GCS needs to know
+            self.log.event(self._now, MISSION_CLOCK_EVENT, {"t0_boot_s": self._t0})
         self._last_boot = boot
         self._now = max(self._now, boot - self._t0)
         return self._now
@@ -721,6 +781,72 @@ class LiveGcs:
             )
             for i, (n, v) in enumerate(zip(self.names, self.links, strict=True))
         ]
+        if self.resume is not None:
+            self._reattach(self.resume, states)
+
+    def _reattach(self, r: ResumeState, states: Sequence[VehicleState]) -> None:
+        """A resumed GCS: read back each vehicle's mission and leave it, re-upload the last
+        command, or start the vehicle again on the rest of it (:mod:`gcs.live.resume`)."""
+        report: dict[str, Any] = {"from_s": r.now_s, "vehicles": {}}
+        for i, (v, st) in enumerate(zip(self.links, states, strict=True)):
+            name, sender = self.names[i], self.senders[i]
+            if i == 0:
+                expected = list(self._ugv_items(r.route_xy))
+            elif i in r.plans_xyz:
+                expected = list(self._uav_items(r.plans_xyz[i][: self.opt.uav_plan_items]))
+            else:
+                expected = []
+            try:
+                onboard: list[MissionItem] | None = list(v.download_mission())
+            except LinkError as exc:
+                log.warning("%s: cannot read its mission back: %s", name, exc)
+                onboard = None
+            flying = bool(st.armed) and _in_mission_mode(v, st)
+            if onboard is not None:
+                onboard = _unpadded(onboard)
+            if i == 0:
+                tail = None if onboard is None else onboard[self._ugv_base :]
+            else:
+                tail = None if onboard is None else onboard[len(onboard) - len(expected) :]
+            why = _differs(tail, expected, st)
+            same = why is None
+            if flying and onboard is not None:
+                sender.started.set()
+                if same or not expected:
+                    action = "kept"
+                elif i == 0:
+                    action = "re-uploaded"
+                    sender.submit(_Job("route", tuple(expected), base=self._ugv_base))
+                else:
+                    action = "re-uploaded"
+                    sender.submit(_Job("plan", tuple(expected)))
+            elif expected:
+                action = "restarted"
+                if i == 0:  # from the waypoint it was driving to: never back
+                    k = 0
+                    if st.mission_index is not None:
+                        k = min(max(st.mission_index - self._ugv_base, 0), len(expected) - 1)
+                    expected = expected[k:]
+                    self._ugv_base = -k  # vehicle index j is the route's waypoint j + k
+                sender.submit(_Job("start", tuple(expected)))
+            else:
+                action = "no command"
+            report["vehicles"][name] = {
+                "action": action,
+                **({} if same or action == "no command" else {"why": why}),
+                "mode": str(st.mode),
+                "armed": bool(st.armed),
+                "onboard_items": None if onboard is None else len(onboard),
+            }
+            log.warning("resume: %s %s (%s, %s)", name, action, st.mode,
+                        "armed" if st.armed else "disarmed")  # fmt: skip
+        acts = [d["action"] for d in report["vehicles"].values()]
+        report["uploads_avoided"] = acts.count("kept")
+        report["reuploads"] = acts.count("re-uploaded")
+        report["restarts"] = acts.count("restarted")
+        self.resume_report = report
+        if self.log is not None:
+            self.log.event(r.now_s, "resumed", report)
 
     def warm_up(self) -> float:
         """Run the planners once on a copy of the controller, so that their compiled kernels
@@ -753,7 +879,7 @@ class LiveGcs:
 
     def _loop(self) -> bool:
         opt = self.opt
-        first = True
+        first = self.resume is None
         next_step = 0.0
         while not self._stop.is_set():
             states = [v.state() for v in self.links]
@@ -816,6 +942,10 @@ class LiveGcs:
                 fc = self._geo_latest.get(topic)
                 if fc is not None and self.log is not None:
                     self.log.geojson(now, topic, fc)
+        if self.log is not None and (result.ugv is not None or result.uavs):
+            # written ahead: a command is on disk before any vehicle can have it, so a GCS
+            # resumed after a crash knows every command the vehicles may be flying
+            self.log.flush()
         self._dispatch(now, result, start=start)
         if result.ended:
             self.request_stop(f"ended by the operator: {ctl.ended}")
@@ -1185,6 +1315,7 @@ class LiveGcs:
             ugv_distance_m=self._odo[0],
             errors=errors,
             payload=self._payload_counts(),
+            resume=self.resume_report,
         )
         if self.log is not None:
             self.log.summary(res.as_dict())

@@ -80,6 +80,11 @@ outputs 1.3 MB. A flush costs about 0.3 ms.
 Crash safety: a daemon thread calls the writer's ``flush()`` (which ends the current chunk and
 writes it to the file) at least every ``flush_period_s`` of wall time, so after a ``kill -9``
 everything logged before the last flush reads back (:func:`read_log` says ``truncated``).
+
+Segments: a GCS resumed after a crash (``outrider gcs --resume``, :mod:`gcs.live.resume`)
+writes the mission on in ``gcs.1.mcap`` (then ``gcs.2.mcap``, ...) beside ``gcs.mcap``, with
+the same epoch and mission metadata plus ``segment`` and ``resumes``; :func:`read_log` of the
+first file reads them all as one mission.
 """
 
 from __future__ import annotations
@@ -133,13 +138,16 @@ __all__ = [
     "LogFileError",
     "MissionLog",
     "MissionLogData",
+    "SegmentInfo",
     "TopicInfo",
     "compass_heading_rad",
     "feature_collection",
     "geojson_circle",
     "geojson_line",
+    "next_segment_path",
     "outrider_version",
     "read_log",
+    "segment_paths",
     "strip_signature",
 ]
 
@@ -481,8 +489,11 @@ class MissionLog:
         vehicles: Sequence[tuple[str, str]],
         meta: Mapping[str, str] = _NO_META,
         unix_epoch_s: float,
+        unix_epoch_ns: int | None = None,
         flush_period_s: float = 1.0,
     ) -> None:
+        """``unix_epoch_ns``: the epoch exactly (a resumed mission's next segment keeps its
+        first segment's), instead of ``unix_epoch_s``."""
         self.path = Path(path)
         if not (math.isfinite(flush_period_s) and flush_period_s > 0):
             raise ValidationError(f"flush_period_s must be > 0, got {flush_period_s}")
@@ -509,7 +520,9 @@ class MissionLog:
             raise LogFileError(self.path, f"cannot create its folder ({exc})") from None
         self.grid = grid
         self.vehicles = tuple((str(n), str(t)) for n, t in vehicles)
-        self.epoch_ns = int(round(unix_epoch_s * 1e9))
+        self.epoch_ns = (
+            int(unix_epoch_ns) if unix_epoch_ns is not None else int(round(unix_epoch_s * 1e9))
+        )
         self.flush_period_s = float(flush_period_s)
         self._ctx = foxglove.Context()
         try:
@@ -882,6 +895,16 @@ class Fix(NamedTuple):
     heading_rad: float | None
 
 
+class SegmentInfo(NamedTuple):
+    """One file of a mission log (:func:`read_log`): a GCS killed while writing it leaves it
+    truncated, and a resumed GCS writes the next."""
+
+    path: Path
+    truncated: bool
+    problem: str | None
+    steps: int
+
+
 @dataclass
 class MissionLogData:
     """What :func:`read_log` read from a mission log.
@@ -914,6 +937,7 @@ class MissionLogData:
     attachments: list[str] = field(default_factory=list)
     truncated: bool = False
     problem: str | None = None
+    segments: list[SegmentInfo] = field(default_factory=list)  # the files read, in order
 
     def now_s(self, log_time_ns: int) -> float:
         return (log_time_ns - self.unix_epoch_ns) / 1e9
@@ -992,13 +1016,80 @@ def _grid_from(text: str | None) -> Grid | None:
     )
 
 
-def read_log(path: str | Path, *, frames: bool = True) -> MissionLogData:
+def segment_paths(path: str | Path) -> list[Path]:
+    """The files of one mission's log: ``path`` (``gcs.mcap``) and the segments a resumed GCS
+    appended (``gcs.1.mcap``, ``gcs.2.mcap``, ... beside it), in order, while they exist."""
+    first = Path(path)
+    out = [first]
+    k = 1
+    while (nxt := first.with_name(f"{first.stem}.{k}{first.suffix}")).exists():
+        out.append(nxt)
+        k += 1
+    return out
+
+
+def next_segment_path(path: str | Path) -> Path:
+    """Where a GCS resuming the mission logged in ``path`` writes: the first free
+    ``<stem>.<k><suffix>`` after the existing segments."""
+    first = Path(path)
+    return first.with_name(f"{first.stem}.{len(segment_paths(first))}{first.suffix}")
+
+
+def read_log(path: str | Path, *, frames: bool = True, segments: bool = True) -> MissionLogData:
     """Read a mission log, complete or truncated (a writer killed: records up to its last
     complete chunk). ``frames`` False skips collecting the MAVLink frames (only counted).
+
+    With ``segments`` (the default), the segments a resumed GCS appended to the mission
+    (:func:`segment_paths`) are read after it as one mission: steps, fixes, events, ... in
+    order; ``truncated`` and ``problem`` are the last segment's, ``segments`` says each one's.
+    A segment of another mission (other epoch, mission text or vehicles) is a
+    :class:`LogFileError` naming it.
 
     Raises :class:`LogFileError` for a missing, empty or non-MCAP file, a corrupt header, or
     an MCAP file that is not an Outrider mission log.
     """
+    paths = segment_paths(path) if segments else [Path(path)]
+    data = _read_one(paths[0], frames=frames)
+    data.segments = [SegmentInfo(data.path, data.truncated, data.problem, len(data.steps))]
+    for p in paths[1:]:
+        seg = _read_one(p, frames=frames)
+        for what, a, b in (
+            ("epoch", data.unix_epoch_ns, seg.unix_epoch_ns),
+            ("mission text", data.mission_text, seg.mission_text),
+            ("vehicles", data.vehicles, seg.vehicles),
+        ):
+            if a != b:
+                raise LogFileError(p, f"is not a segment of {data.path}: its {what} differs")
+        if data.steps and seg.steps and seg.steps[0][0]["now_s"] <= data.steps[-1][0]["now_s"]:
+            raise LogFileError(
+                p,
+                f"its first step (t={seg.steps[0][0]['now_s']}) is not after the last step of "
+                f"the segments before it (t={data.steps[-1][0]['now_s']})",
+            )
+        data.segments.append(SegmentInfo(p, seg.truncated, seg.problem, len(seg.steps)))
+        data.steps += seg.steps
+        data.snapshots += seg.snapshots
+        data.events += seg.events
+        data.status += seg.status
+        data.attachments += seg.attachments
+        for name, fixes in seg.fixes.items():
+            data.fixes.setdefault(name, []).extend(fixes)
+        for topic, items in seg.geojson.items():
+            data.geojson.setdefault(topic, []).extend(items)
+        for topic, fr in seg.frames.items():
+            data.frames.setdefault(topic, []).extend(fr)
+        for topic, info in seg.topics.items():
+            old = data.topics.get(topic)
+            data.topics[topic] = (
+                info if old is None else old._replace(messages=old.messages + info.messages)
+            )
+        data.summary = seg.summary if seg.summary is not None else data.summary
+        data.truncated, data.problem = seg.truncated, seg.problem
+    return data
+
+
+def _read_one(path: str | Path, *, frames: bool = True) -> MissionLogData:
+    """One MCAP file of a mission log (:func:`read_log`)."""
     from mcap.exceptions import EndOfFile, McapError, RecordLengthLimitExceeded
     from mcap.records import (
         Attachment,

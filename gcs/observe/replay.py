@@ -35,7 +35,7 @@ from gcs.records import (
 )
 from planners.errors import ValidationError
 
-__all__ = ["Builder", "Mismatch", "VerifyResult", "draw", "summarize", "verify"]
+__all__ = ["Builder", "Mismatch", "VerifyResult", "draw", "rerun", "summarize", "verify"]
 
 Builder = Callable[[str, str], tuple[Any, Any]]
 """``build(mission_text, mission_source) -> (MissionController, MissionWorld)``."""
@@ -100,6 +100,10 @@ def summarize(data: MissionLogData) -> dict[str, Any]:
         "events": _event_counts(data.events),
         "truncated": data.truncated,
         "problem": data.problem,
+        "segments": [
+            {"file": str(g.path), "steps": g.steps, "truncated": g.truncated, "problem": g.problem}
+            for g in data.segments
+        ],
         "gcs_summary": data.summary,
     }
     if data.snapshots:
@@ -146,6 +150,18 @@ def format_summary(s: Mapping[str, Any]) -> str:
         f"mission: {s['mission_source']} (outrider {s['outrider_version']}), "
         f"vehicles {', '.join(s['vehicles'])}",
         f"duration: {s['duration_s']:.1f} s in {s['steps']} steps",
+        *(
+            [
+                f"segments: {len(s['segments'])} (the GCS was resumed): "
+                + "; ".join(
+                    f"{Path(g['file']).name} {g['steps']} steps"
+                    + (" (cut: " + str(g["problem"]) + ")" if g["truncated"] else "")
+                    for g in s["segments"]
+                )
+            ]
+            if len(s.get("segments", ())) > 1
+            else []
+        ),
         f"UGV distance driven: {s['ugv_distance_m']:.0f} m",
         f"replans: {s['replans']}",
         f"route versions sent: {s['route_versions']}, UAV plans sent: {s['uav_plans']}"
@@ -226,30 +242,40 @@ def verify(data: MissionLogData, build: Builder) -> VerifyResult:
     """Re-run the controller built by ``build(mission_text, mission_source)`` on every logged
     input, in order, and compare each decision with the logged one
     (:func:`gcs.records.first_difference`); stops at the first difference."""
+    return rerun(data, build)[2]
+
+
+def rerun(data: MissionLogData, build: Builder) -> tuple[Any, Any, VerifyResult]:
+    """:func:`verify`, returning the re-run controller and the mission's world too: after a
+    verified re-run the controller is in the state the logged one was in after its last logged
+    step (what a resumed GCS continues from)."""
     if data.record_version not in READABLE_RECORD_VERSIONS:
         known = ", ".join(str(v) for v in READABLE_RECORD_VERSIONS)
         raise ValidationError(
             f"{data.path}: records of version {data.record_version}; this Outrider reads "
             f"versions {known}"
         )
-    controller, _world = build(data.mission_text, data.mission_source)
+    controller, world = build(data.mission_text, data.mission_source)
     logged_version, current = data.outrider_version, outrider_version()
+
+    def result(steps: int, mismatch: Mismatch | None) -> tuple[Any, Any, VerifyResult]:
+        return controller, world, VerifyResult(
+            steps, len(data.steps), mismatch, logged_version, current
+        )
+
     for k, (inp, out) in enumerate(data.steps):
         try:
             now_s, telemetry, observations, operator = decode_input(inp)
         except ValidationError as exc:
-            return VerifyResult(k + 1, len(data.steps),
-                                Mismatch(k, float(inp.get("now_s", math.nan)), str(exc)),
-                                logged_version, current)  # fmt: skip
+            return result(k + 1, Mismatch(k, float(inp.get("now_s", math.nan)), str(exc)))
         try:
-            result = controller.step(now_s, telemetry, observations, operator)
-            where = first_difference(out, encode_output(now_s, result))
+            step = controller.step(now_s, telemetry, observations, operator)
+            where = first_difference(out, encode_output(now_s, step))
         except Exception as exc:  # the re-run failing where the logged run decided is a difference
             where = f"the re-run raised {type(exc).__name__}: {exc}"
         if where is not None:
-            return VerifyResult(k + 1, len(data.steps), Mismatch(k, now_s, where),
-                                logged_version, current)  # fmt: skip
-    return VerifyResult(len(data.steps), len(data.steps), None, logged_version, current)
+            return result(k + 1, Mismatch(k, now_s, where))
+    return result(len(data.steps), None)
 
 
 # ---- Rerun --------------------------------------------------------------------------------------

@@ -143,6 +143,10 @@ class Records:
         self.summary_data: dict[str, Any] | None = None
         self.layer_times: list[float] = []
         self.status_records: list[tuple[float, dict[str, Any]]] = []
+        self.flushed_at: list[int] = []  # steps logged at each flush
+
+    def flush(self) -> None:
+        self.flushed_at.append(len(self.steps))
 
     def step(self, inp: dict[str, Any], out: dict[str, Any]) -> None:
         self.steps.append((inp, out))
@@ -259,6 +263,10 @@ def test_the_gcs_flies_a_mission_to_the_goal_without_stopping_or_turning_back(
     last = rec.status_records[-1][1]
     assert set(last["vehicles"]) == {n for n, _ in NAMES} and last["coverage"] > 0.3
     assert rec.status_records[0][1]["coverage"] <= last["coverage"]
+    # written ahead: every step that commanded a vehicle was flushed to the log before its
+    # commands went out (what a resumed GCS relies on)
+    commanding = [k + 1 for k, (_, o) in enumerate(rec.steps) if o["ugv"] or o["uavs"]]
+    assert commanding and set(commanding) <= set(rec.flushed_at)
     # the UGV drove on: its mission item never went back, and once moving it never stood
     # still for more than a second of simulated time until the GCS ended the mission
     armed = np.flatnonzero(track.ugv_armed)
