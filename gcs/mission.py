@@ -359,6 +359,26 @@ def _is_number(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
+def _float(v: int | float) -> float:
+    """``float(v)``; an integer too large for a float is infinite (then refused as such)."""
+    try:
+        return float(v)
+    except OverflowError:
+        return math.inf if v > 0 else -math.inf
+
+
+def _toml(text: str, source: str) -> dict[str, Any]:
+    """The parsed TOML of a mission file's text; a :class:`MissionFileError` naming ``source``
+    when it is not TOML (tomllib also raises a bare ValueError for integers of more than 4300
+    digits, and RecursionError for arrays or tables nested too deeply)."""
+    try:
+        return tomllib.loads(text)
+    except ValueError as exc:  # tomllib.TOMLDecodeError is one
+        raise MissionFileError(f"{source}: not valid TOML ({exc})") from None
+    except RecursionError:
+        raise MissionFileError(f"{source}: not valid TOML (nested too deeply)") from None
+
+
 class _Reader:
     def __init__(self, source: str, base_dir: Path, load_keys: bool = True) -> None:
         self.source = source
@@ -384,7 +404,7 @@ class _Reader:
         v = table.get(key, default)
         if not _is_number(v):
             raise self.fail(f"{where}{key}", f"must be a number, got {v!r}")
-        v = float(v)
+        v = _float(v)
         if not (math.isfinite(v) and lo <= v <= hi):
             raise self.fail(f"{where}{key}", f"{v:g} is not in {lo:g}..{hi:g}")
         return v
@@ -408,7 +428,7 @@ class _Reader:
         ok = isinstance(v, list) and len(v) == 2 and all(_is_number(x) for x in v)
         if not ok:
             raise self.fail(key, f"must be [lat, lon] in degrees, got {v!r}")
-        lat, lon = float(v[0]), float(v[1])
+        lat, lon = _float(v[0]), _float(v[1])
         if not (math.isfinite(lat) and math.isfinite(lon)):
             raise self.fail(key, f"[{lat:g}, {lon:g}] is not finite")
         if not (-90 <= lat <= 90 and -180 <= lon <= 180):
@@ -419,7 +439,7 @@ class _Reader:
         ok = isinstance(v, list) and len(v) == 4 and all(_is_number(x) for x in v)
         if not ok:
             raise self.fail(key, f"must be [south, west, north, east] in degrees, got {v!r}")
-        s, w, n, e = (float(x) for x in v)
+        s, w, n, e = (_float(x) for x in v)
         if not all(math.isfinite(x) for x in (s, w, n, e)):
             raise self.fail(key, f"must be finite, got {v!r}")
         if not (-90 <= s < n <= 90 and -180 <= w < e <= 180):
@@ -433,8 +453,14 @@ class _Reader:
     def path(self, v: Any, key: str) -> Path:
         if not isinstance(v, str) or not v.strip():
             raise self.fail(key, f"must be a path (a non-empty string), got {v!r}")
-        p = Path(v.strip()).expanduser()
-        return p if p.is_absolute() else (self.base_dir / p).resolve()
+        if "\0" in v:
+            raise self.fail(key, f"a path cannot hold a NUL character, got {v!r}")
+        p = Path(v.strip())
+        try:  # RuntimeError: ~user of no user, a symlink loop (Python < 3.13)
+            p = p.expanduser()
+            return p if p.is_absolute() else (self.base_dir / p).resolve()
+        except (OSError, RuntimeError) as exc:
+            raise self.fail(key, f"{v.strip()}: cannot resolve the path ({exc})") from None
 
     def key_file(self, v: Any, key: str) -> tuple[Path, bytes | None]:
         p = self.path(v, key)
@@ -478,7 +504,7 @@ class _Reader:
                 raise self.fail(key, f"must be an integer, got {v!r}")
             return v
         if isinstance(default, float):
-            if not _is_number(v) or not math.isfinite(float(v)):
+            if not _is_number(v) or not math.isfinite(_float(v)):
                 raise self.fail(key, f"must be a finite number, got {v!r}")
             return float(v)
         if isinstance(default, tuple):
@@ -524,8 +550,11 @@ def _world(r: _Reader, w: dict[str, Any]) -> WorldSpec:
     bbox = r.bbox(w["bbox"], "world.bbox") if "bbox" in w else None
     if "osm" in w:
         osm = r.path(w["osm"], "world.osm")
-        if not osm.is_file():
-            what = "is not a file" if osm.exists() else "no such file"
+        try:
+            what = None if osm.is_file() else "is not a file" if osm.exists() else "no such file"
+        except OSError as exc:  # a name too long, a folder on the way not readable
+            what = f"cannot read ({exc.strerror or exc})"
+        if what is not None:
             raise r.fail("world.osm", f"{osm}: {what}")
         return WorldSpec("osm_file", seed, size, cell, osm=osm, bbox=bbox)
     if "place" in w:
@@ -601,6 +630,8 @@ def _terrain(r: _Reader, t: Any) -> TerrainTable:
         for k, v in values.items():
             if not _is_number(v):
                 raise r.fail(f"terrain.{cls_key}.{k}", f"must be a number, got {v!r}")
+            if not math.isfinite(_float(v)):
+                raise r.fail(f"terrain.{cls_key}.{k}", f"must be a finite number, got {v!r}")
     try:
         return TerrainTable.from_overrides(t)
     except ValidationError as exc:
@@ -750,10 +781,7 @@ def load_mission(path: str | Path) -> MissionFile:
     """Read and validate a mission file (relative paths in it resolve against its folder)."""
     p = Path(path)
     text = read_text(p, "mission file", MissionFileError)
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise MissionFileError(f"{p}: not valid TOML ({exc})") from None
+    data = _toml(text, str(p))
     return parse_mission(data, source=str(p), base_dir=p.parent)
 
 
@@ -762,10 +790,7 @@ def build_controller(mission_text: str, source: str) -> tuple[MissionController,
     (:class:`gcs.worlds.MissionWorld`): what the live GCS flies and what ``replay --verify``
     rebuilds from the text a log keeps. Deterministic. Paths in the text (an OSM extract)
     resolve against ``source``'s folder; signing keys are not loaded."""
-    try:
-        data = tomllib.loads(mission_text)
-    except tomllib.TOMLDecodeError as exc:
-        raise MissionFileError(f"{source}: not valid TOML ({exc})") from None
+    data = _toml(mission_text, source)
     mission = parse_mission(data, source=source, base_dir=Path(source).parent, load_keys=False)
     world = mission_world(mission)
     return MissionController(world.terrain, controller_config(mission, world)), world

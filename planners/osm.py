@@ -141,6 +141,7 @@ import os
 import re
 import tempfile
 import warnings
+import zlib
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from enum import IntEnum
@@ -701,7 +702,7 @@ def _sniff_format(path: Path, source: str) -> str:
         try:
             with opener(path) as fh:
                 inner = fh.read(4096)
-        except (OSError, EOFError, ValueError) as exc:
+        except (OSError, EOFError, ValueError, zlib.error) as exc:  # zlib: a broken deflate stream
             raise TerrainFileError(
                 source, f"not a readable {fmt} file (broken or truncated {fmt[4:]} data: {exc})"
             ) from exc
@@ -1017,8 +1018,13 @@ def load_osm_features(
                 f"member ways are missing from the file or incomplete"
             )
         if stats.ways + stats.relations == 0:
+            # a file without a header bbox: say so when its data lies elsewhere
+            nodes = _node_bbox(osm_file, source) if data_box is None else None
+            where = ""
+            if nodes is not None and not _intersects(nodes, mission):
+                where = f", which lies outside the file's data (its nodes span {_fmt_bbox(nodes)})"
             raise TerrainFileError(
-                source, f"no mapped OSM features in the area {_fmt_bbox(mission)}"
+                source, f"no mapped OSM features in the area {_fmt_bbox(mission)}{where}"
             )
         features = _features_from_xml(xml, source)
     return grid, features

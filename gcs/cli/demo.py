@@ -94,8 +94,9 @@ def run(config: DemoConfig) -> int:
     return 0 if summary["reached_goal"] else 3
 
 
-def _read_ready(proc: subprocess.Popen[str], timeout_s: float) -> dict[str, Any]:
-    """The JSON of the simulator's READY line (its other output goes to its log file)."""
+def _read_ready(proc: subprocess.Popen[str], timeout_s: float, log: Path) -> dict[str, Any]:
+    """The JSON of the simulator's READY line (its other output goes to its log file,
+    ``log``)."""
     box: dict[str, dict[str, Any]] = {}
 
     def reader() -> None:
@@ -109,10 +110,18 @@ def _read_ready(proc: subprocess.Popen[str], timeout_s: float) -> dict[str, Any]
     t.start()
     t.join(timeout_s)
     if "ready" not in box:
-        proc.kill()
+        if t.is_alive():
+            proc.kill()
+            raise OutriderError(
+                f"the simulator did not become ready within {timeout_s:g} s; see its log {log}"
+            )
+        try:  # its output ended: it exited (or is exiting) without a READY line
+            status = proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            status = proc.wait()
         raise OutriderError(
-            f"the simulator did not become ready within {timeout_s:g} s "
-            f"(exit status {proc.poll()}); see its log"
+            f"the simulator exited (status {status}) before it was ready; see its log {log}"
         )
     return box["ready"]
 
@@ -131,10 +140,19 @@ def run_demo(
     status_stream: TextIO | None = None,
     ready_timeout_s: float = 120.0,
 ) -> dict[str, Any]:
-    from gcs.mission import load_mission
+    from gcs.cli.sim import SimCmdConfig, sim_config
+    from gcs.mission import controller_vehicles, load_mission
+    from gcs.worlds import mission_world
     from sim.truth_log import exposure_between, read_truth_log
 
-    load_mission(mission)  # a bad file or a port in use fails here, before anything starts
+    # what the GCS and the simulator would refuse fails here, before the run folder or the
+    # simulator exists: a bad file, not exactly one UGV, vehicles with different signing
+    # keys, a world that cannot be built (an OSM file without roads, a start outside it), a
+    # port in use. The world is cached: the GCS does not build it again.
+    m = load_mission(mission)
+    controller_vehicles(m)
+    sim_config(SimCmdConfig(mission=Path(mission), speedup=speedup, base_port=0), m)
+    mission_world(m)
     check_ports(foxglove, view_web)
     out = out or default_out("demo")
     out.mkdir(parents=True, exist_ok=True)
@@ -169,7 +187,7 @@ def run_demo(
             start_new_session=True,
         )
         try:
-            ready = _read_ready(proc, ready_timeout_s)
+            ready = _read_ready(proc, ready_timeout_s, sim_log)
             summary = fly(
                 GcsCmdConfig(
                     mission=Path(mission),

@@ -251,6 +251,13 @@ def write_plan(
 # ---- reading ------------------------------------------------------------------------------
 
 
+def _finite(v: int | float) -> bool:
+    try:
+        return math.isfinite(v)
+    except OverflowError:  # an integer too large for a float
+        return False
+
+
 def _need(obj: Any, key: str, kind: type | tuple[type, ...], where: str, fail: Any) -> Any:
     if not isinstance(obj, dict) or key not in obj:
         raise fail(f"{where}{key}", "is missing")
@@ -278,8 +285,10 @@ def read_plan(path: str | os.PathLike[str]) -> list[MissionItem]:
     text = read_text(p, "plan file", PlanFileError)
     try:
         doc = json.loads(text)
-    except json.JSONDecodeError as exc:
+    except ValueError as exc:  # JSONDecodeError, or an integer of more than 4300 digits
         raise PlanFileError(f"{p}: not valid JSON ({exc})") from None
+    except RecursionError:
+        raise PlanFileError(f"{p}: not valid JSON (nested too deeply)") from None
     if not isinstance(doc, dict):
         raise PlanFileError(f"{p}: a plan is a JSON object, got {type(doc).__name__}")
     if _need(doc, "fileType", str, "", fail) != "Plan":
@@ -325,7 +334,7 @@ def read_plan(path: str | os.PathLike[str]) -> list[MissionItem]:
         for k, v in enumerate(params):
             if v is None:
                 vals.append(math.nan)
-            elif isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v):
+            elif isinstance(v, (int, float)) and not isinstance(v, bool) and _finite(v):
                 vals.append(float(v))
             else:
                 raise fail(f"{where}params[{k}]", f"must be a number or null, got {v!r}")

@@ -64,8 +64,18 @@ def load_key_file(path: str | os.PathLike[str]) -> bytes:
     lines = [ln.strip() for ln in text.splitlines()]
     lines = [ln for ln in lines if ln and not ln.startswith("#")]
     if len(lines) != 1 or not _HEX_KEY.match(lines[0]):
+        # what is wrong, never the line itself: it may be a secret in another format
+        if not lines:
+            found = "no key line (the file is empty or only comments)"
+        elif len(lines) > 1:
+            found = f"{len(lines)} lines that are not blank or comments"
+        elif re.fullmatch(r"[0-9a-fA-F]*", lines[0]):
+            found = f"{len(lines[0])} hex digits ({len(lines[0]) / 2:g} bytes)"
+        else:
+            found = f"a line of {len(lines[0])} characters that are not all hex digits"
         raise SigningKeyError(
-            f"{p}: a signing key file holds one line of 64 hex digits (a 32-byte key)"
+            f"{p}: a signing key file holds one line of 64 hex digits (a 32-byte key), "
+            f"found {found}"
         )
     return bytes.fromhex(lines[0])
 
