@@ -370,14 +370,10 @@ def test_a_corrupt_chunk_in_the_middle_is_reported(capsys: pytest.CaptureFixture
     assert steps is not None and int(steps[1]) > 0, out
 
 
-# Defects in gcs/observe/log.py (not this change's to fix; see tests/data/bad/README.md): these
-# pass once read_log is fixed, and then xfail strict makes them fail until the marks go.
+# Damaged logs: a corrupt chunk is skipped and said, what comes after it is read; a log of
+# another log version is refused.
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="log.py: a damaged compressed chunk raises zstandard.ZstdError out of read_log",
-)
 def test_a_damaged_compressed_chunk_is_reported(capsys: pytest.CaptureFixture[str]) -> None:
     path = BAD / "mcap" / "corrupt_chunk_data.mcap"
     code, out, err = run_cli(["replay", str(path)], capsys)
@@ -385,10 +381,6 @@ def test_a_damaged_compressed_chunk_is_reported(capsys: pytest.CaptureFixture[st
     assert str(path) in out + err and "corrupt" in (out + err).lower()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="log.py: a mid-file CRC error is called TRUNCATED and the records after it are lost",
-)
 def test_a_corrupt_chunk_is_not_called_truncated(capsys: pytest.CaptureFixture[str]) -> None:
     path = BAD / "mcap" / "corrupt_chunk_crc.mcap"
     _, out, _ = run_cli(["replay", str(path)], capsys)
@@ -396,7 +388,7 @@ def test_a_corrupt_chunk_is_not_called_truncated(capsys: pytest.CaptureFixture[s
     assert "GCS summary:" in out  # the summary record after the bad chunk was read
 
 
-@pytest.mark.xfail(strict=True, reason="log.py: read_log does not check the log_version")
+
 def test_another_log_version_is_refused(capsys: pytest.CaptureFixture[str]) -> None:
     path = BAD / "mcap" / "log_version_2.mcap"
     code, _, err = run_cli(["replay", str(path)], capsys)

@@ -938,6 +938,7 @@ class MissionLogData:
     truncated: bool = False
     problem: str | None = None
     segments: list[SegmentInfo] = field(default_factory=list)  # the files read, in order
+    damaged: list[str] = field(default_factory=list)  # corrupt chunks skipped: when, why
 
     def now_s(self, log_time_ns: int) -> float:
         return (log_time_ns - self.unix_epoch_ns) / 1e9
@@ -1085,6 +1086,7 @@ def read_log(path: str | Path, *, frames: bool = True, segments: bool = True) ->
             )
         data.summary = seg.summary if seg.summary is not None else data.summary
         data.truncated, data.problem = seg.truncated, seg.problem
+        data.damaged += [f"{p.name} {d}" for d in seg.damaged]
     return data
 
 
@@ -1094,6 +1096,7 @@ def _read_one(path: str | Path, *, frames: bool = True) -> MissionLogData:
     from mcap.records import (
         Attachment,
         Channel,
+        Chunk,
         DataEnd,
         Footer,
         Header,
@@ -1101,7 +1104,7 @@ def _read_one(path: str | Path, *, frames: bool = True) -> MissionLogData:
         Metadata,
         Schema,
     )
-    from mcap.stream_reader import StreamReader
+    from mcap.stream_reader import StreamReader, breakup_chunk
 
     p = Path(path)
     try:
@@ -1128,7 +1131,27 @@ def _read_one(path: str | Path, *, frames: bool = True) -> MissionLogData:
         complete = False
         problem: str | None = None
         seen_header = False
-        reader = StreamReader(f, validate_crcs=True)
+        damaged: list[tuple[int, int, str]] = []  # (start, end log time ns, why) per chunk
+        # chunks are opened (and their CRCs checked) one by one: a corrupt chunk in the middle
+        # of a log is skipped and said, and what comes after it is still read
+        reader = StreamReader(f, emit_chunks=True, validate_crcs=False)
+
+        def take(rec: Any) -> None:
+            nonlocal complete
+            if isinstance(rec, Message):
+                raw.append(rec)
+                counts[rec.channel_id] = counts.get(rec.channel_id, 0) + 1
+            elif isinstance(rec, Channel):
+                channels.setdefault(rec.id, rec)
+            elif isinstance(rec, Schema):
+                schemas.setdefault(rec.id, rec)
+            elif isinstance(rec, Metadata):
+                metadata[rec.name] = dict(rec.metadata)
+            elif isinstance(rec, Attachment):
+                attachments.append(rec.name)
+            elif isinstance(rec, DataEnd | Footer):
+                complete = complete or isinstance(rec, Footer)
+
         try:
             for rec in reader.records:
                 if not seen_header:
@@ -1136,19 +1159,17 @@ def _read_one(path: str | Path, *, frames: bool = True) -> MissionLogData:
                         raise LogFileError(p, "corrupt MCAP header (first record is not a Header)")
                     seen_header = True
                     continue
-                if isinstance(rec, Message):
-                    raw.append(rec)
-                    counts[rec.channel_id] = counts.get(rec.channel_id, 0) + 1
-                elif isinstance(rec, Channel):
-                    channels.setdefault(rec.id, rec)
-                elif isinstance(rec, Schema):
-                    schemas.setdefault(rec.id, rec)
-                elif isinstance(rec, Metadata):
-                    metadata[rec.name] = dict(rec.metadata)
-                elif isinstance(rec, Attachment):
-                    attachments.append(rec.name)
-                elif isinstance(rec, DataEnd | Footer):
-                    complete = complete or isinstance(rec, Footer)
+                if isinstance(rec, Chunk):
+                    try:
+                        inner = breakup_chunk(rec, validate_crc=True)
+                    except _CHUNK_ERRORS as exc:
+                        why = f"{type(exc).__name__}: {exc}"
+                        damaged.append((rec.message_start_time, rec.message_end_time, why))
+                        continue
+                    for r in inner:
+                        take(r)
+                else:
+                    take(rec)
         except LogFileError:
             raise
         except EndOfFile:
@@ -1166,6 +1187,8 @@ def _read_one(path: str | Path, *, frames: bool = True) -> MissionLogData:
             )
         except (McapError, ValueError, struct.error, KeyError, IndexError) as exc:
             if not seen_header:
+                if isinstance(exc, struct.error):
+                    raise LogFileError(p, "corrupt MCAP header (the file ends inside it)") from None
                 raise LogFileError(p, f"corrupt MCAP header ({exc})") from None
             problem = f"unreadable record after the last good one ({type(exc).__name__}: {exc})"
     if not complete and problem is None:
@@ -1173,6 +1196,17 @@ def _read_one(path: str | Path, *, frames: bool = True) -> MissionLogData:
     mission = metadata.get(MISSION_METADATA)
     if mission is None:
         raise LogFileError(p, f"not an Outrider mission log (no {MISSION_METADATA!r} metadata)")
+    try:
+        version = int(mission.get("log_version", "1"))
+    except ValueError:
+        raise LogFileError(p, f"bad log_version {mission.get('log_version')!r}") from None
+    if version != LOG_VERSION:
+        raise LogFileError(
+            p,
+            f"log version {version} (written by outrider "
+            f"{mission.get('outrider_version', 'unknown')}); this Outrider reads log version "
+            f"{LOG_VERSION}",
+        )
     try:
         grid = _grid_from(mission.get("grid"))
         vehicles = [(str(n), str(t)) for n, t in json.loads(mission.get("vehicles", "[]"))]
@@ -1193,6 +1227,10 @@ def _read_one(path: str | Path, *, frames: bool = True) -> MissionLogData:
         attachments=attachments,
         truncated=not complete,
         problem=problem,
+        damaged=[
+            f"{(a - epoch_ns) / 1e9:.1f}-{(b - epoch_ns) / 1e9:.1f} s: {why}"
+            for a, b, why in damaged
+        ],
     )
     for cid, ch in channels.items():
         schema = schemas.get(ch.schema_id)
@@ -1238,14 +1276,34 @@ def _read_one(path: str | Path, *, frames: bool = True) -> MissionLogData:
             data.summary = json.loads(metadata[SUMMARY_METADATA]["summary"])
         except (KeyError, ValueError):
             pass
-    n = min(len(inputs), len(outputs))
-    data.steps = list(zip(inputs[:n], outputs[:n], strict=True))
-    for k, (i, o) in enumerate(data.steps):
-        if i.get("now_s") != o.get("now_s"):
-            raise LogFileError(
-                p, f"step {k}: input at t={i.get('now_s')} paired with output at {o.get('now_s')}"
-            )
+    # a step's input and output are paired by their time (a skipped chunk or the end of a
+    # truncated file can hold one without the other)
+    by_time: dict[Any, dict[str, Any]] = {}
+    for o in outputs:
+        if o.get("now_s") in by_time:
+            raise LogFileError(p, f"two controller outputs at t={o.get('now_s')}")
+        by_time[o.get("now_s")] = o
+    data.steps = [(i, by_time[i.get("now_s")]) for i in inputs if i.get("now_s") in by_time]
     return data
+
+
+def _chunk_errors() -> tuple[type[BaseException], ...]:
+    """What opening a damaged chunk raises: a CRC mismatch, broken zstd or lz4 data, a record
+    cut short inside it."""
+    from mcap.exceptions import McapError
+
+    errors: list[type[BaseException]] = [McapError, ValueError, struct.error, KeyError]
+    errors += [IndexError, RuntimeError, EOFError]  # lz4 raises RuntimeError
+    try:
+        import zstandard
+
+        errors.append(zstandard.ZstdError)
+    except ImportError:  # pragma: no cover - mcap needs it for zstd chunks
+        pass
+    return tuple(errors)
+
+
+_CHUNK_ERRORS = _chunk_errors()
 
 
 def _is_schema(schemas: Mapping[int, Any], channel: Any, name: str) -> bool:

@@ -100,6 +100,7 @@ def summarize(data: MissionLogData) -> dict[str, Any]:
         "events": _event_counts(data.events),
         "truncated": data.truncated,
         "problem": data.problem,
+        "damaged": list(data.damaged),
         "segments": [
             {"file": str(g.path), "steps": g.steps, "truncated": g.truncated, "problem": g.problem}
             for g in data.segments
@@ -144,9 +145,24 @@ def _exposure_estimate(
     return total
 
 
+def _state(s: Mapping[str, Any]) -> str:
+    """Complete, TRUNCATED (the writer did not finish it) and/or DAMAGED (corrupt chunks
+    skipped: their messages are missing, the rest was read)."""
+    parts = []
+    if s.get("damaged"):
+        n = len(s["damaged"])
+        parts.append(
+            f"DAMAGED: {n} corrupt chunk{'s' if n > 1 else ''} skipped, the rest was read ("
+            + "; ".join(s["damaged"]) + ")"
+        )
+    if s["truncated"]:
+        parts.append("TRUNCATED: " + str(s["problem"]))
+    return "; ".join(parts) or "complete"
+
+
 def format_summary(s: Mapping[str, Any]) -> str:
     lines = [
-        f"log: {s['log']} ({'TRUNCATED: ' + str(s['problem']) if s['truncated'] else 'complete'})",
+        f"log: {s['log']} ({_state(s)})",
         f"mission: {s['mission_source']} (outrider {s['outrider_version']}), "
         f"vehicles {', '.join(s['vehicles'])}",
         f"duration: {s['duration_s']:.1f} s in {s['steps']} steps",
