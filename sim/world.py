@@ -13,7 +13,10 @@ PARAMETERS.md ("World and vehicles"):
   reaches within ``clear_m`` of the given points (the UGV's start and goal). Sampled by
   rejection: all ``n_threats`` centres are drawn uniformly over the grid, and the draw is
   kept only if it meets both conditions (so the accepted zones keep the uniform placement,
-  conditioned on the event); at most ``max_draws`` draws, else an error;
+  conditioned on the event); at most ``max_draws`` draws one by one, then (a rare trial whose
+  routes few zones can cross together, e.g. two far-apart routes) up to ``batch_draws`` more
+  in vectorised batches from the same generator -- the same distribution, so every trial
+  accepted within the first ``max_draws`` keeps its draw -- else an error;
 * detection is noise-free: a footprint detects a zone when it overlaps any part of it
   (``detection = "overlap"``: the footprint disc meets the zone's disc, PARAMETERS.md), or,
   as the first experiments ran, only when it covers the zone's centre (``"centre"``).
@@ -55,6 +58,7 @@ class WorldParams:
     multiplier: tuple[float, float] = (4.0, 12.0)
     soft_edge_m: float = 50.0
     max_draws: int = 200_000
+    batch_draws: int = 50_000_000  # more draws, vectorised, after max_draws (see above)
     detection: str = "overlap"
     clear_m: float = 0.0  # margin between a zone's edge and a kept-clear point [m]
 
@@ -199,9 +203,73 @@ def sample_ground_truth(
                 for i in range(p.n_threats)
             )
             return GroundTruth(g, base, threats, p.soft_edge_m, p.detection)
+    found = _batched_draws(g, on_xy, clear, p, rng)
+    if found is not None:
+        cx, cy, rad, mult = found
+        threats = tuple(
+            Threat(i, float(cx[i]), float(cy[i]), float(rad[i]), float(mult[i]))
+            for i in range(p.n_threats)
+        )
+        return GroundTruth(g, base, threats, p.soft_edge_m, p.detection)
     raise ValidationError(
         f"could not place {p.min_on_route} of {p.n_threats} threat zones on "
         f"{'the route' if len(routes) == 1 else f'each of {len(routes)} routes'}"
-        f"{' clear of the start and goal' if len(clear) else ''} in {p.max_draws} draws "
+        f"{' clear of the start and goal' if len(clear) else ''} in "
+        f"{p.max_draws + p.batch_draws} draws "
         f"(route of {len(cells)} cells)"
     )
+
+
+_BATCH = 8192
+
+
+def _batched_draws(
+    g: Grid,
+    on_xy: Sequence[tuple[FloatArray, FloatArray]],
+    clear: FloatArray,
+    p: WorldParams,
+    rng: np.random.Generator,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray] | None:
+    """The rejection sampler of :func:`sample_ground_truth`, ``_BATCH`` draws at a time (the
+    same distribution): the first accepted draw, or None after ``p.batch_draws``. Whether a
+    zone crosses a route is read off the route's distance transform (cell-centre distances)
+    and checked exactly where that is within half a cell diagonal of the radius."""
+    n = p.n_threats
+    if n == 0 or p.batch_draws <= 0:
+        return None
+    x0, y0, x1, y1 = g.bounds_xy
+    slack = g.cell_size_m * math.sqrt(2.0) / 2 + 1e-9
+    fields = []
+    for rx, ry in on_xy:
+        r, c = g.world_to_cell(rx, ry, clip=True)
+        mask = np.ones(g.shape, dtype=bool)
+        mask[r, c] = False
+        fields.append(scipy.ndimage.distance_transform_edt(mask) * g.cell_size_m)
+    lo, hi = math.log(p.multiplier[0]), math.log(p.multiplier[1])
+    for _ in range(-(-p.batch_draws // _BATCH)):
+        cx = rng.uniform(x0, x1, (_BATCH, n))
+        cy = rng.uniform(y0, y1, (_BATCH, n))
+        rad = rng.uniform(p.radius_m[0], p.radius_m[1], (_BATCH, n))
+        mult = np.exp(rng.uniform(lo, hi, (_BATCH, n)))
+        ok = np.ones(_BATCH, dtype=bool)
+        if len(clear):
+            d = np.hypot(
+                clear[None, None, :, 0] - cx[..., None], clear[None, None, :, 1] - cy[..., None]
+            )
+            ok &= ~np.any(d <= (rad + p.soft_edge_m / 2 + p.clear_m)[..., None], axis=(1, 2))
+        rr, cc = g.world_to_cell(cx, cy, clip=True)
+        for field, (rx, ry) in zip(fields, on_xy, strict=True):
+            if not ok.any():
+                break
+            dist = field[rr, cc]
+            hit = dist + slack < rad  # surely crosses: a route cell centre within the radius
+            unsure = ~hit & (dist - slack <= rad)
+            for b, i in zip(*np.nonzero(unsure & ok[:, None]), strict=True):
+                d2 = (rx - cx[b, i]) ** 2 + (ry - cy[b, i]) ** 2
+                hit[b, i] = bool(np.any(d2 <= rad[b, i] ** 2))
+            ok &= np.count_nonzero(hit, axis=1) >= p.min_on_route
+        good = np.flatnonzero(ok)
+        if good.size:
+            b = int(good[0])
+            return cx[b], cy[b], rad[b], mult[b]
+    return None

@@ -102,6 +102,38 @@ def test_zones_cross_every_route_and_keep_clear_of_the_ends(setup: tuple) -> Non
             assert k[c] == 1.0  # the UGV starts and ends outside every zone
 
 
+def test_the_batched_draws_meet_the_same_conditions(setup: tuple) -> None:
+    """Drawn in batches only (max_draws 0): every accepted draw crosses each route with
+    min_on_route zones and keeps clear of the ends, exactly (the distance-transform shortcut
+    checked by the exact test); a trial accepted one by one keeps its draw."""
+    terrain, route = setup
+    g = terrain.grid
+    fastest = UgvPlanner(terrain.speed_fraction(), 10.0).plan(
+        (280, 20), (20, 280), np.zeros(g.shape)
+    )
+    assert isinstance(fastest, Route)
+    ends = [tuple(float(v) for v in g.cell_to_world(*c)) for c in ((280, 20), (20, 280))]
+    for seed in range(6):
+        truth = sample_ground_truth(
+            terrain,
+            [route.cells, fastest.cells],
+            np.random.default_rng(seed),
+            WorldParams(clear_m=30.0, max_draws=0, min_on_route=4),
+            keep_clear_xy=ends,
+        )
+        assert len(truth.zones_on(route.cells)) >= 4
+        assert len(truth.zones_on(fastest.cells)) >= 4
+        for t in truth.threats:
+            assert 150 <= t.radius_m <= 350 and 4 <= t.multiplier <= 12
+            for x, y in ends:
+                assert np.hypot(t.x_m - x, t.y_m - y) > truth.reach_m(t) + 30.0
+    one = sample_ground_truth(terrain, route.cells, np.random.default_rng(3))
+    again = sample_ground_truth(
+        terrain, route.cells, np.random.default_rng(3), WorldParams(batch_draws=0)
+    )
+    assert one.threats == again.threats  # the batches never touch a draw found one by one
+
+
 def test_smooth_field_correlation() -> None:
     z = smooth_field((400, 400), 30.0, np.random.default_rng(0))
     assert abs(z.std() - 1.0) < 1e-9
@@ -117,5 +149,5 @@ def test_impossible_placement_is_an_error(setup: tuple) -> None:
             terrain,
             route.cells[:1],
             np.random.default_rng(0),
-            WorldParams(n_threats=3, min_on_route=3, max_draws=5),
+            WorldParams(n_threats=3, min_on_route=3, max_draws=5, batch_draws=5),
         )
