@@ -47,7 +47,6 @@ from typing import Any
 from gcs.cli import options
 from gcs.clock import UnixClock, WallClock
 from gcs.net.ports import check_port_free
-from gcs.observe.log import next_segment_path
 from gcs.signals import stop_on_signals
 from planners.errors import ValidationError
 
@@ -185,7 +184,7 @@ def fly(cfg: GcsCmdConfig, *, stream: Any = None) -> dict[str, Any]:
     from gcs.mission import build_controller, controller_vehicles, load_mission
     from gcs.net.control import ControlServer
     from gcs.observe.layout import layout_json, mission_layout
-    from gcs.observe.log import MissionLog
+    from gcs.observe.log import MissionLog, next_segment_path
 
     resume = None
     epoch_ns: int | None = None

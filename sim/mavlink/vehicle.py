@@ -1171,6 +1171,17 @@ class MavlinkVehicle:
                 self.text(sev, txt)
             elif e.kind == "disarmed":
                 self.text(M.MAV_SEVERITY_INFO, "Disarming motors")
+            elif e.kind == "mission_done":
+                self._mission_end(now)
+
+    def _mission_end(self, now: float) -> None:
+        """What the autopilot does when its AUTO mission runs out: ArduPilot Plane returns to
+        launch (ArduPlane's exit_mission_callback: RTL, "Mission complete, changing mode to
+        RTL"); Rover and Copter hold at the end in AUTO, PX4 loiters (not modelled apart)."""
+        if self.flavour != "ardupilot" or self.kind != "fixed_wing" or self.mode.name != "AUTO":
+            return
+        if self.set_mode(self.modes.for_behaviour(Behaviour.RTL), now) is None:
+            self.text(M.MAV_SEVERITY_INFO, "Mission complete, changing mode to RTL")
 
     def _emit_streams(self, now: float) -> None:
         self._check_ready(now)

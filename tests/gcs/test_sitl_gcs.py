@@ -361,3 +361,70 @@ def test_an_upload_through_20_percent_frame_loss_reads_back_whole() -> None:
         finally:
             proxy.close()
         assert proxy.dropped > 50
+
+
+# ---- a GCS killed mid-mission, resumed (issue 15) -------------------------------------------
+
+
+def test_a_gcs_killed_mid_mission_resumes_on_sitl_and_the_log_verifies(tmp_path: Path) -> None:
+    """SITL (a Rover and three Planes) flies missions/ardupilot_sitl.toml; the GCS is killed
+    with SIGKILL once the UAVs have had several plans; the vehicles fly on (ArduPilot's GCS
+    failsafe is off by default: FS_GCS_ENABLE / FS_GCS_ENABL 0); `outrider gcs --resume`
+    reconnects, reads back each mission as ArduPilot stores it, reaches the goal, and the log
+    verifies across the restart."""
+    import os
+    import signal
+
+    from gcs.mission import build_controller
+    from gcs.observe.log import read_log
+    from gcs.observe.replay import verify
+
+    mission = mission_path("ardupilot_sitl")
+    out = tmp_path / "gcs"
+    clock = WallClock()
+    with SitlFleet.from_mission(mission, speedup=SPEEDUP) as _sitl:
+        with (tmp_path / "gcs1.err").open("w") as err1:
+            first = _cli("gcs", "--mission", str(mission), "--speedup", str(SPEEDUP), "--out",
+                         str(out), "--quiet", stdout=subprocess.DEVNULL, stderr=err1)  # fmt: skip
+            try:
+                while True:
+                    assert first.poll() is None, (tmp_path / "gcs1.err").read_text()[-3000:]
+                    assert clock.now() < 900.0, "the first GCS never got its UAVs planning"
+                    try:
+                        data = read_log(out / "gcs.mcap", frames=False)
+                    except Exception:  # not there yet, or caught mid-write
+                        data = None
+                    flying = data is not None and bool(data.status) and all(
+                        v["mode"] == "AUTO" and v["armed"]
+                        for v in data.status[-1]["vehicles"].values()
+                    )  # every vehicle started: a start cut short is restarted, not kept
+                    if flying and sum(len(o["uavs"]) for _, o in data.steps) >= 9:
+                        break
+                    clock.sleep(1.0)
+            finally:
+                os.kill(first.pid, signal.SIGKILL)
+                first.wait()
+        before = read_log(out / "gcs.mcap", frames=False)
+        with (tmp_path / "gcs2.err").open("w") as err2:
+            second = _cli("gcs", "--resume", str(out), "--speedup", str(SPEEDUP), "--quiet",
+                          "--max-time", "4000", stdout=subprocess.DEVNULL, stderr=err2)  # fmt: skip
+            try:
+                assert second.wait(timeout=3000) == 0, (tmp_path / "gcs2.err").read_text()[-3000:]
+            finally:
+                if second.poll() is None:
+                    second.terminate()
+                    second.wait(timeout=30)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["reached_goal"], summary
+    resume = summary["resume"]
+    assert set(resume["vehicles"]) == {"rover", "plane1", "plane2", "plane3"}
+    # kept if still in AUTO (the rover, driving its route), started again if not (a plane
+    # whose plan ran out meanwhile is in RTL: ArduPlane's end of mission)
+    for v in resume["vehicles"].values():
+        assert v["action"] == ("kept" if v["mode"] == "AUTO" and v["armed"] else "restarted")
+    assert resume["vehicles"]["rover"]["action"] == "kept", resume
+    data = read_log(out / "gcs.mcap", frames=False)
+    assert [s.path.name for s in data.segments] == ["gcs.mcap", "gcs.1.mcap"]
+    assert len(data.steps) > len(before.steps)
+    result = verify(data, build_controller)
+    assert result.mismatch is None, result.message()

@@ -120,10 +120,14 @@ def test_a_killed_gcs_resumes_the_mission_to_the_goal_and_the_log_verifies(
     assert resume["from_s"] == pytest.approx(before.steps[-1][0]["now_s"])
     actions = {name: v["action"] for name, v in resume["vehicles"].items()}
     assert set(actions) == {"ugv", "uav1", "uav2", "uav3"}
-    # every vehicle was flying its mission (the simulator has no GCS failsafe): nothing
-    # restarted, and what was still right was not uploaded again
-    assert "restarted" not in actions.values(), actions
-    assert resume["uploads_avoided"] >= 1, resume
+    # a vehicle still flying its mission (AUTO) whose mission is the last command is left
+    # alone; one that stopped (ArduPilot Plane returns to launch when its plan runs out, as
+    # the simulator models it) is started again on its plan
+    for v in resume["vehicles"].values():
+        flying = v["mode"] == "AUTO" and v["armed"]
+        assert v["action"] == ("kept" if flying else "restarted"), resume
+    assert actions["ugv"] == "kept", resume  # its route runs to the goal: it drove on
+    assert resume["uploads_avoided"] == list(actions.values()).count("kept") >= 1
     # one mission, read across both segments
     data = read_log(run / "gcs.mcap", frames=False)
     assert [s.path.name for s in data.segments] == ["gcs.mcap", "gcs.1.mcap"]

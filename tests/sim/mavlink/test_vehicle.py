@@ -536,3 +536,43 @@ def test_same_seed_same_flight() -> None:
         ]
 
     assert fly() == fly()
+
+
+@pytest.mark.parametrize(("autopilot", "after"), [("ardupilot", "RTL"), ("px4", None)])
+def test_a_plane_whose_mission_runs_out(autopilot: str, after: str | None) -> None:
+    """ArduPilot Plane returns to launch when its AUTO mission ends (ArduPlane's
+    exit_mission_callback; seen on SITL: planes whose GCS died were in RTL once their plans ran
+    out); PX4 stays in its mission mode, loitering at the end."""
+    sim, gcs, v = one("fixed_wing", autopilot)
+    for _ in range(int(120 / sim.dt)):  # ArduPilot changes mode once its EKF is ready
+        if v.ready(sim.t):
+            break
+        sim.step()
+        gcs.recv()
+    ap = v.autopilot
+    ap.state = type(ap.state)(v.home.x_m, v.home.y_m, 0.0, 120.0, 30.0)
+    ap.landed, ap.armed = False, True
+    hx, hy = v.home.x_m, v.home.y_m
+    pts = [(hx, hy), (hx + 900, hy)] if autopilot == "ardupilot" else [(hx + 900, hy)]
+    items = [item_int(sim, i, x, y, 120.0) for i, (x, y) in enumerate(pts)]  # AP: 0 is home
+    assert upload(sim, gcs, items).type == M.MAV_MISSION_ACCEPTED
+    auto = (1, 10, 0) if autopilot == "ardupilot" else (1, 4, 4)
+    gcs.command(M.MAV_CMD_DO_SET_MODE, *auto)
+    assert ack_of(sim, gcs, M.MAV_CMD_DO_SET_MODE).result == M.MAV_RESULT_ACCEPTED
+    mode_before = v.mode.name
+    for _ in range(int(200 / sim.dt)):
+        sim.step()
+        gcs.recv()
+        if ap.mission_done:
+            break
+    assert ap.mission_done
+    collect(sim, gcs, 2.0)
+    texts = [t.text for t in of_type(gcs.inbox, "STATUSTEXT")]
+    if after is None:
+        assert v.mode.name == mode_before
+        assert not any("changing mode to RTL" in t for t in texts)
+    else:
+        assert v.mode.name == after
+        assert "Mission complete, changing mode to RTL" in texts
+        hb = of_type(gcs.inbox, "HEARTBEAT", compid=M.MAV_COMP_ID_AUTOPILOT1)
+        assert hb[-1].custom_mode == 11  # Plane's RTL
