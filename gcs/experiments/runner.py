@@ -166,10 +166,18 @@ def environment() -> dict[str, Any]:
             libs[name] = version(name)
         except PackageNotFoundError:
             libs[name] = None
+    simd: list[str] | None = None
+    try:  # numpy's SIMD loops by CPU: rows differ in the last bits between these
+        import numpy as np
+
+        simd = list(np.show_config(mode="dicts")["SIMD Extensions"]["found"])
+    except (KeyError, TypeError, ValueError):
+        simd = None
     return {
         "python": platform.python_version(),
         "platform": platform.platform(),
         "machine": platform.machine(),
+        "numpy_simd": simd,
         "packages": libs,
     }
 
