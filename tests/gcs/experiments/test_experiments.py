@@ -390,3 +390,18 @@ def test_settings_override_the_file_and_are_validated_like_it(tmp_path: Path) ->
     ):
         with pytest.raises(ValidationError, match=match):
             load_experiment(f, [bad])
+
+
+def test_the_environment_names_the_libraries_and_numpys_simd_loops() -> None:
+    """What rows depend on beyond the experiment file (environment.json): rows differ in the
+    last bits between numpy builds and between the SIMD loops numpy picks for the CPU."""
+    import numpy as np
+
+    from gcs.experiments.runner import environment
+
+    env = environment()
+    assert env["packages"]["numpy"] == np.__version__
+    simd = env["numpy_simd"]
+    assert simd is None or (isinstance(simd, list) and all(isinstance(x, str) for x in simd))
+    if env["machine"] in ("x86_64", "AMD64"):
+        assert simd  # every x86-64 numpy build dispatches on some extension beyond baseline
