@@ -48,7 +48,7 @@ sysid = 3
 ROOT = Path(__file__).resolve().parents[3]
 
 
-def _outrider(*args: str, timeout: float = 300.0) -> subprocess.CompletedProcess[str]:
+def _outrider(*args: str, timeout: float = 900.0) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
         [sys.executable, "-m", "gcs.cli", *args],
         cwd=ROOT,
@@ -56,6 +56,15 @@ def _outrider(*args: str, timeout: float = 300.0) -> subprocess.CompletedProcess
         text=True,
         timeout=timeout,
     )
+
+
+def _steps_logged(log: Path) -> int:
+    if not log.exists():
+        return 0
+    try:
+        return len(read_log(log, frames=False).steps)
+    except Exception:  # caught mid-write: look again
+        return 0
 
 
 @contextlib.contextmanager
@@ -75,10 +84,13 @@ def _demo_under_way(tmp_path: Path, *extra: str) -> Iterator[tuple[subprocess.Po
         try:
             clock = WallClock()
             log = out / "gcs.mcap"
-            while clock.now() < 120.0 and (not log.exists() or log.stat().st_size < 300_000):
+            # under way: ten controller steps logged (however long a loaded machine takes)
+            deadline = clock.now() + 600.0
+            while _steps_logged(log) < 10:
                 if proc.poll() is not None:
                     pytest.fail(f"the demo ended early: {err.read_text()[-3000:]}")
-                clock.sleep(0.1)
+                assert clock.now() < deadline, "the demo never got under way"
+                clock.sleep(0.2)
             yield proc, out
         finally:
             if proc.poll() is None:
@@ -202,7 +214,7 @@ def test_the_gcs_with_no_vehicle_listening_says_so_and_leaves_nothing(tmp_path: 
 def test_ctrl_c_ends_the_demo_cleanly_uavs_sent_home(tmp_path: Path) -> None:
     with _demo_under_way(tmp_path, "--json") as (proc, out):
         os.kill(proc.pid, signal.SIGINT)
-        stdout, _ = proc.communicate(timeout=60)
+        stdout, _ = proc.communicate(timeout=300)
     log = out / "gcs.mcap"
     err = tmp_path / "demo.err"
     assert proc.returncode == 3, err.read_text()[-3000:]

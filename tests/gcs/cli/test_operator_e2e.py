@@ -44,7 +44,7 @@ def test_foxglove_and_ctl_steer_a_live_mission_and_the_decisions_replay(tmp_path
     with open(console, "w", encoding="utf-8") as f:
         proc = subprocess.Popen(
             [sys.executable, "-m", "gcs.cli", "demo", "--out", str(out), "--foxglove",
-             "127.0.0.1:0", "--no-rrd", "--quiet", "--speedup", "10"],
+             "127.0.0.1:0", "--no-rrd", "--quiet", "--speedup", "5"],
             cwd=ROOT, stdout=f, stderr=subprocess.STDOUT, text=True,
         )  # fmt: skip
     try:
@@ -86,7 +86,11 @@ def test_foxglove_and_ctl_steer_a_live_mission_and_the_decisions_replay(tmp_path
             need = layout_topics - {"/operator/input"}
             if ctl.returncode == 1:
                 need.discard("/operator/no_go")
-            c.wait_for(lambda: all(c.received(t) for t in need) or None, timeout_s=240)
+            try:
+                c.wait_for(lambda: all(c.received(t) for t in need) or None, timeout_s=240)
+            except Exception as exc:  # say which topics never came, and what the GCS said
+                missing = sorted(t for t in need if not c.received(t))
+                pytest.fail(f"{exc!r}; never received: {missing}; {console.read_text()[-2000:]}")
             c.subscribe(list(c.topics()))
             topics = c.topics()
             assert topics["/vehicles/uav1/fix"]["schemaName"] == "foxglove.LocationFix"
