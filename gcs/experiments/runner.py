@@ -25,7 +25,7 @@ An experiment is a TOML file (``missions/experiments/*.toml``)::
 
     [experiment.setup]           # optional: how trials are drawn and sensed (SetupParams)
     preset = "paper"             # paper (PARAMETERS.md "Experiment setup", the default) or
-                                 # v1 (the first experiments' setup, docs/results); any
+                                 # v1 (the first experiments' setup, docs/results/v1-setup); any
                                  # field below overrides the preset's
     detection = "overlap"        # overlap: a footprint detects a zone it overlaps; centre
     uav_start = "uniform"        # uniform over the domain | near_ugv

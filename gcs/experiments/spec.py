@@ -117,7 +117,7 @@ class ExperimentSpec:
     world_seed: int = 0
     world_size_m: float = 5000.0
     # the procedural world's road mapping (planners.worldgen.WorldGenParams.road_mapping): 2,
-    # PARAMETERS.md "Road mapping", or 1 (tracks are road: the worlds docs/results ran on);
+    # PARAMETERS.md "Road mapping", or 1 (tracks are road: the worlds docs/results/v1-setup ran on);
     # None on an OSM world, which planners.osm maps (TAG_MAPPING_VERSION)
     road_mapping: int | None = 2
     osm: str | None = None
