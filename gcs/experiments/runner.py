@@ -120,14 +120,20 @@ def run_experiment(
     if dask_address is not None:
         from distributed import Client, as_completed
 
+        # the workers may be other machines: they return rows and this process writes them
+        # into out/trials (a worker's disk is not the client's)
         with Client(dask_address) as client:  # type: ignore[no-untyped-call]
-            futures = [client.submit(_job, spec, c, k, str(out), pure=False) for c, k in todo]
-            for _ in as_completed(futures):  # type: ignore[no-untyped-call]
+            futures = {
+                client.submit(run_trial_condition, spec, c, k, pure=False): (c, k)
+                for c, k in todo
+            }
+            for fut in as_completed(list(futures)):  # type: ignore[no-untyped-call]
+                c, k = futures[fut]
+                row = fut.result()  # re-raises a worker's failure
+                write_atomic(_trial_file(out, c, k), json.dumps(row))
                 done += 1
                 if progress:
                     progress(done, len(todo))
-            for f in futures:
-                f.result()  # re-raise any failure
     elif workers > 1:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 from dataclasses import replace
 from pathlib import Path
 
@@ -271,18 +272,44 @@ def test_run_writes_results_resumes_and_parallel_runs_agree(tmp_path: Path) -> N
 
 
 @pytest.mark.slow
-def test_dask_local_cluster_runs_the_same_trials(tmp_path: Path) -> None:
+def test_dask_local_cluster_runs_the_same_trials(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     distributed = pytest.importorskip("distributed")
-    spec = replace(TINY, trials=1)
+    import os
+
+    spec = replace(TINY, trials=2)
     serial = run_experiment(spec, tmp_path / "serial", plots=False)
+    elsewhere = tmp_path / "worker-disk"
+    elsewhere.mkdir()
     with distributed.LocalCluster(
-        n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
     ) as cluster:
+        # the workers stand in for other machines: their working folder is not the client's,
+        # so a relative --out means another place to them
+        with distributed.Client(cluster) as c:
+            c.run(os.chdir, str(elsewhere))
+        monkeypatch.chdir(tmp_path)
         remote = run_experiment(
-            spec, tmp_path / "dask", dask_address=cluster.scheduler_address, plots=False
+            spec, Path("dask"), dask_address=cluster.scheduler_address, plots=False
         )
-    for a, b in zip(serial.rows, remote.rows, strict=True):
-        assert a["O"] == b["O"] and a["condition"] == b["condition"]
+    # the client wrote the trials: nothing landed on the "workers' disk"
+    assert len(list((tmp_path / "dask" / "trials").glob("*.json"))) == len(serial.rows)
+    assert list(elsewhere.iterdir()) == []
+    # two worker processes, the trials spread over them: every row identical to the local run
+    key = lambda r: (r["condition"], r["trial"])  # noqa: E731
+    assert sorted(map(key, serial.rows)) == sorted(map(key, remote.rows))
+    local = {key(r): r for r in serial.rows}
+    for r in remote.rows:
+        a, b = local[key(r)], r
+        assert set(a) == set(b)
+        for k in a:
+            if k == "wall_s":  # how long it took: the one field that is not a result
+                continue
+            same = a[k] == b[k] or (
+                isinstance(a[k], float) and math.isnan(a[k]) and math.isnan(b[k])
+            )
+            assert same, (key(r), k, a[k], b[k])
     saved = json.loads((tmp_path / "dask" / "experiment.json").read_text())
     assert saved["name"] == "tiny"
 
