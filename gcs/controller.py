@@ -31,8 +31,9 @@ UAV, or ends the mission. They are inputs like telemetry (logged with the step, 
 * :class:`SetGoal` -- a new goal for the UGV; refused when it is outside the grid, impassable,
   in a no-go area or unreachable. The UGV replans to it from its committed prefix.
 * :class:`HoldUav` / :class:`ReleaseUav` -- a held UAV gets one command, its position when the
-  hold was applied (it flies there and stays: the autopilot's end-of-mission behaviour,
-  loiter/hover), is not replanned and owns no region (its regions go to the others);
+  hold was applied (the live GCS sends it as NAV_LOITER_UNLIM, so it flies there and stays:
+  at the end of a plain waypoint mission ArduPilot Plane would return to launch), is not
+  replanned and owns no region (its regions go to the others);
   released, it is replanned at once from scratch.
 * :class:`EndMission` -- the result says ``ended``; the live GCS then ends the mission as at
   the goal (UAVs return to launch, the UGV holds).

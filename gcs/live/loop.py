@@ -43,6 +43,7 @@ is rebased in two uploads that never point the vehicle anywhere but at its curre
 from __future__ import annotations
 
 import copy
+import dataclasses
 import logging
 import math
 import sys
@@ -430,7 +431,7 @@ class _Sender:
         c = st.mission_index
         if c is None or not 0 <= c < len(old):
             c = len(old)
-        if c < len(old) and old[c].command != _NAV_WAYPOINT:
+        if c < len(old) and old[c].command not in (_NAV_WAYPOINT, _NAV_LOITER_UNLIM):
             c += 1  # the take-off (or another non-waypoint item) being flown stays
         plan = list(job.items)
         if c <= self.compact_after or not plan:
@@ -445,6 +446,7 @@ class _Sender:
 
 
 _NAV_WAYPOINT = 16  # MAV_CMD_NAV_WAYPOINT
+_NAV_LOITER_UNLIM = 17  # MAV_CMD_NAV_LOITER_UNLIM: a held UAV's point (replaced on release)
 
 
 def _unpadded(items: list[MissionItem]) -> list[MissionItem]:
@@ -727,6 +729,18 @@ class LiveGcs:
     ) -> tuple[MissionItem, ...]:
         return tuple(MissionItem.waypoint(*self._latlon(x, y), z) for x, y, z in waypoints)
 
+    def _plan_items(
+        self, uav: int, waypoints: Sequence[tuple[float, float, float]]
+    ) -> tuple[MissionItem, ...]:
+        """What UAV ``uav`` is sent for a command: its plan's first ``uav_plan_items``
+        waypoints; a held UAV's one point as NAV_LOITER_UNLIM, so that it stays there (at the
+        end of a mission ArduPilot Plane returns to launch)."""
+        if uav in self.controller.held and waypoints:
+            x, y, z = waypoints[0]
+            wp = MissionItem.waypoint(*self._latlon(x, y), z)
+            return (dataclasses.replace(wp, command=_NAV_LOITER_UNLIM, param1=0.0),)
+        return self._uav_items(waypoints[: self.opt.uav_plan_items])
+
     # -- start --
     def _connect(self) -> None:
         """Wait (wall time, interruptible) for every vehicle and its position."""
@@ -793,7 +807,7 @@ class LiveGcs:
             if i == 0:
                 expected = list(self._ugv_items(r.route_xy))
             elif i in r.plans_xyz:
-                expected = list(self._uav_items(r.plans_xyz[i][: self.opt.uav_plan_items]))
+                expected = list(self._plan_items(i, r.plans_xyz[i]))
             else:
                 expected = []
             try:
@@ -974,7 +988,7 @@ class LiveGcs:
         started = {c.uav for c in result.uavs}
         for cmd in result.uavs:
             self._uav_plans += 1
-            items = self._uav_items(cmd.waypoints_xyz[: self.opt.uav_plan_items])
+            items = self._plan_items(cmd.uav, cmd.waypoints_xyz)
             sender = self.senders[cmd.uav]
             if not sender.started.is_set() and start:
                 sender.submit(_Job("start", items))

@@ -202,6 +202,7 @@ def _fly(
     ready_after_s: float = 0.0,
     before: Any = None,
     start_timeout_s: float = 120.0,
+    desk: Any = None,
 ) -> tuple[Any, Records, Track, Simulator]:
     w = link_sim.world()
     specs = tuple(
@@ -237,6 +238,7 @@ def _fly(
                 mission_log=records,
                 status=status,
                 options=GcsOptions(max_time_s=max_time_s, start_timeout_s=start_timeout_s),
+                desk=desk,
             )
             result = gcs.run()
         sim.stop()
@@ -305,6 +307,53 @@ def test_the_gcs_flies_a_mission_to_the_goal_without_stopping_or_turning_back(
     plans = [c["uav"] for _, out in rec.steps for c in out["uavs"]]
     assert {1, 2, 3} <= set(plans)
     assert math.isclose(result.duration_s, times[-1], abs_tol=1.0)
+
+
+@pytest.mark.slow
+def test_a_held_plane_stays_at_its_point_past_the_end_of_its_plan_and_flies_on_when_released() -> (
+    None
+):
+    """An operator holds uav1 for 150 s of the simulated clock, longer than a plan lasts
+    (~90 s): it is sent its point as NAV_LOITER_UNLIM and circles there in AUTO (ArduPilot
+    Plane would return to launch at the end of a plain waypoint); released, it flies its new
+    plans away from the point."""
+    from gcs.live.operator import OperatorDesk
+
+    w = link_sim.world()
+    desk = OperatorDesk(w.terrain.grid, [n for n, _ in NAMES[1:]])
+    armed_at: list[float] = []
+    marks: dict[str, float] = {}
+    seen: list[tuple[float, str, float, float, int]] = []  # (t, mode, x, y, current command)
+
+    def during(sim: Simulator, now: float) -> None:
+        if not armed_at:
+            if sim.vehicles[1].autopilot.armed and sim.vehicles[1].autopilot.in_air:
+                armed_at.append(now)
+            return
+        if "hold" not in marks and now >= armed_at[0] + 40.0:
+            marks["hold"] = now
+            desk.submit({"kind": "hold_uav", "uav": "uav1"})
+        if "hold" in marks and "release" not in marks and now >= marks["hold"] + 150.0:
+            marks["release"] = now
+            desk.submit({"kind": "release_uav", "uav": "uav1"})
+        v = sim.vehicles[1]
+        item = v.autopilot._current_item()
+        seen.append((now, v.mode.name, v.autopilot.state.x_m, v.autopilot.state.y_m,
+                     -1 if item is None else int(item.command)))  # fmt: skip
+
+    result, rec, _track, _sim = _fly(25.0, during=during, max_time_s=600.0, desk=desk)
+    assert {"hold", "release"} <= set(marks), (armed_at, marks, result)
+    applied = [o for _, o in rec.steps for o in o.get("operator", ()) if o["applied"]]
+    assert [o["kind"] for o in applied] == ["hold_uav", "release_uav"], applied
+    h, r = marks["hold"], marks["release"]
+    held = [s for s in seen if h + 60.0 <= s[0] < r]  # arrived at its point, plan long over
+    assert held and {s[1] for s in held} == {"AUTO"}, {s[1] for s in held}
+    assert {s[4] for s in held} == {17}  # NAV_LOITER_UNLIM
+    cx, cy = np.mean([s[2] for s in held]), np.mean([s[3] for s in held])
+    assert max(math.hypot(s[2] - cx, s[3] - cy) for s in held) < 400.0  # circling one point
+    after = [s for s in seen if s[0] >= r + 60.0]
+    assert after and max(math.hypot(s[2] - cx, s[3] - cy) for s in after) > 600.0
+    assert {s[4] for s in after} <= {16}  # flying its plans again
 
 
 @pytest.mark.slow
