@@ -864,40 +864,14 @@ class MissionView:
             rr.Points2D.from_fields(draw_order=_Z["footprints"]),
             static=True,
         )
-        rec.log(
-            "world/threats",
-            rr.LineStrips2D.from_fields(
-                colors=[_packed(THREAT_COLOR)],
-                radii=rr.Radius.ui_points(1.5),
-                show_labels=True,
-                draw_order=_Z["threats"],
-            ),
-            static=True,
-        )
-        rec.log(
-            "map/threats",
-            rr.GeoLineStrings.from_fields(
-                colors=[_packed(THREAT_COLOR)], radii=rr.Radius.ui_points(1.5)
-            ),
-            static=True,
-        )
-        rec.log(
-            "world/no_go",
-            rr.LineStrips2D.from_fields(
-                colors=[_packed(NO_GO_COLOR)],
-                radii=rr.Radius.ui_points(2.0),
-                show_labels=True,
-                draw_order=_Z["no_go"],
-            ),
-            static=True,
-        )
-        rec.log(
-            "map/no_go",
-            rr.GeoLineStrings.from_fields(
-                colors=[_packed(NO_GO_COLOR)], radii=rr.Radius.ui_points(2.0)
-            ),
-            static=True,
-        )
+        for name, colour, width in (("threats", THREAT_COLOR, 1.5), ("no_go", NO_GO_COLOR, 2.0)):
+            style = {"colors": [_packed(colour)], "radii": rr.Radius.ui_points(width)}
+            rec.log(
+                f"world/{name}",
+                rr.LineStrips2D.from_fields(**style, show_labels=True, draw_order=_Z[name]),
+                static=True,
+            )
+            rec.log(f"map/{name}", rr.GeoLineStrings.from_fields(**style), static=True)
         ugv = [_packed(UGV_COLOR)]
         rec.log(
             "world/ugv_route",
@@ -1106,19 +1080,29 @@ class MissionView:
             self._draw_threats()
 
     def _draw_threats(self) -> None:
-        rec = self._rec
-        assert rec is not None
         ids = sorted(self._threats)
         rings = [self._circle(*self._threats[k][:3]) for k in ids]
-        labels = [f"T{k} x{self._threats[k][3]:g}" for k in ids]
+        self._draw_rings("threats", rings, [f"T{k} x{self._threats[k][3]:g}" for k in ids])
+
+    def _draw_rings(
+        self, name: str, rings: Sequence[NDArray[np.float64]], labels: Sequence[str]
+    ) -> None:
+        """Closed world-metre rings on ``world/<name>`` (labelled) and ``map/<name>``; none
+        clears both."""
+        rec = self._rec
+        assert rec is not None
+        if not rings:
+            rec.log(f"world/{name}", rr.Clear(recursive=False))
+            rec.log(f"map/{name}", rr.Clear(recursive=False))
+            return
         rec.log(
-            "world/threats",
+            f"world/{name}",
             rr.LineStrips2D.from_fields(
-                strips=np.stack([self._view_xy(r) for r in rings]), labels=labels
+                strips=[self._view_xy(r) for r in rings], labels=list(labels)
             ),
         )
         rec.log(
-            "map/threats",
+            f"map/{name}",
             rr.GeoLineStrings.from_fields(line_strings=[self._latlon(r) for r in rings]),
         )
 
@@ -1126,8 +1110,6 @@ class MissionView:
         self, inputs: Sequence[Mapping[str, Any]], outcomes: Sequence[Mapping[str, Any]]
     ) -> None:
         """The operator's applied threat reports and no-go areas (refused ones draw nothing)."""
-        rec = self._rec
-        assert rec is not None
         applied = {int(o["input_id"]) for o in outcomes if o["applied"]}
         threats = no_go = False
         for i in inputs:
@@ -1158,21 +1140,7 @@ class MissionView:
             self._draw_threats()
         if no_go:
             names = sorted(self._no_go)
-            if not names:
-                rec.log("world/no_go", rr.Clear(recursive=False))
-                rec.log("map/no_go", rr.Clear(recursive=False))
-                return
-            rings = [self._no_go[n] for n in names]
-            rec.log(
-                "world/no_go",
-                rr.LineStrips2D.from_fields(
-                    strips=[self._view_xy(r) for r in rings], labels=names
-                ),
-            )
-            rec.log(
-                "map/no_go",
-                rr.GeoLineStrings.from_fields(line_strings=[self._latlon(r) for r in rings]),
-            )
+            self._draw_rings("no_go", [self._no_go[n] for n in names], names)
 
     def _log_route(self, ugv: Mapping[str, Any]) -> None:
         rec = self._rec

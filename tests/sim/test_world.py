@@ -76,14 +76,20 @@ def test_detection_on_overlap_and_on_the_centre(setup: tuple) -> None:
         WorldParams(detection="nadir")
 
 
-def test_zones_cross_every_route_and_keep_clear_of_the_ends(setup: tuple) -> None:
-    terrain, route = setup
+def _fastest_and_ends(terrain) -> tuple[Route, list[tuple[float, ...]]]:
+    """The time-optimal route between the setup's ends (a second compared route) and the
+    ends' world points."""
     g = terrain.grid
     fastest = UgvPlanner(terrain.speed_fraction(), 10.0).plan(
         (280, 20), (20, 280), np.zeros(g.shape)
     )
     assert isinstance(fastest, Route)
-    ends = [tuple(float(v) for v in g.cell_to_world(*c)) for c in ((280, 20), (20, 280))]
+    return fastest, [tuple(float(v) for v in g.cell_to_world(*c)) for c in ((280, 20), (20, 280))]
+
+
+def test_zones_cross_every_route_and_keep_clear_of_the_ends(setup: tuple) -> None:
+    terrain, route = setup
+    fastest, ends = _fastest_and_ends(terrain)
     for seed in range(4):
         truth = sample_ground_truth(
             terrain,
@@ -107,12 +113,7 @@ def test_the_batched_draws_meet_the_same_conditions(setup: tuple) -> None:
     min_on_route zones and keeps clear of the ends, exactly (the distance-transform shortcut
     checked by the exact test); a trial accepted one by one keeps its draw."""
     terrain, route = setup
-    g = terrain.grid
-    fastest = UgvPlanner(terrain.speed_fraction(), 10.0).plan(
-        (280, 20), (20, 280), np.zeros(g.shape)
-    )
-    assert isinstance(fastest, Route)
-    ends = [tuple(float(v) for v in g.cell_to_world(*c)) for c in ((280, 20), (20, 280))]
+    fastest, ends = _fastest_and_ends(terrain)
     for seed in range(6):
         truth = sample_ground_truth(
             terrain,

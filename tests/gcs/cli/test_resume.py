@@ -11,13 +11,13 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
-from typing import IO, Any
+from typing import IO
 
 import pytest
 
+from gcs.cli.demo import _read_ready
 from gcs.clock import WallClock
 from gcs.mission import build_controller
 from gcs.observe.log import read_log
@@ -42,20 +42,8 @@ def _start_sim(err: IO[str]) -> tuple[subprocess.Popen[str], list[str]]:
          "--exit-on-stdin-eof"],
         cwd=ROOT, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=err, text=True,
     )  # fmt: skip
-    box: dict[str, Any] = {}
-
-    def read() -> None:
-        assert proc.stdout is not None
-        for line in proc.stdout:
-            if line.startswith("READY "):
-                box["ready"] = json.loads(line[6:])
-                return
-
-    t = threading.Thread(target=read, daemon=True)
-    t.start()
-    t.join(180)
-    assert "ready" in box, "the simulator never became ready"
-    return proc, list(box["ready"]["endpoints"])
+    ready = _read_ready(proc, 180.0, Path(err.name))  # as `outrider demo` reads it
+    return proc, list(ready["endpoints"])
 
 
 def _gcs(args: list[str], f: IO[str]) -> subprocess.Popen[str]:
