@@ -865,13 +865,16 @@ class MissionView:
             static=True,
         )
         for name, colour, width in (("threats", THREAT_COLOR, 1.5), ("no_go", NO_GO_COLOR, 2.0)):
-            style = {"colors": [_packed(colour)], "radii": rr.Radius.ui_points(width)}
+            colors, radii = [_packed(colour)], rr.Radius.ui_points(width)
             rec.log(
                 f"world/{name}",
-                rr.LineStrips2D.from_fields(**style, show_labels=True, draw_order=_Z[name]),
+                rr.LineStrips2D.from_fields(
+                    colors=colors, radii=radii, show_labels=True, draw_order=_Z[name]
+                ),
                 static=True,
             )
-            rec.log(f"map/{name}", rr.GeoLineStrings.from_fields(**style), static=True)
+            geo = rr.GeoLineStrings.from_fields(colors=colors, radii=radii)
+            rec.log(f"map/{name}", geo, static=True)
         ugv = [_packed(UGV_COLOR)]
         rec.log(
             "world/ugv_route",
