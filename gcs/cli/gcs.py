@@ -27,6 +27,15 @@ threat, add or remove a no-go area, move the goal, hold or release a UAV, end th
 Each input is logged and applied or refused at the next controller step; a mission ended by
 the operator exits with status 3 like an aborted one.
 
+Storage faults (a full disk, a quota, a read-only remount, the log deleted under the GCS)
+never stop the mission: the status block and the ``outrider`` logger say it once, the
+controller's steps are kept in memory and the log goes on in ``gcs.1.mcap`` (...) when it can
+be written again, so ``replay --verify`` still passes across the gap (positions, layers and
+frames of the gap are lost). ``summary.json`` lists the faults (``log_faults``), is written
+whole or not at all (printed on stdout if it cannot be), and the run exits with status 4
+instead of 0. An output folder that cannot be written at the start stops the run before any
+vehicle is touched (status 2).
+
 Mission time is the UGV's clock. ``--speedup K`` tells the link layer that the vehicles' clock
 runs K times faster than the wall (a simulator's ``--speedup``): heartbeats and link-loss
 timeouts then follow simulated time (link loss is declared after ``max(3, K)`` simulated
@@ -39,6 +48,7 @@ import argparse
 import datetime
 import json
 import logging
+import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -159,9 +169,12 @@ def default_out(prefix: str = "gcs") -> Path:
 
 
 def run(cfg: GcsCmdConfig, *, stream: Any = None) -> int:
-    """Fly the mission; 0 when the UGV reached its goal, 3 when aborted."""
+    """Fly the mission; 0 when the UGV reached its goal, 3 when aborted, 4 when it reached
+    its goal but its record has gaps (the log or summary could not all be written)."""
     result = fly(cfg, stream=stream)
-    return 0 if result["reached_goal"] else 3
+    if not result["reached_goal"]:
+        return 3
+    return 4 if result.get("log_faults") or result.get("summary_written") is False else 0
 
 
 def check_ports(foxglove: tuple[str, int] | None, view_web: tuple[str, int] | None) -> None:
@@ -184,7 +197,7 @@ def fly(cfg: GcsCmdConfig, *, stream: Any = None) -> dict[str, Any]:
     from gcs.mission import build_controller, controller_vehicles, load_mission
     from gcs.net.control import ControlServer
     from gcs.observe.layout import layout_json, mission_layout
-    from gcs.observe.log import MissionLog, next_segment_path
+    from gcs.observe.log import LogFileError, MissionLog, next_segment_path, storage_problem
 
     resume = None
     epoch_ns: int | None = None
@@ -255,10 +268,16 @@ def fly(cfg: GcsCmdConfig, *, stream: Any = None) -> dict[str, Any]:
         layout_path = out / "foxglove_layout.json"
         g = world.terrain.grid
         lat, lon = g.cell_to_latlon(*world.start_cell)
-        layout_path.write_text(
-            layout_json(mission_layout(vehicles, (round(float(lat), 6), round(float(lon), 6)))),
-            encoding="utf-8",
-        )
+        try:
+            write_atomic(
+                layout_path,
+                layout_json(mission_layout(vehicles, (round(float(lat), 6), round(float(lon), 6)))),
+            )
+        except OSError as exc:  # before any vehicle was started: stop here
+            mlog.close()
+            raise LogFileError(
+                layout_path, f"cannot be written ({storage_problem(exc, out)})"
+            ) from None
         try:
             if cfg.view or cfg.rrd is not None or cfg.view_web is not None:
                 from gcs.observe.view import MissionView
@@ -324,8 +343,41 @@ def fly(cfg: GcsCmdConfig, *, stream: Any = None) -> dict[str, Any]:
     summary["plans"] = str(out / "plans")
     if cfg.rrd is not None:
         summary["rrd"] = str(cfg.rrd)
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    if mlog.faults:  # the mission went on; the record has gaps (MissionLog: storage faults)
+        summary["log_faults"] = mlog.faults
+        summary["log_steps_lost"] = mlog.steps_lost
+        summary["log_records_dropped"] = mlog.records_dropped
+    text = json.dumps(summary, indent=2) + "\n"
+    try:
+        write_atomic(out / "summary.json", text)
+    except OSError as exc:
+        log.error(
+            "%s: cannot be written (%s); the summary follows on stdout",
+            out / "summary.json",
+            storage_problem(exc, out),
+        )
+        sys.stdout.write(text)
+        sys.stdout.flush()
+        summary["summary_written"] = False
     return summary
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` whole or not at all (a temporary file beside it, then
+    ``os.replace``); raises the OSError, leaving no temporary file behind."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except OSError:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        raise
 
 
 @dataclass(frozen=True)

@@ -614,6 +614,7 @@ class LiveGcs:
         self.opt = options or GcsOptions()
         self.clock = clock or WallClock()
         self.plans_dir = plans_dir
+        self._plan_export_failing = False
         self.autopilots = dict(autopilots or {})
         self._stop = threading.Event()
         self._abort_reason: str | None = None
@@ -1227,7 +1228,16 @@ class LiveGcs:
                 vehicle_type=self.types[i],
             )
         except (OSError, ValidationError) as exc:
-            log.warning("%s: plan export failed: %s", self.names[i], exc)
+            if not self._plan_export_failing:  # once, until an export works again
+                log.warning(
+                    "%s: plan export failed: %s (the mission goes on; said again only after "
+                    "an export works)",
+                    self.names[i],
+                    exc,
+                )
+            self._plan_export_failing = True
+            return
+        self._plan_export_failing = False
 
     def _show_status(self, states: Sequence[VehicleState], wall: float) -> None:
         if self.status is None:
@@ -1261,6 +1271,9 @@ class LiveGcs:
                 f"  {self.names[i]:<8} {st.mode:<10} {'armed' if st.armed else 'disarmed':<8} "
                 f"{pos}  {prog:<14} link {link}{q}"
             )
+        fault = self.log.fault if self.log is not None else None
+        if fault is not None:
+            lines.append(f"  LOG NOT WRITTEN: {fault} (the mission goes on; retried)")
         self.status.show(wall, lines)
 
     # -- end --

@@ -85,6 +85,21 @@ Segments: a GCS resumed after a crash (``outrider gcs --resume``, :mod:`gcs.live
 writes the mission on in ``gcs.1.mcap`` (then ``gcs.2.mcap``, ...) beside ``gcs.mcap``, with
 the same epoch and mission metadata plus ``segment`` and ``resumes``; :func:`read_log` of the
 first file reads them all as one mission.
+
+Storage faults (a full disk, a quota or file-size limit, a read-only remount, the file
+deleted under the GCS): the mission never waits on the log. The first failed write ends the
+file where it stands (what was flushed before reads back, :func:`read_log` says
+``truncated``) and puts the log in a fault state (:attr:`MissionLog.fault`, one error on the
+``outrider`` logger). While it lasts, the controller's steps (what ``replay --verify`` and
+``--resume`` need) are kept in memory (up to ``backlog_bytes``); everything else is counted
+and dropped (``records_dropped``); the live Foxglove server, on the same context, keeps
+serving. Every ``retry_period_s`` the log tries to go on in the next segment file
+(``gcs.1.mcap``, ...: the mission's metadata again, then the kept steps with their own times),
+so the record reads back as one mission with a gap in positions and layers only. A segment
+that could not be started is removed (never a half-written file a reader trips on). A log
+file deleted under the GCS is noticed within a flush period: on Linux its content is copied
+back from the still-open file, then the log goes on in the next segment. ``faults`` lists
+every fault and how it ended.
 """
 
 from __future__ import annotations
@@ -96,10 +111,12 @@ import io
 import json
 import logging
 import math
+import os
 import re
 import struct
 import threading
 import warnings
+import weakref
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -170,6 +187,63 @@ _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_\-]*$")
 _TOPIC = re.compile(r"^(/[A-Za-z0-9_.:\-]+)+$")
 _LINK_UNSAFE = re.compile(r"[^A-Za-z0-9_.:\-]")
 _NO_META: Mapping[str, str] = MappingProxyType({})
+
+
+# foxglove's MCAP sink reports a failed write as one warning per message logged after it
+# ("error logging message: McapError(...)") on this logger; a MissionLog says it once, in its own
+# words (MissionLog.fault), and stops the flood: the filter drops those lines and wakes every
+# open log to look at its file now
+_SINK_LOGGER = "foxglove.log_sink_set"
+_OPEN_LOGS: weakref.WeakSet[MissionLog] = weakref.WeakSet()
+
+
+class _SinkErrorFilter(logging.Filter):
+    def filter(self, record: logging.LogRecord) -> bool:
+        msg = record.getMessage()
+        if "McapError" not in msg:
+            return True
+        for mlog in list(_OPEN_LOGS):
+            mlog._suspect(msg)
+        return False
+
+
+logging.getLogger(_SINK_LOGGER).addFilter(_SinkErrorFilter())
+
+
+_OS_MESSAGE = re.compile(r'message: "([^"]+)"')
+
+
+def storage_problem(exc: BaseException | str, folder: Path | None = None) -> str:
+    """A write error in the words an operator acts on (the disk is full, ...), with the
+    system's own text after it. foxglove's errors often say only "I/O error": then the state
+    of ``folder``'s file system says which (full, read-only, not writable)."""
+    text = str(exc)
+    m = _OS_MESSAGE.search(text)
+    if m is not None:
+        text = m.group(1)
+    low = text.lower()
+    for needle, words in (
+        ("no space left", "the disk is full"),
+        ("storagefull", "the disk is full"),
+        ("quota", "the disk quota is exceeded"),
+        ("file too large", "the file size limit is reached"),
+        ("filetoolarge", "the file size limit is reached"),
+        ("read-only file system", "the file system is read-only"),
+        ("readonlyfilesystem", "the file system is read-only"),
+        ("permission denied", "permission denied"),
+    ):
+        if needle in low:
+            return f"{words} ({text})"
+    if folder is not None:
+        try:
+            st = os.statvfs(folder)
+        except OSError:
+            return text
+        if st.f_flag & os.ST_RDONLY:
+            return f"the file system is read-only ({text})"
+        if st.f_bavail * st.f_frsize < (256 << 10):
+            return f"the disk is full ({text})"
+    return text
 
 
 class LogFileError(OutriderError, ValueError):
@@ -491,12 +565,19 @@ class MissionLog:
         unix_epoch_s: float,
         unix_epoch_ns: int | None = None,
         flush_period_s: float = 1.0,
+        retry_period_s: float = 10.0,
+        backlog_bytes: int = 256 << 20,
     ) -> None:
         """``unix_epoch_ns``: the epoch exactly (a resumed mission's next segment keeps its
-        first segment's), instead of ``unix_epoch_s``."""
+        first segment's), instead of ``unix_epoch_s``. ``retry_period_s`` and
+        ``backlog_bytes``: storage faults (module docstring)."""
         self.path = Path(path)
         if not (math.isfinite(flush_period_s) and flush_period_s > 0):
             raise ValidationError(f"flush_period_s must be > 0, got {flush_period_s}")
+        if not (math.isfinite(retry_period_s) and retry_period_s > 0):
+            raise ValidationError(f"retry_period_s must be > 0, got {retry_period_s}")
+        if backlog_bytes < 0:
+            raise ValidationError(f"backlog_bytes must be >= 0, got {backlog_bytes}")
         if not math.isfinite(unix_epoch_s):
             raise ValidationError(f"unix_epoch_s must be finite, got {unix_epoch_s}")
         names = [str(n) for n, _ in vehicles]
@@ -517,26 +598,18 @@ class MissionLog:
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
-            raise LogFileError(self.path, f"cannot create its folder ({exc})") from None
+            raise LogFileError(
+                self.path, f"cannot create its folder ({storage_problem(exc)})"
+            ) from None
         self.grid = grid
         self.vehicles = tuple((str(n), str(t)) for n, t in vehicles)
         self.epoch_ns = (
             int(unix_epoch_ns) if unix_epoch_ns is not None else int(round(unix_epoch_s * 1e9))
         )
         self.flush_period_s = float(flush_period_s)
+        self.retry_period_s = float(retry_period_s)
+        self.backlog_bytes = int(backlog_bytes)
         self._ctx = foxglove.Context()
-        try:
-            self._writer = foxglove.open_mcap(
-                self.path,
-                context=self._ctx,
-                writer_options=MCAPWriteOptions(
-                    compression=MCAPCompression.Zstd,
-                    profile="",
-                    compression_threads=0,
-                ),
-            )
-        except Exception as exc:  # foxglove raises its own FoxgloveError (an OSError inside)
-            raise LogFileError(self.path, f"cannot open for writing ({exc})") from None
         self._lock = threading.RLock()
         self._closed = False
         self._channels: dict[str, Any] = {}
@@ -548,6 +621,23 @@ class MissionLog:
         self._wall = WallClock()
         self._last_flush = self._wall.now()
         self._summary_written = False
+        # storage faults (module docstring)
+        self.current_path = self.path  # the file being written (a segment after a fault)
+        self._ident: tuple[int, int] | None = None  # (st_dev, st_ino) of current_path
+        self._fault: dict[str, Any] | None = None  # the fault now, None while writing
+        self.faults: list[dict[str, Any]] = []  # every fault, and how it ended
+        self._backlog: list[tuple[int, bytes, bytes]] = []  # steps kept during a fault
+        self._backlog_size = 0
+        self._pending_summary: bytes | None = None
+        self._retry_at = 0.0
+        self._suspected = False
+        self._last_now_s: float | None = None
+        self.records_dropped = 0  # records other than steps lost to faults
+        self.steps_lost = 0  # steps lost: beyond backlog_bytes, or never written by close()
+        self._dropped_at_fault = 0
+        self._sink_error: str | None = None  # foxglove's last word on a failed write
+        self._unflushed: list[tuple[int, bytes, bytes]] = []  # steps since the last flush
+        self._kick = threading.Event()
         mission = {
             "mission_text": mission_text,
             "mission_source": mission_source,
@@ -572,17 +662,18 @@ class MissionLog:
             ),
             **{str(k): str(v) for k, v in meta.items()},
         }
-        self._writer.write_metadata(MISSION_METADATA, mission)
-        self._writer.attach(
-            log_time=self.epoch_ns,
-            create_time=self.epoch_ns,
-            name=Path(mission_source).name or "mission.toml",
-            media_type="application/toml",
-            data=mission_text.encode("utf-8"),
-        )
+        self._mission_meta = mission
+        # the mission's first file (a resumed GCS writes gcs.1.mcap, which resumes gcs.mcap)
+        self._first = self.path.with_name(str(meta["resumes"])) if "resumes" in meta else self.path
+        self._attachment = (Path(mission_source).name or "mission.toml", mission_text)
         self._input = foxglove.Channel(INPUT_TOPIC, schema=INPUT_SCHEMA, context=self._ctx)
         self._output = foxglove.Channel(OUTPUT_TOPIC, schema=OUTPUT_SCHEMA, context=self._ctx)
-        self.flush()
+        try:
+            self._writer: Any = self._start_file(self.path)
+        except Exception as exc:  # foxglove raises its own FoxgloveError (an OSError inside)
+            self._discard(self.path)
+            raise LogFileError(self.path, f"cannot be written ({storage_problem(exc)})") from None
+        _OPEN_LOGS.add(self)
         self._stop = threading.Event()
         self._flusher = threading.Thread(target=self._flush_loop, name="mission-log", daemon=True)
         self._flusher.start()
@@ -602,51 +693,347 @@ class MissionLog:
         while True:
             with self._lock:
                 wait = self._last_flush + self.flush_period_s - self._wall.now()
-            if self._stop.wait(max(0.0, wait)):
+                if self._writer is None:
+                    wait = min(wait, self._retry_at - self._wall.now())
+            self._kick.wait(max(0.0, wait))
+            self._kick.clear()
+            if self._stop.is_set():
                 return
             with self._lock:
                 if self._closed:
                     return
-                if self._wall.now() - self._last_flush >= self.flush_period_s - 1e-3:
-                    try:
-                        self.flush()
-                    except Exception:  # keep flushing later; the log stays usable
-                        log.exception("%s: flush failed", self.path)
+                try:
+                    self._tend()
+                except Exception:  # never let the flusher die: the log keeps being tended
+                    log.exception("%s: the log's flusher failed", self.current_path)
+
+    def _tend(self) -> None:
+        """The flusher's round (lock held): notice a deleted file, flush when due, go on in a
+        new segment when a fault's retry is due."""
+        now = self._wall.now()
+        if self._writer is not None and not self._same_file():
+            self._file_gone()
+        if self._writer is None:
+            if now >= self._retry_at:
+                self._reopen()
+            return
+        if self._suspected or now - self._last_flush >= self.flush_period_s - 1e-3:
+            self._suspected = False
+            self.flush()
+
+    def _suspect(self, message: str) -> None:
+        """foxglove reported a failed write (``_SinkErrorFilter``): flush now, which raises it."""
+        self._sink_error = message
+        self._suspected = True
+        self._kick.set()
 
     def flush(self) -> None:
         """End the current chunk and write it to the file (the daemon thread does this every
-        ``flush_period_s``; call it to make sure something is on disk now)."""
+        ``flush_period_s``; call it to make sure something is on disk now). A failed write
+        puts the log in its fault state (module docstring); it never raises for that."""
         with self._lock:
-            if self._closed:
+            if self._closed or self._writer is None:
                 return
             t0 = self._wall.now()
-            self._writer.flush()
+            try:
+                self._writer.flush()
+            except Exception as exc:
+                self._enter_fault(self._problem(exc))
+                return
+            self._unflushed.clear()
             t1 = self._wall.now()
             self.flush_wall_s += t1 - t0
             self.flush_count += 1
             self._last_flush = t1
 
     def close(self) -> None:
-        """Finish the file (summary section and footer). Idempotent."""
+        """Finish the file (summary section and footer). Idempotent. A log in a fault state
+        tries once more to write what it kept; what it cannot write is counted in
+        ``steps_lost`` and said on the ``outrider`` logger."""
         with self._lock:
             if self._closed:
                 return
-            self._closed = True
             self._stop.set()
+            self._kick.set()
         if self._flusher is not threading.current_thread():
             self._flusher.join(timeout=5.0)
         with self._lock:
-            self._writer.close()
+            if self._writer is not None and not self._same_file():
+                self._file_gone()  # deleted at the last moment: copied back, go on
+            if self._writer is None and (self._backlog or self._pending_summary is not None):
+                self._reopen()
+            if self._writer is not None:
+                try:
+                    self._writer.close()
+                except Exception as exc:
+                    self._enter_fault(self._problem(exc))
+                self._writer = None
+            self._closed = True
+            _OPEN_LOGS.discard(self)
+            fault, self._fault = self._fault, None
+            if fault is not None:
+                lost = len(self._backlog)
+                self.steps_lost += lost
+                fault["ended"] = "the GCS stopped before the log could be written again"
+                fault["steps_lost"] = lost
+                fault["records_dropped"] = self.records_dropped - self._dropped_at_fault
+                log.error(
+                    "%s: the mission log could not be written again before the end: "
+                    "%d controller steps%s and %d other records since t=%s are lost",
+                    self.current_path,
+                    lost,
+                    " and the summary" if self._pending_summary is not None else "",
+                    fault["records_dropped"],
+                    fault.get("since_s"),
+                )
+                self._backlog.clear()
+
+    # ---- storage faults (module docstring) -------------------------------------------------
+    @property
+    def fault(self) -> str | None:
+        """What keeps the log from being written now (one sentence), or None."""
+        with self._lock:
+            return None if self._fault is None else str(self._fault["problem"])
+
+    def _start_file(self, path: Path) -> Any:
+        """Open ``path`` as a file of this mission (its metadata and the mission file first),
+        flushed; the writer. Raises what the file system raised."""
+        writer = foxglove.open_mcap(
+            path,
+            context=self._ctx,
+            writer_options=MCAPWriteOptions(
+                compression=MCAPCompression.Zstd,
+                profile="",
+                compression_threads=0,
+            ),
+        )
+        try:
+            meta = dict(self._mission_meta)
+            if path != self.path:  # a segment begun after a storage fault
+                meta["segment"] = path.stem[len(self._first.stem) + 1 :]
+                meta["resumes"] = self._first.name
+                meta["after"] = "storage fault"
+            writer.write_metadata(MISSION_METADATA, meta)
+            name, text = self._attachment
+            writer.attach(
+                log_time=self.epoch_ns,
+                create_time=self.epoch_ns,
+                name=name,
+                media_type="application/toml",
+                data=text.encode("utf-8"),
+            )
+            writer.flush()
+            st = os.stat(path)
+        except BaseException:
+            try:
+                writer.close()
+            except Exception:
+                pass
+            raise
+        self.current_path = Path(path)
+        self._ident = (st.st_dev, st.st_ino)
+        self._last_flush = self._wall.now()
+        return writer
+
+    def _problem(self, exc: BaseException) -> str:
+        problem = storage_problem(self._sink_error or exc, self.current_path.parent)
+        if problem.startswith("the ") or problem == "permission denied":
+            return problem
+        try:  # foxglove says only "I/O error": a file size limit (ulimit -f) says nothing else
+            import resource
+
+            soft = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+            size = os.path.getsize(self.current_path)
+        except (ImportError, OSError, ValueError):
+            return problem
+        if soft != resource.RLIM_INFINITY and size + (8 << 20) >= soft:
+            return f"the file size limit is reached (ulimit -f: {soft} bytes; {problem})"
+        return problem
+
+    @staticmethod
+    def _discard(path: Path) -> None:
+        try:
+            path.unlink()
+        except OSError:
+            pass
+
+    def _same_file(self) -> bool:
+        try:
+            st = os.stat(self.current_path)
+        except OSError:
+            return False
+        return (st.st_dev, st.st_ino) == self._ident
+
+    def _enter_fault(self, problem: str, *, said: bool = False) -> None:
+        """Stop writing the current file (lock held); keep steps, count the rest."""
+        w, self._writer = self._writer, None
+        if w is not None:
+            try:
+                w.close()  # detaches the sink from the context: no more writes, no warnings
+            except Exception:
+                pass
+            # the steps written since the last good flush may not be on disk: keep them (a
+            # reader skips those a later segment repeats, read_log)
+            self._backlog[:0] = self._unflushed
+            self._backlog_size += sum(len(a) + len(b) for _, a, b in self._unflushed)
+            self._unflushed = []
+        self._sink_error = None
+        self._retry_at = self._wall.now() + self.retry_period_s
+        if self._fault is not None:
+            return
+        self._fault = {
+            "problem": problem,
+            "file": str(self.current_path),
+            "since_s": self._last_now_s,
+        }
+        self._dropped_at_fault = self.records_dropped
+        self.faults.append(self._fault)
+        if not said:
+            log.error(
+                "%s: the mission log cannot be written: %s. The mission goes on; its steps are "
+                "kept in memory and the log goes on in the next segment when it can be written "
+                "(tried every %g s)",
+                self.current_path,
+                problem,
+                self.retry_period_s,
+            )
+
+    def _file_gone(self) -> None:
+        """The file being written is no longer at its path (lock held): copy its content back
+        from the still-open file where the system allows, then go on in the next segment."""
+        path = self.current_path
+        restored = False
+        if self._writer is not None:
+            try:
+                self._writer.flush()
+            except Exception:
+                pass
+            restored = self._restore_deleted(path)
+        what = (
+            "was deleted under the GCS; its content up to now was copied back from the "
+            "still-open file"
+            if restored
+            else "was deleted or replaced under the GCS; what it held is lost"
+        )
+        log.error("%s %s, and the log goes on in the next segment", path, what)
+        self._enter_fault(f"{path.name} {what}", said=True)
+        self._reopen()
+
+    def _restore_deleted(self, path: Path) -> bool:
+        """Copy the deleted ``path`` back from this process's open descriptor of it (Linux's
+        /proc/self/fd); False where that is not possible (or the path is taken again)."""
+        if self._ident is None or path.exists():
+            return False
+        fd_dir = Path("/proc/self/fd")
+        try:
+            fds = list(fd_dir.iterdir())
+        except OSError:
+            return False
+        for fd in fds:
+            try:
+                st = os.stat(fd)
+            except OSError:
+                continue
+            if (st.st_dev, st.st_ino) != self._ident:
+                continue
+            tmp = path.with_name(f".{path.name}.restore")
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                with open(fd, "rb") as src, open(tmp, "xb") as dst:
+                    while chunk := src.read(1 << 20):
+                        dst.write(chunk)
+                    dst.flush()
+                    os.fsync(dst.fileno())
+                os.link(tmp, path)  # never over a file someone put there meanwhile
+            except OSError as exc:
+                log.warning("%s: could not be copied back from its open file: %s", path, exc)
+                return False
+            finally:
+                self._discard(tmp)
+            return True
+        return False
+
+    def _reopen(self) -> None:
+        """Go on in the next segment (lock held): the kept steps first, then the summary if
+        one waits. A segment that fails before all of that is written is removed."""
+        self._retry_at = self._wall.now() + self.retry_period_s
+        seg = next_segment_path(self._first)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            writer = self._start_file(seg)
+        except Exception as exc:
+            self._discard(seg)
+            if self._fault is not None:
+                self._fault["last_try"] = storage_problem(exc, seg.parent)
+            return
+        kept = len(self._backlog)
+        try:
+            for ns, data_in, data_out in self._backlog:
+                self._input.log(data_in, log_time=ns)
+                self._output.log(data_out, log_time=ns)
+            if self._pending_summary is not None:
+                writer.write_metadata(
+                    SUMMARY_METADATA, {"summary": self._pending_summary.decode("utf-8")}
+                )
+            writer.flush()
+            if self._suspected:  # foxglove said a write failed in there
+                raise OSError("a write failed while the kept steps were written")
+        except Exception as exc:
+            try:
+                writer.close()
+            except Exception:
+                pass
+            self._discard(seg)
+            self._suspected = False
+            if self._fault is not None:
+                self._fault["last_try"] = storage_problem(self._sink_error or exc, seg.parent)
+            self._sink_error = None
+            return
+        self._writer = writer
+        self._backlog.clear()
+        self._backlog_size = 0
+        if self._pending_summary is not None:
+            self._pending_summary = None
+            self._summary_written = True
+        fault, self._fault = self._fault, None
+        if fault is not None:
+            fault["ended"] = f"went on in {seg.name}"
+            fault["until_s"] = self._last_now_s
+            fault["steps_kept"] = kept
+            fault["records_dropped"] = self.records_dropped - self._dropped_at_fault
+            log.warning(
+                "%s: the mission log goes on in %s (%d steps kept in memory written; %d other "
+                "records since t=%s lost)",
+                self.path,
+                seg.name,
+                kept,
+                fault["records_dropped"],
+                fault.get("since_s"),
+            )
+            if self._last_now_s is not None:  # the gap, in the record itself
+                self.event(
+                    self._last_now_s,
+                    "log_fault",
+                    fault,
+                    message=f"the mission log could not be written from t={fault['since_s']} "
+                    f"to t={fault['until_s']}: {fault['problem']}; it goes on in {seg.name}",
+                    level="error",
+                )
 
     # ---- writing ---------------------------------------------------------------------------
     def _ns(self, now_s: float) -> int:
         if not math.isfinite(now_s):
             raise ValidationError(f"log time must be finite, got {now_s}")
+        self._last_now_s = float(now_s)
         return self.epoch_ns + int(round(now_s * 1e9))
 
-    def _open(self) -> None:
+    def _open(self, *, kept: bool = False) -> None:
+        """Raise once closed; count the record as dropped during a storage fault unless it
+        is ``kept`` (a step)."""
         if self._closed:
             raise LogFileError(self.path, "the mission log is closed")
+        if self._writer is None and not kept:
+            self.records_dropped += 1
 
     def _channel(self, topic: str, make: Any) -> Any:
         ch = self._channels.get(topic)
@@ -663,10 +1050,17 @@ class MissionLog:
             raise ValidationError("a controller input record needs a numeric 'now_s'") from None
         data_in, data_out = _dumps(input_record), _dumps(output_record)
         with self._lock:
-            self._open()
+            self._open(kept=True)
             ns = self._ns(now_s)
-            self._input.log(data_in, log_time=ns)
-            self._output.log(data_out, log_time=ns)
+            if self._writer is not None:
+                self._input.log(data_in, log_time=ns)
+                self._output.log(data_out, log_time=ns)
+                self._unflushed.append((ns, data_in, data_out))
+            elif self._backlog_size + len(data_in) + len(data_out) <= self.backlog_bytes:
+                self._backlog.append((ns, data_in, data_out))
+                self._backlog_size += len(data_in) + len(data_out)
+            else:
+                self.steps_lost += 1
 
     def vehicle_fix(
         self,
@@ -834,7 +1228,7 @@ class MissionLog:
         payload = _dumps(record)
         with self._lock:
             self._open()
-            if self._summary_written:
+            if self._summary_written or self._pending_summary is not None:
                 raise LogFileError(self.path, "the summary was already written")
             now = record.get("now_s")
             ns = self._ns(float(now)) if isinstance(now, int | float) else self.epoch_ns
@@ -843,8 +1237,16 @@ class MissionLog:
                 lambda: foxglove.Channel(SUMMARY_TOPIC, schema=SUMMARY_SCHEMA, context=self._ctx),
             )
             ch.log(payload, log_time=ns)
-            self._writer.write_metadata(SUMMARY_METADATA, {"summary": payload.decode("utf-8")})
-            self._summary_written = True
+            if self._writer is not None:
+                try:
+                    self._writer.write_metadata(
+                        SUMMARY_METADATA, {"summary": payload.decode("utf-8")}
+                    )
+                    self._summary_written = True
+                    return
+                except Exception as exc:
+                    self._enter_fault(self._problem(exc))
+            self._pending_summary = payload  # written when the log goes on, or by close()
 
     def mavlink_frame(self, now_s: float, link: str, direction: str, frame: bytes) -> None:
         """One raw MAVLink frame on ``/mavlink/<link>/<rx|tx>`` (signature stripped; module
@@ -859,6 +1261,8 @@ class MissionLog:
             if stored is None:
                 self.frames_dropped += 1
                 return
+            if self._writer is None:
+                self.records_dropped += 1
             topic = f"/mavlink/{_LINK_UNSAFE.sub('_', link) or 'link'}/{direction}"
             ch = self._channel(
                 topic,
@@ -903,6 +1307,7 @@ class SegmentInfo(NamedTuple):
     truncated: bool
     problem: str | None
     steps: int
+    begun: str = "first"  # first | resumed (a resumed GCS) | storage fault (MissionLog)
 
 
 @dataclass
@@ -1061,13 +1466,19 @@ def read_log(path: str | Path, *, frames: bool = True, segments: bool = True) ->
         ):
             if a != b:
                 raise LogFileError(p, f"is not a segment of {data.path}: its {what} differs")
+        if data.steps and seg.metadata.get("after") == "storage fault":
+            # a segment begun after a storage fault repeats the steps that may not have
+            # reached the file before it (MissionLog): those read back already are skipped
+            last = data.steps[-1][0]["now_s"]
+            seg.steps = [s for s in seg.steps if s[0]["now_s"] > last]
         if data.steps and seg.steps and seg.steps[0][0]["now_s"] <= data.steps[-1][0]["now_s"]:
             raise LogFileError(
                 p,
                 f"its first step (t={seg.steps[0][0]['now_s']}) is not after the last step of "
                 f"the segments before it (t={data.steps[-1][0]['now_s']})",
             )
-        data.segments.append(SegmentInfo(p, seg.truncated, seg.problem, len(seg.steps)))
+        begun = "storage fault" if seg.metadata.get("after") == "storage fault" else "resumed"
+        data.segments.append(SegmentInfo(p, seg.truncated, seg.problem, len(seg.steps), begun))
         data.steps += seg.steps
         data.snapshots += seg.snapshots
         data.events += seg.events

@@ -102,7 +102,13 @@ def summarize(data: MissionLogData) -> dict[str, Any]:
         "problem": data.problem,
         "damaged": list(data.damaged),
         "segments": [
-            {"file": str(g.path), "steps": g.steps, "truncated": g.truncated, "problem": g.problem}
+            {
+                "file": str(g.path),
+                "steps": g.steps,
+                "truncated": g.truncated,
+                "problem": g.problem,
+                "begun": g.begun,
+            }
             for g in data.segments
         ],
         "gcs_summary": data.summary,
@@ -168,9 +174,16 @@ def format_summary(s: Mapping[str, Any]) -> str:
         f"duration: {s['duration_s']:.1f} s in {s['steps']} steps",
         *(
             [
-                f"segments: {len(s['segments'])} (the GCS was resumed): "
+                f"segments: {len(s['segments'])}"
+                + (
+                    " (the GCS was resumed)"
+                    if all(g.get("begun") == "resumed" for g in s["segments"][1:])
+                    else ""
+                )
+                + ": "
                 + "; ".join(
                     f"{Path(g['file']).name} {g['steps']} steps"
+                    + (" (after a storage fault)" if g.get("begun") == "storage fault" else "")
                     + (" (cut: " + str(g["problem"]) + ")" if g["truncated"] else "")
                     for g in s["segments"]
                 )

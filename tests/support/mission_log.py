@@ -11,6 +11,7 @@ is the replay builder that turns it back into the same controller (what
 from __future__ import annotations
 
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -57,8 +58,11 @@ def write_lockstep_log(
     layers_period_s: float = 10.0,
     summary: bool = True,
     close: bool = True,
+    on_step: Callable[[float, MissionLog], None] | None = None,
+    log_options: dict[str, Any] | None = None,
 ) -> Written:
-    """Fly the small mission for ``max_time_s`` in lockstep, logging it to ``path``."""
+    """Fly the small mission for ``max_time_s`` in lockstep, logging it to ``path``;
+    ``on_step(now, log)`` after each step (a test's faults), ``log_options`` to the log."""
     text = mission_text(trial, uavs)
     ctl, setup = build_small(text, "test.toml")
     g = ctl.grid
@@ -80,6 +84,7 @@ def write_lockstep_log(
         vehicles=names,
         meta={"test": "lockstep"},
         unix_epoch_s=EPOCH_S,
+        **(log_options or {}),
     )
     mlog.event(0.0, "mission_started", {"uavs": uavs})
     now, obs = 0.0, []
@@ -111,6 +116,8 @@ def write_lockstep_log(
             mlog.layers(now, layers)
             out.layers.append((now, {k: v.astype(np.float32) for k, v in layers.items()}))
         fleet.apply(result)
+        if on_step is not None:
+            on_step(now, mlog)
         if fleet.t >= max_time_s:
             break
         obs = fleet.step()

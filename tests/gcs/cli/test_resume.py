@@ -9,55 +9,22 @@ import contextlib
 import json
 import os
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
-from typing import IO
 
 import pytest
 
-from gcs.cli.demo import _read_ready
 from gcs.clock import WallClock
 from gcs.mission import build_controller
 from gcs.observe.log import read_log
 from gcs.observe.replay import verify
+from tests.support.cli_run import gcs as _gcs
+from tests.support.cli_run import outrider as _outrider
+from tests.support.cli_run import start_sim as _start_sim
+from tests.support.cli_run import steps_logged as _steps_logged
+from tests.support.cli_run import stop_sim
 
 _WALL = WallClock()
-ROOT = Path(__file__).resolve().parents[3]
-SPEEDUP = 5
-
-
-def _outrider(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "gcs.cli", *args],
-        capture_output=True, text=True, timeout=timeout, cwd=ROOT,
-    )  # fmt: skip
-
-
-def _start_sim(err: IO[str]) -> tuple[subprocess.Popen[str], list[str]]:
-    """The bundled simulator on free ports; its GCS-side endpoints."""
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "gcs.cli", "sim", "--speedup", str(SPEEDUP), "--base-port", "0",
-         "--exit-on-stdin-eof"],
-        cwd=ROOT, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=err, text=True,
-    )  # fmt: skip
-    ready = _read_ready(proc, 180.0, Path(err.name))  # as `outrider demo` reads it
-    return proc, list(ready["endpoints"])
-
-
-def _gcs(args: list[str], f: IO[str]) -> subprocess.Popen[str]:
-    return subprocess.Popen(
-        [sys.executable, "-m", "gcs.cli", "gcs", "--speedup", str(SPEEDUP), "--quiet", *args],
-        cwd=ROOT, stdout=f, stderr=subprocess.STDOUT, text=True,
-    )  # fmt: skip
-
-
-def _steps_logged(path: Path) -> int:
-    try:
-        return len(read_log(path, frames=False).steps)
-    except Exception:  # not there yet, or caught mid-write: look again
-        return 0
 
 
 @pytest.mark.slow
@@ -96,11 +63,7 @@ def test_a_killed_gcs_resumes_the_mission_to_the_goal_and_the_log_verifies(
         second = _gcs(["--resume", str(run), "--endpoints", eps], log2)
         assert second.wait(timeout=900) == 0, (tmp_path / "gcs2.txt").read_text()
     finally:
-        if sim.stdin is not None:
-            sim.stdin.close()
-        sim.wait(timeout=60)
-        if sim.stdout is not None:
-            sim.stdout.close()
+        stop_sim(sim)
         files.close()
     summary = json.loads((run / "summary.json").read_text())
     assert summary["reached_goal"] is True
