@@ -396,6 +396,8 @@ STATUS_SCHEMA: dict[str, Any] = {
         "replans": {"type": "integer"},
         "threats": {"type": "integer", "description": "threat zones known"},
         "operator_inputs": {"type": "integer"},
+        "step_ms_max": {**_NUM, "description": "the longest controller step since the last"},
+        "unix_s": {**_NUM, "description": "Unix time (the GCS's wall clock) of the record"},
         "vehicles": {
             "type": "object",
             "additionalProperties": {
@@ -723,7 +725,8 @@ class MissionLog:
 
     def _suspect(self, message: str) -> None:
         """foxglove reported a failed write (``_SinkErrorFilter``): flush now, which raises it."""
-        self._sink_error = message
+        if self._sink_error is None:  # the first says why; those after, that it failed before
+            self._sink_error = message.removeprefix("error logging message: ")
         self._suspected = True
         self._kick.set()
 
