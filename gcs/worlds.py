@@ -186,8 +186,13 @@ def _load_world(
 # ---- start and goal ------------------------------------------------------------------------
 
 
-def _component_labels(passable: NDArray[np.bool_]) -> NDArray[np.int32]:
-    labels, _ = scipy.ndimage.label(passable, structure=np.ones((3, 3), dtype=bool))
+def _component_labels(passable: NDArray[np.bool_], *, corners: bool = False) -> NDArray[np.int32]:
+    """Connected passable areas as the UGV planner drives them: side neighbours (a diagonal
+    step needs both cells beside it passable, :mod:`planners.ugv`, so it never joins two
+    areas that side steps do not). ``corners``: cells touching at a corner join too (the
+    candidates of :func:`random_start_goal`, kept so for its earlier draws)."""
+    structure = np.ones((3, 3), dtype=bool) if corners else None
+    labels, _ = scipy.ndimage.label(passable, structure=structure)
     return np.asarray(labels, dtype=np.int32)
 
 
@@ -233,17 +238,20 @@ def random_start_goal(
     table: TerrainTable | None = None,
 ) -> tuple[tuple[int, int], tuple[int, int]]:
     """A random UGV start and goal (an experiment trial's draw): two road cells of the largest
-    connected passable area (any of its cells when it has no road) whose centres lie
-    ``distance_m = (low, high)`` metres apart, drawn from ``rng`` by rejection (up to 10,000
-    pairs; :class:`ValidationError` when none fits)."""
-    main = _largest(_component_labels(terrain.passable(table)))
+    connected passable area (cells touching at a corner counted as joined; any of its cells
+    when it has no road) whose centres lie ``distance_m = (low, high)`` metres apart and that
+    the UGV can drive between (joined by side steps), drawn from ``rng`` by rejection (up to
+    10,000 pairs; :class:`ValidationError` when none fits)."""
+    passable = terrain.passable(table)
+    main = _largest(_component_labels(passable, corners=True))
+    drivable = _component_labels(passable)  # a pair must be joined as the planner drives
     road = main & (terrain.classes == TerrainClass.ROAD)
     rr, cc = np.nonzero(road if road.any() else main)
     lo, hi = distance_m
     for _ in range(10_000):
         i, j = rng.integers(len(rr), size=2)
         d = math.hypot(rr[i] - rr[j], cc[i] - cc[j]) * terrain.grid.cell_size_m
-        if lo <= d <= hi:
+        if lo <= d <= hi and drivable[rr[i], cc[i]] == drivable[rr[j], cc[j]]:
             return (int(rr[i]), int(cc[i])), (int(rr[j]), int(cc[j]))
     raise ValidationError(f"no start/goal pair {lo:.0f}-{hi:.0f} m apart in this world")
 

@@ -316,6 +316,38 @@ def test_automatic_ends_stay_in_one_connected_area(
     assert SNAP_MAX_M == 200.0
 
 
+def _corner_islands() -> TerrainMap:
+    """Two road areas joined only where two cells touch at a corner (the UGV cannot squeeze
+    between two water cells, planners/ugv.py)."""
+    grid = Grid.centered_on(47.0, 9.0, size_m=400.0, cell_size_m=10.0)
+    classes = np.full(grid.shape, TerrainClass.WATER, dtype=np.uint8)
+    classes[:20, :20] = TerrainClass.ROAD
+    classes[20:, 20:] = TerrainClass.ROAD  # (19, 19) and (20, 20) touch at a corner only
+    return TerrainMap(grid, classes, source="corner islands")
+
+
+def test_start_and_goal_are_joined_as_the_ugv_drives_not_at_corners(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from planners.ugv import NoPath, UgvPlanner
+
+    terrain = _corner_islands()
+    planner = UgvPlanner(terrain.speed_fraction(), terrain.grid.cell_size_m)
+    zero = np.zeros(terrain.grid.shape)
+    assert isinstance(planner.plan((5, 5), (30, 30), zero), NoPath)  # no way through the corner
+    for k in range(200):  # trial draws: every pair is drivable (trial 398 of a real window was not)
+        start, goal = worlds.random_start_goal(terrain, np.random.default_rng(k), (50.0, 300.0))
+        assert not isinstance(planner.plan(start, goal, zero), NoPath), (k, start, goal)
+    start, goal = default_start_goal(terrain)  # SW and NE are on different islands
+    assert not isinstance(planner.plan(start, goal, zero), NoPath)
+    monkeypatch.setattr(worlds, "mission_terrain", lambda m: terrain)
+    a, b = terrain.grid.cell_to_latlon(35, 35), terrain.grid.cell_to_latlon(5, 5)
+    text = (f"[ugv]\nstart = [{float(a[0])!r}, {float(a[1])!r}]\n"
+            f"goal = [{float(b[0])!r}, {float(b[1])!r}]\n")  # fmt: skip
+    with pytest.raises(MissionFileError, match=r"ugv\.goal: cannot be reached from ugv\.start"):
+        mission_world(load(tmp_path, text + UGV))
+
+
 # ---- [planner], [terrain] -------------------------------------------------------------------
 
 PLANNER = """
