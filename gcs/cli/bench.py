@@ -23,6 +23,10 @@ BENCHMARKS = {
         "benchmarks.bench_mavlink",
         "simulator vehicles in real time, GCS ingest, 100-item uploads clean and at 20% loss",
     ),
+    "attack": (
+        "benchmarks.bench_attack",
+        "the GCS flying the default mission while one UAV link carries 1M hostile frames",
+    ),
     "sitl": (
         "benchmarks.bench_sitl",
         "ArduPilot SITL: 100-item uploads vs plain pymavlink (clean, 20% loss), cold starts",

@@ -12,7 +12,7 @@ import os
 import sys
 from collections.abc import Sequence
 
-from gcs.cli import bench, ctl, demo, experiment, gcs, replay, route, scout, sim, sitl
+from gcs.cli import bench, ctl, demo, experiment, gcs, hostile, replay, route, scout, sim, sitl
 from planners.errors import OutriderError
 
 
@@ -34,6 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     experiment.add_parser(sub)
     sim.add_parser(sub)
     sitl.add_parser(sub)
+    hostile.add_parser(sub)
     bench.add_parser(sub)
     return parser
 

@@ -225,6 +225,7 @@ class MavlinkFleet:
         self._events: deque[LinkEvent] = deque(maxlen=10_000)
         self._collisions: list[SysidCollision] = []
         self._payload: deque[object] = deque(maxlen=100_000)
+        self._unsigned_heard: dict[int, int] = {}  # sysid -> unsigned packets on signed links
         self._tunnel = Unwrapper()  # payload reports that crossed an autopilot or router
         self._queue: deque[_Work] = deque()
         self._wake_r: socket.socket | None = None
@@ -374,7 +375,19 @@ class MavlinkFleet:
                     if v.sysid == key:
                         return v
             known = ", ".join(f"{v.name} (sysid {v.sysid})" for v in self._vehicles.values())
-            raise VehicleNotFound(f"no vehicle {key!r} on the link; heard: {known or 'none'}")
+            raise VehicleNotFound(
+                f"no vehicle {key!r} on the link; heard: {known or 'none'}{self._unsigned_note()}"
+            )
+
+    def _unsigned_note(self) -> str:
+        """What a signed link heard only unsigned (lock held): a vehicle with another key."""
+        if not self._unsigned_heard:
+            return ""
+        who = ", ".join(f"sysid {k} ({n})" for k, n in sorted(self._unsigned_heard.items()))
+        return (
+            f"; heard only unsigned or wrongly signed packets from {who}: those are ignored on "
+            "a signed link (is that vehicle's signing key this one?)"
+        )
 
     def events(self) -> list[LinkEvent]:
         """Events since the last call (link lost/recovered, vehicles appearing, ...)."""
@@ -450,8 +463,11 @@ class MavlinkFleet:
                 f"{s.name} on {s.endpoint}" + (f" (sysid {s.sysid})" if s.sysid else "")
                 for s in missing
             )
+            with self._lock:
+                note = self._unsigned_note()
             raise VehicleNotFound(
                 f"nothing heard within {timeout_s:g} s from {what}; heard: {heard or 'nobody'}"
+                + note
             ) from None
         if self._collisions:
             raise self._collisions[0]
@@ -638,6 +654,13 @@ class MavlinkFleet:
             key = (hdr.srcSystem, hdr.srcComponent)
             if key == (self.gcs_sysid, self.gcs_compid):
                 continue  # our own packets (a router echoing them)
+            if link.signing is not None and not raw.get_signed():
+                # a signed link takes nothing unsigned: pymavlink let a whitelisted one through
+                # (HEARTBEAT, RADIO_STATUS: counted as unsigned_accepted), it is only noted, so
+                # that a vehicle with a wrong key or none can be named (vehicle(), wait_for_...)
+                self._unsigned_heard[key[0]] = self._unsigned_heard.get(key[0], 0) + 1
+                counters.unsigned_ignored += 1
+                continue
             try:
                 value = decode(raw)
             except InvalidMessage as exc:

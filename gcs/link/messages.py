@@ -566,7 +566,28 @@ def _statustext(m: Message) -> StatusText:
     return StatusText(m.severity, text.rstrip("\x00"))
 
 
+def _known(enum: str, *extra: int) -> frozenset[int]:
+    """The values of a MAVLink enum (its ENUM_END left out), and ``extra`` ones newer than
+    the dialect."""
+    values = mavlink.enums[enum]
+    return frozenset(k for k, v in values.items() if not v.name.endswith("_ENUM_END")) | set(extra)
+
+
+MISSION_RESULTS: Final = _known("MAV_MISSION_RESULT")
+MISSION_TYPES: Final = _known("MAV_MISSION_TYPE")
+COMMAND_RESULTS: Final = _known("MAV_RESULT", 6)  # 6: MAV_RESULT_CANCELLED
+MAX_RADIUS_M: Final = 50_000.0  # a footprint's or a detected zone's radius beyond this is absurd
+MAX_MULTIPLIER: Final = 1e6  # a zone's exposure multiplier beyond this is absurd
+
+
+def _one_of(m: Message, name: str, known: frozenset[int], default: int = 0) -> None:
+    v = getattr(m, name, default)
+    if v not in known:
+        raise InvalidMessage(f"{m.get_type()}.{name} = {v} is not a value MAVLink defines")
+
+
 def _command_ack(m: Message) -> CommandAck:
+    _one_of(m, "result", COMMAND_RESULTS)
     return CommandAck(
         m.command,
         m.result,
@@ -593,22 +614,27 @@ def _param_value(m: Message) -> ParamValue:
 
 
 def _mission_count(m: Message) -> MissionCount:
+    _one_of(m, "mission_type", MISSION_TYPES)
     return MissionCount(m.count, getattr(m, "mission_type", 0), m.target_system, m.target_component)
 
 
 def _mission_request_int(m: Message) -> MissionRequest:
+    _one_of(m, "mission_type", MISSION_TYPES)
     return MissionRequest(
         m.seq, getattr(m, "mission_type", 0), m.target_system, m.target_component, True
     )
 
 
 def _mission_request(m: Message) -> MissionRequest:
+    _one_of(m, "mission_type", MISSION_TYPES)
     return MissionRequest(
         m.seq, getattr(m, "mission_type", 0), m.target_system, m.target_component, False
     )
 
 
 def _mission_ack(m: Message) -> MissionAck:
+    _one_of(m, "type", MISSION_RESULTS)
+    _one_of(m, "mission_type", MISSION_TYPES)
     return MissionAck(m.type, getattr(m, "mission_type", 0), m.target_system, m.target_component)
 
 
@@ -722,12 +748,22 @@ def _positive(m: Message, *names: str) -> None:
             raise InvalidMessage(f"{m.get_type()}.{name} = {v} is not a positive number")
 
 
+def _at_most(m: Message, name: str, limit: float) -> None:
+    v = getattr(m, name)
+    if v > limit:
+        raise InvalidMessage(f"{m.get_type()}.{name} = {v} is beyond {limit:g}")
+
+
 def _threat_detection(m: Message) -> ThreatDetection:
     la, lo = _lat_lon(m, "lat", "lon")
     _positive(m, "radius")
+    _at_most(m, "radius", MAX_RADIUS_M)
     _unit_interval(m, "confidence")
-    if not (math.isfinite(m.multiplier) and m.multiplier >= 1.0):
-        raise InvalidMessage(f"OUTRIDER_THREAT_DETECTION.multiplier = {m.multiplier} is not >= 1")
+    if not (math.isfinite(m.multiplier) and 1.0 <= m.multiplier <= MAX_MULTIPLIER):
+        raise InvalidMessage(
+            f"OUTRIDER_THREAT_DETECTION.multiplier = {m.multiplier} is outside "
+            f"1..{MAX_MULTIPLIER:g}"
+        )
     return ThreatDetection(
         m.get_srcSystem(), m.time_boot_ms * 1e-3, m.detection_seq, m.threat_id, la, lo,
         m.radius, m.multiplier, m.confidence,
@@ -738,6 +774,7 @@ def _footprint(m: Message) -> Footprint:
     la, lo = _lat_lon(m, "lat", "lon")
     _finite(m, "alt")
     _positive(m, "radius")
+    _at_most(m, "radius", MAX_RADIUS_M)
     _unit_interval(m, "quality")
     rate = m.mean_log_rate
     if math.isinf(rate):

@@ -9,8 +9,11 @@ starts past it.
 
 Incoming packets on a signed link must carry a good signature; unsigned (or badly signed)
 packets are refused, except HEARTBEAT and RADIO_STATUS (a radio injects those unsigned), which
-are accepted and counted. pymavlink does the cryptography (``MAVLink.signing``); this module
-configures it and reads its counters.
+pymavlink accepts and counts; the fleet (:class:`gcs.link.fleet.MavlinkFleet`) then uses none
+of them either -- an unsigned heartbeat could claim a vehicle or change its mode and armed
+state -- and only notes who sent them, to name a vehicle whose key is not the fleet's.
+pymavlink does the cryptography (``MAVLink.signing``); this module configures it and reads its
+counters.
 """
 
 from __future__ import annotations

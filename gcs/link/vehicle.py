@@ -201,6 +201,8 @@ class Vehicle:
         self._probes = 0
         self._next_probe_s = 0.0
         self._statustext_count = 0
+        self._reboot_candidate: tuple[float, float] | None = None  # (boot time, mission time)
+        self.boot_time_outliers = 0  # boot-time samples that jumped back and were not believed
         self._ftp_seq = 0  # MAVLink FTP request numbers, one counter per vehicle
         self._ftp_refused = False  # an FTP mission write failed once: the mission protocol only
         self._vehicle_count: int | None = None  # items the vehicle holds (wire count)
@@ -259,13 +261,33 @@ class Vehicle:
         return []
 
     def _boot_time(self, time_boot_s: float, now_m: float) -> None:
+        """Follow the vehicle's boot clock; a jump back is a reboot once a second sample, at
+        least half a second later, runs on from it at the mission clock's pace (within 2 s):
+        one stray or forged sample (a broken radio, an attacker) is counted in
+        ``boot_time_outliers`` and changes nothing."""
         last = self._t.time_boot_s
         if last is not None and time_boot_s + 1.0 < last:
-            log.warning("%s rebooted (boot time %.1f s -> %.1f s)", self.name, last, time_boot_s)
-            self._fleet.emit(VehicleRebooted(self.name, now_m))
-            self._probe_pending = True
-            self._t.capabilities = None
-            self._mission_items = None
+            cand = self._reboot_candidate
+            if (
+                cand is not None
+                and now_m - cand[1] >= 0.5
+                and time_boot_s > cand[0]
+                and abs((time_boot_s - cand[0]) - (now_m - cand[1])) <= 2.0
+            ):
+                self._reboot_candidate = None
+                log.warning(
+                    "%s rebooted (boot time %.1f s -> %.1f s)", self.name, last, time_boot_s
+                )
+                self._fleet.emit(VehicleRebooted(self.name, now_m))
+                self._probe_pending = True
+                self._t.capabilities = None
+                self._mission_items = None
+                self._t.time_boot_s = time_boot_s
+                return
+            if cand is None or now_m - cand[1] > 5.0 or time_boot_s < cand[0]:
+                self._reboot_candidate = (time_boot_s, now_m)
+            self.boot_time_outliers += 1
+            return
         self._t.time_boot_s = time_boot_s
 
     def _on_attitude(self, att: Attitude, now_p: float, now_m: float) -> list[Message]:

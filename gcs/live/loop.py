@@ -55,7 +55,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from gcs.clock import Clock, WallClock
+from gcs.clock import Clock, UnixClock, WallClock
 from gcs.controller import (
     MissionController,
     Observation,
@@ -519,6 +519,11 @@ class GcsOptions:
     uav_plan_items : a UAV gets the first this many waypoints of each plan (150 m apart:
         ~90 s of flight at 20 m/s, many planning periods; keeps uploads short on a radio).
     max_time_s : abort after this much mission time (None: never).
+    observations_per_step : a UAV's payload reports applied at one step at most; more wait
+        for the next steps (a payload reports about one footprint a second: a flood of
+        reports from one link, a broken payload or an attacker, cannot stall the step).
+    observations_waiting : a UAV's reports kept waiting at most; beyond, the oldest are
+        dropped and counted (``payload["dropped_backlog"]`` in the result).
     """
 
     step_period_s: float = 0.5
@@ -532,6 +537,21 @@ class GcsOptions:
     compact_after: int = 24
     uav_plan_items: int = 12
     max_time_s: float | None = None
+    observations_per_step: int = 25
+    observations_waiting: int = 500
+
+
+def latency_summary(ms: Sequence[float]) -> dict[str, float]:
+    """n, p50, p99 and max of step latencies in ms (empty: n 0)."""
+    if not ms:
+        return {"n": 0}
+    a = np.asarray(ms, dtype=float)
+    return {
+        "n": int(a.size),
+        "p50": round(float(np.percentile(a, 50)), 3),
+        "p99": round(float(np.percentile(a, 99)), 3),
+        "max": round(float(a.max()), 3),
+    }
 
 
 @dataclass
@@ -551,6 +571,8 @@ class GcsResult:
     errors: list[str]
     payload: dict[str, int]
     resume: dict[str, Any] | None = None  # a resumed GCS: what it found and did
+    step_ms: dict[str, float] = field(default_factory=dict)  # latency_summary of the steps
+    links: dict[str, dict[str, int]] = field(default_factory=dict)  # _link_counts
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -569,6 +591,8 @@ class GcsResult:
             "ugv_distance_m": round(self.ugv_distance_m, 1),
             "errors": self.errors,
             "payload": self.payload,
+            "step_ms": self.step_ms,
+            "links": self.links,
         }
 
 
@@ -628,7 +652,15 @@ class LiveGcs:
         self._last_boot: float | None = None
         self._now = 0.0
         self._buffer: list[Observation] = []
+        self.observations_deferred = 0  # reports left for a later step (observations_per_step)
+        self.observations_dropped = 0  # reports dropped (observations_waiting)
         self._steps = 0
+        # how long each controller step took on the wall (planning, logging, the hand-off to
+        # the senders): the loop's latency, in GcsResult and /gcs/status
+        self._perf = WallClock()
+        self._unix = UnixClock()
+        self.step_ms: list[float] = []
+        self._step_ms_max_since_status = 0.0
         self._route_versions = 0
         self._uav_plans = 0
         self._est_exposure = 0.0
@@ -902,6 +934,8 @@ class LiveGcs:
             payload = self.fleet.payload_messages()
             assert self.assembler is not None
             self._buffer.extend(self.assembler.feed(payload))
+            if len(self._buffer) > opt.observations_waiting:
+                self._buffer = self._bounded(self._buffer, opt.observations_waiting)
             ugv = states[0]
             now = self._mission_time(ugv)
             wall = self.clock.now()
@@ -919,14 +953,50 @@ class LiveGcs:
             self._log_status(now, states)
             if first or now >= next_step - 1e-9:
                 telemetry = [t for t in tel if t is not None]
-                obs, self._buffer = self._buffer, []
+                obs, self._buffer = self._take(self._buffer, opt.observations_per_step)
+                t0 = self._perf.now()
                 self._step(now, telemetry, obs, start=first, ugv_armed=ugv.armed)
+                ms = 1e3 * (self._perf.now() - t0)
+                self.step_ms.append(ms)
+                self._step_ms_max_since_status = max(self._step_ms_max_since_status, ms)
                 first = False
                 next_step = now + opt.step_period_s
                 if self._at_goal(tel[0]):
                     return True
             self._stop.wait(opt.loop_period_s)
         return False
+
+    def _bounded(self, buffer: list[Observation], cap: int) -> list[Observation]:
+        """``buffer`` with at most ``cap`` reports of each UAV, its newest (order kept)."""
+        seen: dict[int, int] = {}
+        keep: list[Observation] = []
+        for o in reversed(buffer):
+            n = seen.get(o.uav, 0)
+            if n < cap:
+                seen[o.uav] = n + 1
+                keep.append(o)
+            else:
+                self.observations_dropped += 1
+        keep.reverse()
+        return keep
+
+    def _take(
+        self, buffer: list[Observation], per_uav: int
+    ) -> tuple[list[Observation], list[Observation]]:
+        """The reports for this step (at most ``per_uav`` of each UAV, oldest first) and those
+        that wait."""
+        taken: dict[int, int] = {}
+        now: list[Observation] = []
+        later: list[Observation] = []
+        for o in buffer:
+            n = taken.get(o.uav, 0)
+            if n < per_uav:
+                taken[o.uav] = n + 1
+                now.append(o)
+            else:
+                later.append(o)
+        self.observations_deferred += len(later)
+        return now, later
 
     def _step(
         self,
@@ -1108,9 +1178,12 @@ class LiveGcs:
                 "replans": ctl.replans,
                 "threats": len(ctl.belief.threats),
                 "operator_inputs": self.operator_inputs,
+                "step_ms_max": round(self._step_ms_max_since_status, 3),
+                "unix_s": round(self._unix.now(), 3),  # the wall, to line up with other records
                 "vehicles": vehicles,
             },
         )
+        self._step_ms_max_since_status = 0.0
 
     def _at_goal(self, ugv: Telemetry | None) -> bool:
         if ugv is None:
@@ -1312,11 +1385,23 @@ class LiveGcs:
         """The payload reports assembled, and (when they crossed an autopilot or router
         wrapped in TUNNEL) what the unwrapping saw: tunnel_messages, tunnel_lost, ..."""
         out = dict(self.assembler.counts) if self.assembler else {}
+        out["deferred"] = self.observations_deferred
+        out["dropped_backlog"] = self.observations_dropped
         tunnel = getattr(self.fleet, "tunnel_counters", None)
         if tunnel is not None:
             counts = tunnel()
             if counts.get("tunnels"):
                 out.update({f"tunnel_{k}": v for k, v in counts.items()})
+        return out
+
+    def _link_counts(self) -> dict[str, dict[str, int]]:
+        """Per vehicle, what its link received and dropped (RxCounters: garbage, bad CRC,
+        invalid fields, signature rejected, ...), non-zero counts only."""
+        out: dict[str, dict[str, int]] = {}
+        for name in self.names:
+            stats = self.fleet.link_stats_of(name)
+            if stats is not None:
+                out[name] = {k: int(v) for k, v in stats.rx.items() if v}
         return out
 
     def _result(self, reached: bool) -> GcsResult:
@@ -1343,6 +1428,8 @@ class LiveGcs:
             errors=errors,
             payload=self._payload_counts(),
             resume=self.resume_report,
+            step_ms=latency_summary(self.step_ms),
+            links=self._link_counts(),
         )
         if self.log is not None:
             self.log.summary(res.as_dict())

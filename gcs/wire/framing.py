@@ -87,6 +87,7 @@ class RxCounters:
     not_decoded: int = 0  # of ``messages``: well-framed, CRC-checked, of another dialect
     signature_rejected: int = 0  # unsigned or badly signed, not on the whitelist
     invalid_fields: int = 0  # framed and decoded, but NaN/absurd values (counted by the user)
+    unsigned_ignored: int = 0  # unsigned on a signed link, whitelisted by signing, not used
     lost: int = 0  # gaps in the senders' sequence numbers
 
     def add(self, other: RxCounters) -> None:

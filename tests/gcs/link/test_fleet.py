@@ -218,6 +218,34 @@ def test_a_reboot_is_noticed() -> None:
         assert not st.armed
 
 
+def test_a_stray_boot_time_is_not_a_reboot() -> None:
+    """Frames on the vehicle's own link whose boot time jumps back (a forged or broken one,
+    as sim.hostile sends) do not make the GCS forget the vehicle's mission; a real reboot
+    still is noticed (test_a_reboot_is_noticed)."""
+    from sim.hostile import HostileFrames, HostileProxy
+
+    with running_sim(SimVehicle("multicopter", "px4", 1), speedup=20.0) as sim:
+        up = sim.endpoints[0].rpartition(":")
+        host, port = up[0].partition(":")[2], int(up[2])
+        frames = HostileFrames(victim=1, others=())
+        with HostileProxy((host, port), [], frames=frames) as proxy:
+            ep = f"tcp:127.0.0.1:{proxy.port}"
+            cfg = FleetConfig(vehicles=(VehicleSpec("v1", ep, sysid=1),))
+            with MavlinkFleet(cfg, clock=WallClock(speedup=20.0)) as fleet:
+                fleet.wait_for_vehicles(timeout_s=30.0)
+                v = fleet.vehicle(1)
+                st = v.wait_until(lambda s: (s.time_boot_s or 0) > 5.0, timeout_s=10.0)
+                v.upload_mission(line_mission(st.latitude_deg, st.longitude_deg, 5))
+                assert v.mission_items is not None
+                # forged: the vehicle's attitude at boot time 1 s, again and again
+                att = mavlink.MAVLink_attitude_message(1000, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+                forged = frames.pack(1, att)
+                proxy.inject(forged * 50)
+                assert poll(lambda: v.boot_time_outliers >= 20, timeout_s=10.0)
+                assert not any(isinstance(e, VehicleRebooted) for e in fleet.events())
+                assert v.mission_items is not None and (v.state().time_boot_s or 0) > 5.0
+
+
 @pytest.mark.parametrize(
     ("autopilot", "enable", "value"),
     [("ardupilot", "FS_GCS_ENABLE", 1.0), ("px4", "NAV_DLL_ACT", 2.0)],  # RTL / Return

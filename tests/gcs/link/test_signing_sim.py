@@ -11,6 +11,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.clock import UnixClock, WallClock
 from gcs.link import CommandFailed, FleetConfig, LinkTiming, MavlinkFleet, VehicleSpec
+from gcs.link.errors import VehicleNotFound
 from gcs.link.signing import SigningConfig, signing_timestamp, write_key_file
 from tests.support.link_sim import SimVehicle, fleet_for, line_mission, poll, running_sim
 
@@ -57,19 +58,20 @@ def test_a_shared_key_works_from_a_key_file_with_timestamps_kept(tmp_path: Path)
 def test_a_wrong_key_is_refused_by_both_sides() -> None:
     with (
         running_sim(SimVehicle("ugv", "ardupilot", 1), speedup=10.0, signing_key=KEY) as sim,
-        fleet_for(sim, signing=SigningConfig(WRONG), timing=QUICK) as fleet,
+        fleet_for(sim, signing=SigningConfig(WRONG), timing=QUICK, wait=False) as fleet,
     ):
-        v = fleet.vehicle(1)  # heard: HEARTBEAT passes unsigned-or-bad, as the spec allows
-        with pytest.raises(CommandFailed, match="TIMEOUT"):
-            v.set_mode("HOLD")
-        sv = sim.vehicles[0]
-        assert sv.counters["rx_bad_signature"] >= 3  # the vehicle refused our commands
-        assert sv.mode.name != "HOLD"
+        # nothing it sends is used, its unsigned-or-bad heartbeats neither (they pass
+        # pymavlink's whitelist): no vehicle appears, and the error names the key
+        with pytest.raises(VehicleNotFound, match=r"sysid 1 \(\d+\).*signing key"):
+            fleet.wait_for_vehicles(timeout_s=3.0)
         stats = fleet.stats()[0]
         assert stats.signing.bad_signature > 20  # we refused its telemetry...
         assert stats.signing.rejected > 20
-        assert stats.signing.unsigned_accepted >= 1  # ...but for its heartbeats
-        assert v.state().latitude_deg is None  # no GLOBAL_POSITION_INT got through
+        assert stats.signing.unsigned_accepted >= 1  # ...its heartbeats passed pymavlink...
+        assert fleet.rx_totals().unsigned_ignored >= 1  # ...and were not used
+        assert fleet.vehicles() == []
+        # the vehicle lets our wrongly signed heartbeats pass its whitelist, as ArduPilot does
+        assert poll(lambda: sim.vehicles[0].counters["rx_unsigned_accepted"] >= 1, timeout_s=10.0)
 
 
 def test_no_signature_is_refused_by_both_sides() -> None:
@@ -84,15 +86,16 @@ def test_no_signature_is_refused_by_both_sides() -> None:
         sv = sim.vehicles[0]
         assert sv.counters["rx_unsigned_rejected"] >= 3
         assert sv.counters["rx_unsigned_accepted"] >= 1  # our HEARTBEATs
-    # a signed GCS: an unsigned vehicle's packets are refused but for its heartbeats
+    # a signed GCS: an unsigned vehicle's packets are all refused or ignored
     with (
         running_sim(SimVehicle("ugv", "ardupilot", 1), speedup=10.0) as sim,
-        fleet_for(sim, signing=SigningConfig(KEY), timing=QUICK) as fleet,
+        fleet_for(sim, signing=SigningConfig(KEY), timing=QUICK, wait=False) as fleet,
     ):
-        v = fleet.vehicle(1)
         assert poll(lambda: fleet.stats()[0].signing.rejected > 20, timeout_s=30.0)
         assert fleet.stats()[0].signing.unsigned_accepted >= 1
-        assert v.state().latitude_deg is None
+        assert fleet.rx_totals().unsigned_ignored >= 1
+        with pytest.raises(VehicleNotFound, match=r"heard only unsigned"):
+            fleet.vehicle(1)
 
 
 def test_forged_packets_injected_into_a_signed_link_are_refused_and_counted() -> None:
