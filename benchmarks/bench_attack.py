@@ -142,6 +142,8 @@ def run(
             if sim.stdin is not None:
                 sim.stdin.close()
             sim.wait(timeout=60)
+            if sim.stdout is not None:
+                sim.stdout.close()
             sim_err.close()
             gcs_out.close()
         out_text = (tmpd / "gcs.txt").read_text()

@@ -27,6 +27,10 @@ BENCHMARKS = {
         "benchmarks.bench_attack",
         "the GCS flying the default mission while one UAV link carries 1M hostile frames",
     ),
+    "soak": (
+        "benchmarks.bench_soak",
+        "a 2-hour mission of the default fleet at speedup 20: RSS, step latency, log size",
+    ),
     "sitl": (
         "benchmarks.bench_sitl",
         "ArduPilot SITL: 100-item uploads vs plain pymavlink (clean, 20% loss), cold starts",
