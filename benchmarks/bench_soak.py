@@ -1,7 +1,8 @@
 """A long mission (issue 15, section 3): ``outrider gcs`` flies the default fleet of the bundled
 simulator for ``mission_s`` of mission time (default 2 hours) at ``speedup``, the UGV kept on
-the road by moving its goal between the default world's two ends every ``leg_s`` of mission
-time (``outrider ctl RUN goal``, as an operator would), until ``--max-time`` ends it.
+the road by moving its goal to the default world's other end every ``leg_s`` of mission time
+(``outrider ctl RUN goal``, as an operator would; 300 s, less than a crossing, so it never
+arrives), until ``--max-time`` ends it.
 
 Sampled every 2 s of wall time: the GCS process's resident memory (/proc) and the size of the
 run's log files. From the log: the longest controller step of every mission second
@@ -50,7 +51,7 @@ def run(
     progress: bool = True,
     speedup: float = 20.0,
     mission_s: float = 7200.0,
-    leg_s: float = 600.0,
+    leg_s: float = 300.0,
     warmup_s: float = 600.0,
     out: Path | None = None,
 ) -> dict[str, Any]:
@@ -105,7 +106,7 @@ def run(
         while gcs.poll() is None:
             if unix.now() >= next_leg and (run_dir / "control.json").exists():
                 leg += 1
-                lat, lon = ends[leg % 2]  # back toward the start, then the goal again, ...
+                lat, lon = ends[(leg + 1) % 2]  # back toward the start, then the goal, ...
                 done_ctl = subprocess.run(
                     [sys.executable, "-m", "gcs.cli", "ctl", str(run_dir), "goal", f"{lat:.7f}",
                      f"{lon:.7f}"],

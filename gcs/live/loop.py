@@ -515,6 +515,10 @@ class GcsOptions:
     """step_period_s : mission seconds between controller steps (the lockstep fleet's dt).
     loop_period_s : wall seconds between looks at the link.
     layers_period_s : mission seconds between belief-layer snapshots (log, view).
+    layers_full_rate_s, layers_period_long_s : after this much mission time, the layers come
+        every ``layers_period_long_s`` instead (the log's budget: they are three fifths of
+        it, and nothing but the picture needs them -- ``replay --verify`` and ``--resume``
+        re-run the controller from its logged steps, which stay at full rate).
     compact_after : a UAV mission is rebased when its current index passes this.
     uav_plan_items : a UAV gets the first this many waypoints of each plan (150 m apart:
         ~90 s of flight at 20 m/s, many planning periods; keeps uploads short on a radio).
@@ -531,6 +535,8 @@ class GcsOptions:
     connect_timeout_s: float = 30.0
     start_timeout_s: float = 120.0
     layers_period_s: float = 30.0
+    layers_full_rate_s: float = 1800.0
+    layers_period_long_s: float = 120.0
     fix_period_s: float = 1.0
     status_period_s: float = 1.0
     goal_tolerance_m: float = 15.0
@@ -1039,7 +1045,10 @@ class LiveGcs:
         else:
             self._est_last_s = None
         if now >= self._next_layers:
-            self._next_layers = now + self.opt.layers_period_s
+            period = self.opt.layers_period_s
+            if now >= self.opt.layers_full_rate_s:  # a long mission: layers less often
+                period = max(period, self.opt.layers_period_long_s)
+            self._next_layers = now + period
             self._layers(now)
 
     def _dispatch(self, now: float, result: StepResult, *, start: bool) -> None:

@@ -203,6 +203,7 @@ def _fly(
     before: Any = None,
     start_timeout_s: float = 120.0,
     desk: Any = None,
+    options: dict[str, Any] | None = None,
 ) -> tuple[Any, Records, Track, Simulator]:
     w = link_sim.world()
     specs = tuple(
@@ -237,7 +238,9 @@ def _fly(
                 NAMES,
                 mission_log=records,
                 status=status,
-                options=GcsOptions(max_time_s=max_time_s, start_timeout_s=start_timeout_s),
+                options=GcsOptions(
+                    max_time_s=max_time_s, start_timeout_s=start_timeout_s, **(options or {})
+                ),
                 desk=desk,
             )
             result = gcs.run()
@@ -250,8 +253,14 @@ def _fly(
 def test_the_gcs_flies_a_mission_to_the_goal_without_stopping_or_turning_back(
     autopilot: str,
 ) -> None:
-    result, rec, track, _sim = _fly(25.0, autopilot=autopilot)
+    long_after = {"layers_full_rate_s": 150.0, "layers_period_long_s": 90.0}
+    result, rec, track, _sim = _fly(25.0, autopilot=autopilot, options=long_after)
     assert result.reached_goal, result
+    # belief layers every 30 s of mission time, then (a long mission) every 90 s
+    gaps = np.diff(rec.layer_times)
+    early = np.asarray(rec.layer_times[1:]) <= 150.0
+    assert np.all(gaps[early] >= 30.0 - 1e-6) and np.median(gaps[early]) < 45.0, rec.layer_times
+    assert np.all(gaps[~early][1:] >= 90.0 - 1e-6) and (~early).sum() >= 2, rec.layer_times
     assert result.errors == []
     assert result.replans >= 1 and result.route_versions == result.replans + 1, result
     assert len(result.detections) >= 3, result
