@@ -197,6 +197,14 @@ def run(
             "gcs_payload": summary.get("payload", {}),
             "gcs_step_ms": summary.get("step_ms", {}),
             "gcs_errors": summary.get("errors", []),
+            "status_rx_refused": {
+                name: v.get("rx_refused")
+                for name, v in (status[-1]["vehicles"] if status else {}).items()
+            },
+            "gcs_said_refused": {
+                name: out_text.count(f"{name}: its link refused")
+                for name in ("ugv", "uav1", "uav2", "uav3")
+            },
             "layers_finite": layers_finite,
             "detections_finite": all(math.isfinite(float(v)) for v in detections.values()),
             "detections": detections,

@@ -67,6 +67,8 @@ def run(
     base = Path(tmp.name) if tmp is not None else Path(out)  # type: ignore[arg-type]
     base.mkdir(parents=True, exist_ok=True)
     run_dir = base / "run"
+    if run_dir.exists():
+        raise FileExistsError(f"{run_dir} exists: give the soak another folder")
     world = mission_world(load_mission(ROOT / "missions" / "default.toml"))
     g = world.grid
     ends = [
@@ -130,6 +132,9 @@ def run(
             sim.stdout.close()
         sim_err.close()
         gcs_out.close()
+    if rc not in (0, 3) or not (run_dir / "summary.json").exists():
+        tail = (base / "gcs.txt").read_text()[-3000:]
+        raise RuntimeError(f"the GCS stopped with exit status {rc}:\n{tail}")
     summary = json.loads((run_dir / "summary.json").read_text())
     data = read_log(run_dir / "gcs.mcap", frames=False)
     status = [s for s in data.status if "unix_s" in s]

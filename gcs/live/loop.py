@@ -547,6 +547,19 @@ class GcsOptions:
     observations_waiting: int = 500
 
 
+# what a link refused, frame by frame (gcs.wire.framing.RxCounters): in /gcs/status per
+# vehicle (rx_refused, with rx_garbage_bytes) and said on the logger once a minute
+REFUSED_COUNTERS = (
+    "bad_crc",
+    "bad_frame",
+    "truncated",
+    "unknown_msgid",
+    "signature_rejected",
+    "invalid_fields",
+    "unsigned_ignored",
+)
+
+
 def latency_summary(ms: Sequence[float]) -> dict[str, float]:
     """n, p50, p99 and max of step latencies in ms (empty: n 0)."""
     if not ms:
@@ -678,6 +691,7 @@ class LiveGcs:
         self.assembler: PayloadAssembler | None = None
         self._rx_prev: dict[int, tuple[int, int]] = {}
         self._rx_prev_status: dict[int, tuple[int, int]] = {}
+        self._refused_said: dict[int, tuple[float, int, int, dict[str, int]]] = {}
         self.desk = desk
         self.resend = resend
         self._geo_latest: dict[str, dict[str, Any]] = {}  # topic -> its latest GeoJSON
@@ -1169,11 +1183,18 @@ class LiveGcs:
                 self._rx_prev_status[i] = (got, lost)
                 if (got - g0) + (lost - l0) > 0:
                     rx = round(100.0 * (got - g0) / ((got - g0) + (lost - l0)), 1)
+            refused = garbage = 0
+            if stats is not None:
+                refused = sum(int(stats.rx.get(k, 0)) for k in REFUSED_COUNTERS)
+                garbage = int(stats.rx.get("garbage_bytes", 0))
+                self._say_refused(i, refused, garbage, stats.rx)
             vehicles[self.names[i]] = {
                 "mode": str(st.mode),
                 "armed": bool(st.armed),
                 "link_up": bool(st.link_up),
                 "rx_percent": rx,
+                "rx_refused": refused,
+                "rx_garbage_bytes": garbage,
                 "mission_index": st.mission_index,
                 "held": i in self.controller.held,
             }
@@ -1402,6 +1423,28 @@ class LiveGcs:
             if counts.get("tunnels"):
                 out.update({f"tunnel_{k}": v for k, v in counts.items()})
         return out
+
+    def _say_refused(self, i: int, refused: int, garbage: int, rx: Mapping[str, int]) -> None:
+        """Once a minute (wall) at most per vehicle: what its link refused since the last time
+        it was said, if anything (a broken radio, an attacker: the counts, on the logger)."""
+        now = self._perf.now()
+        last_t, last_refused, last_garbage, last_rx = self._refused_said.get(i, (-1e9, 0, 0, {}))
+        if now - last_t < 60.0 or (refused == last_refused and garbage == last_garbage):
+            return
+        self._refused_said[i] = (now, refused, garbage, dict(rx))
+        parts = [
+            f"{k.replace('_', ' ')} {int(rx.get(k, 0)) - int(last_rx.get(k, 0))}"
+            for k in REFUSED_COUNTERS
+            if int(rx.get(k, 0)) > int(last_rx.get(k, 0))
+        ]
+        log.warning(
+            "%s: its link refused %d frames and %d bytes of garbage since %s (%s)",
+            self.names[i],
+            refused - last_refused,
+            garbage - last_garbage,
+            "the start" if last_t < 0 else f"{now - last_t:.0f} s ago",
+            ", ".join(parts) or "garbage only",
+        )
 
     def _link_counts(self) -> dict[str, dict[str, int]]:
         """Per vehicle, what its link received and dropped (RxCounters: garbage, bad CRC,

@@ -407,6 +407,8 @@ STATUS_SCHEMA: dict[str, Any] = {
                     "armed": {"type": "boolean"},
                     "link_up": {"type": "boolean"},
                     "rx_percent": {"type": ["number", "null"]},
+                    "rx_refused": {"type": "integer", "description": "frames refused, total"},
+                    "rx_garbage_bytes": {"type": "integer"},
                     "mission_index": {"type": ["integer", "null"]},
                     "held": {"type": "boolean"},
                 },

@@ -144,5 +144,8 @@ def test_the_gcs_flies_the_mission_to_its_goal_through_an_attack() -> None:
     for other in ("ugv", "uav1", "uav2"):  # the other links saw none of it
         assert not {"garbage_bytes", "bad_crc", "invalid_fields"} & set(r["gcs_links"][other])
     assert r["gcs_payload"]["deferred"] > 0  # the payload flood was spread, not applied at once
+    # the operator is told: refused frames in /gcs/status and on the logger, for uav3 only
+    assert r["status_rx_refused"]["uav3"] > 1000 and r["status_rx_refused"]["uav1"] == 0
+    assert r["gcs_said_refused"]["uav3"] >= 1 and r["gcs_said_refused"]["uav1"] == 0
     # memory stays bounded: the attack's peak within 1.5x the baseline's
     assert r["rss_peak_mb_attack"] < 1.5 * r["baseline"]["rss_peak_mb"], r
