@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from benchmarks.common import rss_kb, running_sim
 from gcs.clock import UnixClock, WallClock
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -44,16 +45,6 @@ DEFAULT_PHASES = (
     ("clash", 1_000.0, 10.0),
     ("flood", 10_000.0, 10.0),
 )
-
-
-def _rss_kb(pid: int) -> int | None:
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1])
-    except OSError:
-        return None
-    return None
 
 
 def _window_figures(
@@ -80,7 +71,6 @@ def run(
 ) -> dict[str, Any]:
     """The benchmark (module docstring); ``keep``: copy the run folder and the GCS's and the
     simulator's output there."""
-    from gcs.cli.demo import _read_ready
     from gcs.mission import build_controller
     from gcs.observe.log import read_log
     from gcs.observe.replay import verify as verify_log
@@ -91,15 +81,10 @@ def run(
     plan = [Phase(k, r, s) for k, r, s in phases]
     with tempfile.TemporaryDirectory(prefix="bench-attack-") as tmp:
         tmpd = Path(tmp)
-        sim_err = open(tmpd / "sim.log", "w", encoding="utf-8")
-        gcs_out = open(tmpd / "gcs.txt", "w", encoding="utf-8")
-        sim = subprocess.Popen(
-            [sys.executable, "-m", "gcs.cli", "sim", "--speedup", f"{speedup:g}",
-             "--base-port", "0", "--exit-on-stdin-eof"],
-            cwd=ROOT, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=sim_err, text=True,
-        )  # fmt: skip
-        try:
-            endpoints = list(_read_ready(sim, 180.0, tmpd / "sim.log")["endpoints"])
+        with (
+            running_sim(speedup, tmpd / "sim.log") as endpoints,
+            open(tmpd / "gcs.txt", "w", encoding="utf-8") as gcs_out,
+        ):
             up = parse_endpoint(endpoints[3])
             starts: list[tuple[str, float]] = []
 
@@ -126,7 +111,7 @@ def run(
 
                 def sample() -> None:
                     while not done.is_set():
-                        kb = _rss_kb(gcs.pid)
+                        kb = rss_kb(gcs.pid)
                         if kb is not None:
                             rss.append((unix.now(), kb))
                         wall.sleep(0.5)
@@ -138,14 +123,6 @@ def run(
                 sampler.join()
                 t_end = unix.now()
                 sent, phase_stats = dict(proxy.counts), list(proxy.phase_stats)
-        finally:
-            if sim.stdin is not None:
-                sim.stdin.close()
-            sim.wait(timeout=60)
-            if sim.stdout is not None:
-                sim.stdout.close()
-            sim_err.close()
-            gcs_out.close()
         out_text = (tmpd / "gcs.txt").read_text()
         summary_path = run_dir / "summary.json"
         if not summary_path.exists():

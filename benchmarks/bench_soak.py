@@ -1,8 +1,8 @@
 """A long mission (issue 15, section 3): ``outrider gcs`` flies the default fleet of the bundled
 simulator for ``mission_s`` of mission time (default 2 hours) at ``speedup``, the UGV kept on
-the road by moving its goal to the default world's other end every ``leg_s`` of mission time
-(``outrider ctl RUN goal``, as an operator would; 300 s, less than a crossing, so it never
-arrives), until ``--max-time`` ends it.
+the road by moving its goal to the default world's other end whenever it comes within
+``turn_m`` of it (through the GCS's control socket, as ``outrider ctl RUN status`` and
+``outrider ctl RUN goal`` would), until ``--max-time`` ends it.
 
 Sampled every 2 s of wall time: the GCS process's resident memory (/proc) and the size of the
 run's log files. From the log: the longest controller step of every mission second
@@ -27,19 +27,10 @@ from typing import Any
 
 import numpy as np
 
+from benchmarks.common import rss_kb, running_sim
 from gcs.clock import UnixClock, WallClock
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _rss_kb(pid: int) -> int | None:
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1])
-    except OSError:
-        return None
-    return None
 
 
 def _log_bytes(run: Path) -> int:
@@ -51,14 +42,14 @@ def run(
     progress: bool = True,
     speedup: float = 20.0,
     mission_s: float = 7200.0,
-    leg_s: float = 300.0,
+    turn_m: float = 500.0,
     warmup_s: float = 600.0,
     out: Path | None = None,
 ) -> dict[str, Any]:
     """The soak (module docstring); ``out``: where the plot and the run folder go (default:
     a temporary folder, the plot in the working directory)."""
-    from gcs.cli.demo import _read_ready
     from gcs.mission import load_mission
+    from gcs.net.control import ControlUnavailable, request
     from gcs.observe.log import read_log
     from gcs.worlds import mission_world
 
@@ -74,18 +65,12 @@ def run(
     ends = [
         tuple(float(x) for x in g.cell_to_latlon(*c)) for c in (world.start_cell, world.goal_cell)
     ]
-    sim_err = open(base / "sim.log", "w", encoding="utf-8")
-    gcs_out = open(base / "gcs.txt", "w", encoding="utf-8")
-    sim = subprocess.Popen(
-        [sys.executable, "-m", "gcs.cli", "sim", "--speedup", f"{speedup:g}", "--base-port", "0",
-         "--exit-on-stdin-eof"],
-        cwd=ROOT, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=sim_err, text=True,
-    )  # fmt: skip
     samples: list[tuple[float, int, int]] = []  # (unix s, rss kB, log bytes)
     goals: list[tuple[float, int]] = []
-    try:
-        endpoints = list(_read_ready(sim, 180.0, base / "sim.log")["endpoints"])
-        t0 = unix.now()
+    with (
+        running_sim(speedup, base / "sim.log") as endpoints,
+        open(base / "gcs.txt", "w", encoding="utf-8") as gcs_out,
+    ):
         gcs = subprocess.Popen(
             [sys.executable, "-m", "gcs.cli", "gcs", "--speedup", f"{speedup:g}", "--quiet",
              "--endpoints", ",".join(endpoints), "--out", str(run_dir),
@@ -96,42 +81,37 @@ def run(
 
         def sample() -> None:
             while not done.is_set():
-                kb = _rss_kb(gcs.pid)
+                kb = rss_kb(gcs.pid)
                 if kb is not None:
                     samples.append((unix.now(), kb, _log_bytes(run_dir)))
                 wall.sleep(2.0)
 
         sampler = threading.Thread(target=sample, daemon=True)
         sampler.start()
-        leg = 0
-        next_leg = t0 + leg_s / speedup
+        leg, not_before = 0, 0.0
         while gcs.poll() is None:
-            if unix.now() >= next_leg and (run_dir / "control.json").exists():
-                leg += 1
-                lat, lon = ends[(leg + 1) % 2]  # back toward the start, then the goal, ...
-                done_ctl = subprocess.run(
-                    [sys.executable, "-m", "gcs.cli", "ctl", str(run_dir), "goal", f"{lat:.7f}",
-                     f"{lon:.7f}"],
-                    cwd=ROOT, capture_output=True, text=True, timeout=120,
-                )  # fmt: skip
-                goals.append((unix.now(), done_ctl.returncode))
-                if progress:
-                    print(f"bench soak: leg {leg} (ctl exit {done_ctl.returncode}), "
-                          f"{(unix.now() - t0) * speedup:.0f} s of mission", file=sys.stderr,
-                          flush=True)  # fmt: skip
-                next_leg += leg_s / speedup
-            wall.sleep(0.5)
+            wall.sleep(1.0)
+            if not (run_dir / "control.json").exists():
+                continue
+            try:  # the control socket outrider ctl speaks (`ctl RUN status`, `ctl RUN goal`)
+                st = request(run_dir, {"kind": "status"}).get("gcs_status")
+            except (ControlUnavailable, OSError):
+                continue
+            if st is None or float(st["now_s"]) < not_before:
+                continue
+            if (st.get("goal_distance_m") or 1e9) >= turn_m:
+                continue
+            leg += 1
+            lat, lon = ends[(leg + 1) % 2]  # back toward the start, then the goal, ...
+            reply = request(run_dir, {"kind": "set_goal", "lat": lat, "lon": lon})
+            goals.append((float(st["now_s"]), 0 if reply.get("status") == "applied" else 1))
+            not_before = float(st["now_s"]) + 30.0  # the new goal's status records first
+            if progress:
+                print(f"bench soak: leg {leg} at t={st['now_s']:.0f} s ({reply.get('status')})",
+                      file=sys.stderr, flush=True)  # fmt: skip
         rc = gcs.wait()
         done.set()
         sampler.join()
-    finally:
-        if sim.stdin is not None:
-            sim.stdin.close()
-        sim.wait(timeout=60)
-        if sim.stdout is not None:
-            sim.stdout.close()
-        sim_err.close()
-        gcs_out.close()
     if rc not in (0, 3) or not (run_dir / "summary.json").exists():
         tail = (base / "gcs.txt").read_text()[-3000:]
         raise RuntimeError(f"the GCS stopped with exit status {rc}:\n{tail}")

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import statistics
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -84,3 +85,45 @@ def far_apart_cells(
         if math.hypot(rr[i] - rr[j], cc[i] - cc[j]) * d >= min_dist_m:
             pairs.append(((int(rr[i]), int(cc[i])), (int(rr[j]), int(cc[j]))))
     return pairs
+
+
+def rss_kb(pid: int) -> int | None:
+    """A process's resident memory [kB] (Linux /proc), None once it is gone."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    except OSError:
+        return None
+    return None
+
+
+@contextlib.contextmanager
+def running_sim(speedup: float, err: Path) -> Iterator[list[str]]:
+    """``outrider sim`` (the default mission's fleet) on free ports at ``speedup``, its stderr
+    to ``err``, for the duration of the block; yields its GCS-side endpoints (in the mission's
+    order: the UGV first, uav3 last). Its stdin closed at the end: it exits."""
+    import subprocess
+    import sys
+
+    from gcs.cli.demo import _read_ready
+
+    root = Path(__file__).resolve().parents[1]
+    with open(err, "w", encoding="utf-8") as f:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "gcs.cli", "sim", "--speedup", f"{speedup:g}",
+             "--base-port", "0", "--exit-on-stdin-eof"],
+            cwd=root, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=f, text=True,
+        )  # fmt: skip
+        try:
+            yield list(_read_ready(proc, 180.0, err)["endpoints"])
+        finally:
+            if proc.stdin is not None:
+                proc.stdin.close()
+            try:
+                proc.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+            if proc.stdout is not None:
+                proc.stdout.close()

@@ -85,6 +85,10 @@ def add_parser(sub: Any) -> None:
     for verb in ("hold", "release"):
         h = verbs.add_parser(verb, help=f"{verb} a UAV (its name or number)")
         h.add_argument("uav")
+    verbs.add_parser(
+        "status",
+        help="the mission now: time, the UGV's distance to its goal, coverage, each vehicle",
+    )
     e = verbs.add_parser("end", help="end the mission (UAVs return to launch, the UGV holds)")
     e.add_argument("--reason", default=None)
     options.set_run(p, config_from_args, run)
@@ -109,6 +113,8 @@ def config_from_args(a: argparse.Namespace) -> CtlConfig:
         req = {"kind": "set_goal", "lat": a.lat, "lon": a.lon}
     elif a.verb in ("hold", "release"):
         req = {"kind": f"{a.verb}_uav", "uav": a.uav}
+    elif a.verb == "status":
+        req = {"kind": "status"}
     else:
         req = {"kind": "end_mission"}
         if a.reason:
@@ -130,9 +136,31 @@ def run(cfg: CtlConfig) -> int:
         if not cfg.json:
             print(f"error: {reply['error']}", file=sys.stderr)
         return 2
+    if cfg.request.get("kind") == "status":
+        if not cfg.json:
+            print(_status_text(reply.get("gcs_status")))
+        return 0 if reply.get("gcs_status") is not None else 3
     status = reply.get("status")
     if not cfg.json:
         where = f" at t={reply['now_s']:.1f} s" if reply.get("now_s") is not None else ""
         detail = reply.get("detail") or "waiting for the next controller step"
         print(f"{reply.get('kind')} #{reply.get('input_id')} {status}{where}: {detail}")
     return {"applied": 0, "refused": 1}.get(str(status), 3)
+
+
+def _status_text(st: dict[str, Any] | None) -> str:
+    if st is None:
+        return "no status yet (the mission has not taken its first step)"
+    goal = st.get("goal_distance_m")
+    lines = [
+        f"t={st['now_s']:.1f} s  steps {st.get('steps')}  replans {st.get('replans')}  "
+        f"threats {st.get('threats')}  coverage {100 * st.get('coverage', 0.0):.1f}%"
+        + ("" if goal is None else f"  UGV {goal:.0f} m from its goal")
+    ]
+    for name, v in st.get("vehicles", {}).items():
+        lines.append(
+            f"  {name:<8} {v.get('mode', '?'):<10} {'armed' if v.get('armed') else 'disarmed':<8} "
+            f"link {'up' if v.get('link_up') else 'LOST'}"
+            + (f"  {v['rx_refused']} frames refused" if v.get("rx_refused") else "")
+        )
+    return "\n".join(lines)

@@ -692,6 +692,7 @@ class LiveGcs:
         self._rx_prev: dict[int, tuple[int, int]] = {}
         self._rx_prev_status: dict[int, tuple[int, int]] = {}
         self._refused_said: dict[int, tuple[float, int, int, dict[str, int]]] = {}
+        self.last_status: dict[str, Any] | None = None  # the last /gcs/status record
         self.desk = desk
         self.resend = resend
         self._geo_latest: dict[str, dict[str, Any]] = {}  # topic -> its latest GeoJSON
@@ -1199,20 +1200,26 @@ class LiveGcs:
                 "held": i in self.controller.held,
             }
         ctl = self.controller
-        self.log.status(
-            now,
-            {
-                "coverage": round(self.coverage(), 5),
-                "estimated_exposure": self._est_exposure,
-                "steps": self._steps,
-                "replans": ctl.replans,
-                "threats": len(ctl.belief.threats),
-                "operator_inputs": self.operator_inputs,
-                "step_ms_max": round(self._step_ms_max_since_status, 3),
-                "unix_s": round(self._unix.now(), 3),  # the wall, to line up with other records
-                "vehicles": vehicles,
-            },
-        )
+        goal_m = None
+        ugv = states[0]
+        if ugv.latitude_deg is not None and ugv.longitude_deg is not None:
+            ux, uy = self.grid.latlon_to_world(ugv.latitude_deg, ugv.longitude_deg)
+            gx, gy = self.grid.cell_to_world(*ctl.goal_cell)
+            goal_m = round(math.hypot(float(ux) - float(gx), float(uy) - float(gy)), 1)
+        record = {
+            "coverage": round(self.coverage(), 5),
+            "estimated_exposure": self._est_exposure,
+            "steps": self._steps,
+            "replans": ctl.replans,
+            "threats": len(ctl.belief.threats),
+            "operator_inputs": self.operator_inputs,
+            "step_ms_max": round(self._step_ms_max_since_status, 3),
+            "unix_s": round(self._unix.now(), 3),  # the wall, to line up with other records
+            "goal_distance_m": goal_m,
+            "vehicles": vehicles,
+        }
+        self.log.status(now, record)
+        self.last_status = {"now_s": now, **record}  # for `outrider ctl RUN status`
         self._step_ms_max_since_status = 0.0
 
     def _at_goal(self, ugv: Telemetry | None) -> bool:

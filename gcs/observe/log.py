@@ -398,6 +398,7 @@ STATUS_SCHEMA: dict[str, Any] = {
         "operator_inputs": {"type": "integer"},
         "step_ms_max": {**_NUM, "description": "the longest controller step since the last"},
         "unix_s": {**_NUM, "description": "Unix time (the GCS's wall clock) of the record"},
+        "goal_distance_m": {"type": ["number", "null"], "description": "UGV to its goal"},
         "vehicles": {
             "type": "object",
             "additionalProperties": {

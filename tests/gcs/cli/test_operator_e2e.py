@@ -100,6 +100,14 @@ def test_foxglove_and_ctl_steer_a_live_mission_and_the_decisions_replay(tmp_path
             assert grid.column_count > 0 and grid.frame_id == "mission"
             status = c.decode("/gcs/status", c.received("/gcs/status")[-1])
             assert {"ugv", "uav1", "uav2", "uav3"} <= set(status["vehicles"])
+            # where the mission stands, from the shell: the same record as /gcs/status
+            now = _outrider("ctl", str(out), "status")
+            assert now.returncode == 0, now.stderr
+            assert "m from its goal" in now.stdout and "uav3" in now.stdout, now.stdout
+            raw = json.loads(_outrider("ctl", "--json", str(out), "status").stdout)
+            st = raw["gcs_status"]
+            assert st["now_s"] > threat_step and 0 < st["goal_distance_m"] < 10_000
+            assert set(st["vehicles"]) == {"ugv", "uav1", "uav2", "uav3"}
         end = _outrider("ctl", str(out), "end", "--reason", "test over")
         assert end.returncode == 0, end.stdout + end.stderr
         assert proc.wait(timeout=120) == 3, console.read_text()  # ended: not at the goal
