@@ -75,6 +75,7 @@ def test_a_disk_that_fills_mid_mission_never_stops_the_mission(tmp_path: Path) -
         summary = json.loads((run / "summary.json").read_text())
         assert summary["reached_goal"] is True, summary
         faults = summary["log_faults"]
+        print("storage faults:", json.dumps(faults), "steps", summary["steps"])  # for -s
         assert faults and faults[0]["ended"] == "went on in gcs.1.mcap", faults
         want = "the disk is full" if fs is not None else "the file size limit is reached"
         assert all(f["problem"].startswith(want) for f in faults), faults
