@@ -210,7 +210,8 @@ class _SinkErrorFilter(logging.Filter):
 logging.getLogger(_SINK_LOGGER).addFilter(_SinkErrorFilter())
 
 
-_OS_MESSAGE = re.compile(r'message: "([^"]+)"')
+_OS_MESSAGE = re.compile(r'message: "([^"]+)"')  # foxglove's Io(Os { ..., message: "..." })
+_OS_ERROR = re.compile(r"error: ([^(){}]+?) \(os error \d+\)")  # its Io(Custom { error: ... })
 
 
 def storage_problem(exc: BaseException | str, folder: Path | None = None) -> str:
@@ -218,7 +219,7 @@ def storage_problem(exc: BaseException | str, folder: Path | None = None) -> str
     system's own text after it. foxglove's errors often say only "I/O error": then the state
     of ``folder``'s file system says which (full, read-only, not writable)."""
     text = str(exc)
-    m = _OS_MESSAGE.search(text)
+    m = _OS_MESSAGE.search(text) or _OS_ERROR.search(text)
     if m is not None:
         text = m.group(1)
     low = text.lower()

@@ -4,6 +4,7 @@ device", where this process may mount) and a filler that takes its free space.""
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import subprocess
 import uuid
@@ -33,10 +34,21 @@ def mounted_tmpfs(root: Path, size: str) -> Iterator[Path | None]:
         subprocess.run(["umount", "-l", str(root)], capture_output=True)
 
 
-def fill(fs: Path, leave: int = 16 << 10) -> Path:
-    """Take the free space of ``fs`` but ``leave`` bytes; the filler file (delete it to give
-    the space back)."""
-    st = os.statvfs(fs)
+def fill(fs: Path) -> Path:
+    """Take all the free space of ``fs`` (1 MiB writes until "no space left", while whatever
+    else writes there goes on writing); the filler file: delete it to give the space back."""
     filler = fs / f"filler-{uuid.uuid4().hex}"
-    filler.write_bytes(b"\0" * max(0, st.f_bavail * st.f_frsize - leave))
+    chunk = b"\0" * (1 << 20)
+    with open(filler, "wb", buffering=0) as f:
+        try:
+            while True:
+                f.write(chunk)
+        except OSError as exc:
+            if exc.errno != errno.ENOSPC:
+                raise
+        try:  # the last partial chunk's bytes too
+            f.write(b"\0" * (os.statvfs(fs).f_bavail * os.statvfs(fs).f_frsize))
+        except OSError as exc:
+            if exc.errno != errno.ENOSPC:
+                raise
     return filler

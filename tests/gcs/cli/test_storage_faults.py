@@ -8,7 +8,6 @@ on the GCS process plays the full disk."""
 from __future__ import annotations
 
 import contextlib
-import itertools
 import json
 import resource
 import signal
@@ -87,7 +86,7 @@ def test_a_disk_that_fills_mid_mission_never_stops_the_mission(tmp_path: Path) -
         assert [s.begun for s in data.segments][1:] == ["storage fault"] * len(faults)
         times = [i["now_s"] for i, _ in data.steps]
         assert times == sorted(times) and len(set(times)) == len(times)
-        assert max(b - a for a, b in itertools.pairwise(times)) < 5.0  # no step lost
+        assert len(times) == summary["steps"]  # every step the GCS took is in the record
         assert data.summary is not None and data.summary["reached_goal"] is True
         result = verify(data, build_controller)
         assert result.mismatch is None, result.message()

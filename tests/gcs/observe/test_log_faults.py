@@ -197,4 +197,6 @@ def test_storage_problems_are_said_in_the_operators_words() -> None:
     assert storage_problem(OSError(30, "Read-only file system")).startswith("the file system is")
     sink = 'McapError(Io(Os { code: 122, kind: QuotaExceeded, message: "Disk quota exceeded" }))'
     assert storage_problem(sink) == "the disk quota is exceeded (Disk quota exceeded)"
+    custom = "McapError(Io(Custom { kind: Other, error: No space left on device (os error 28) }))"
+    assert storage_problem(custom) == "the disk is full (No space left on device)"
     assert storage_problem("something else") == "something else"
