@@ -62,13 +62,14 @@ def test_a_wrong_key_is_refused_by_both_sides() -> None:
     ):
         # nothing it sends is used, its unsigned-or-bad heartbeats neither (they pass
         # pymavlink's whitelist): no vehicle appears, and the error names the key
-        with pytest.raises(VehicleNotFound, match=r"sysid 1 \(\d+\).*signing key"):
-            fleet.wait_for_vehicles(timeout_s=3.0)
+        assert poll(lambda: fleet.stats()[0].signing.bad_signature > 20, timeout_s=30.0)
         stats = fleet.stats()[0]
-        assert stats.signing.bad_signature > 20  # we refused its telemetry...
-        assert stats.signing.rejected > 20
-        assert stats.signing.unsigned_accepted >= 1  # ...its heartbeats passed pymavlink...
-        assert fleet.rx_totals().unsigned_ignored >= 1  # ...and were not used
+        assert stats.signing.rejected > 20  # we refused its telemetry...
+        assert poll(lambda: fleet.stats()[0].signing.unsigned_accepted >= 1, timeout_s=30.0)
+        assert poll(lambda: fleet.rx_totals().unsigned_ignored >= 1, timeout_s=30.0)
+        # ...its heartbeats passed pymavlink's whitelist and were not used
+        with pytest.raises(VehicleNotFound, match=r"sysid 1 \(\d+\).*signing key"):
+            fleet.wait_for_vehicles(timeout_s=1.0)
         assert fleet.vehicles() == []
         # the vehicle lets our wrongly signed heartbeats pass its whitelist, as ArduPilot does
         assert poll(lambda: sim.vehicles[0].counters["rx_unsigned_accepted"] >= 1, timeout_s=10.0)
@@ -92,8 +93,9 @@ def test_no_signature_is_refused_by_both_sides() -> None:
         fleet_for(sim, signing=SigningConfig(KEY), timing=QUICK, wait=False) as fleet,
     ):
         assert poll(lambda: fleet.stats()[0].signing.rejected > 20, timeout_s=30.0)
-        assert fleet.stats()[0].signing.unsigned_accepted >= 1
-        assert fleet.rx_totals().unsigned_ignored >= 1
+        # its heartbeats pass pymavlink's whitelist, and are not used
+        assert poll(lambda: fleet.stats()[0].signing.unsigned_accepted >= 1, timeout_s=30.0)
+        assert poll(lambda: fleet.rx_totals().unsigned_ignored >= 1, timeout_s=30.0)
         with pytest.raises(VehicleNotFound, match=r"heard only unsigned"):
             fleet.vehicle(1)
 

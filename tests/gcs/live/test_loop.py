@@ -144,6 +144,7 @@ class Records:
         self.layer_times: list[float] = []
         self.status_records: list[tuple[float, dict[str, Any]]] = []
         self.flushed_at: list[int] = []  # steps logged at each flush
+        self.fault: str | None = None  # MissionLog.fault: no storage fault here
 
     def flush(self) -> None:
         self.flushed_at.append(len(self.steps))
