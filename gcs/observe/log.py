@@ -247,6 +247,15 @@ def storage_problem(exc: BaseException | str, folder: Path | None = None) -> str
     return text
 
 
+def _close_quietly(writer: Any) -> None:
+    """Close a foxglove MCAP writer whose file already failed (closing raises that failure
+    again): it leaves the context, so nothing more is written or warned about."""
+    try:
+        writer.close()
+    except Exception:
+        pass
+
+
 class LogFileError(OutriderError, ValueError):
     """A mission log that cannot be written or read; the message names the file and problem."""
 
@@ -832,10 +841,7 @@ class MissionLog:
             writer.flush()
             st = os.stat(path)
         except BaseException:
-            try:
-                writer.close()
-            except Exception:
-                pass
+            _close_quietly(writer)
             raise
         self.current_path = Path(path)
         self._ident = (st.st_dev, st.st_ino)
@@ -875,10 +881,7 @@ class MissionLog:
         """Stop writing the current file (lock held); keep steps, count the rest."""
         w, self._writer = self._writer, None
         if w is not None:
-            try:
-                w.close()  # detaches the sink from the context: no more writes, no warnings
-            except Exception:
-                pass
+            _close_quietly(w)  # detaches the sink from the context: no more writes, no warnings
             # the steps written since the last good flush may not be on disk: keep them (a
             # reader skips those a later segment repeats, read_log)
             self._backlog[:0] = self._unflushed
@@ -986,10 +989,7 @@ class MissionLog:
             if self._suspected:  # foxglove said a write failed in there
                 raise OSError("a write failed while the kept steps were written")
         except Exception as exc:
-            try:
-                writer.close()
-            except Exception:
-                pass
+            _close_quietly(writer)
             self._discard(seg)
             self._suspected = False
             if self._fault is not None:
