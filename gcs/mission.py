@@ -9,7 +9,7 @@ which v2 does only for ``version = 1`` files::
     [world]                  # ONE source: procedural (the default) | OSM file | download
     seed = 0                 # procedural world seed (planners.worldgen), >= 0; default 0
     size_m = 5000.0          # side of the square procedural world [m]; default 5000 (the
-                             # generator needs >= 1000 m and 64..2048 cells a side)
+                             # generator needs >= 1000 m and 64..4096 cells a side)
     road_mapping = 2         # procedural world: 2 (default, PARAMETERS.md "Road mapping"):
                              # only main roads and village streets are road, tracks and
                              # paths keep their land's class; 1: tracks are road too (the

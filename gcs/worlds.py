@@ -20,6 +20,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypedDict
@@ -126,9 +127,12 @@ def load_world(
 
     ``road_mapping`` applies to the procedural world only: OSM worlds are mapped by
     :mod:`planners.osm` (``TAG_MAPPING_VERSION``). ``on_warning`` receives the OSM reader's
-    data warnings (default: ``warnings.warn``). Cached: the last few maps are kept in memory
-    (an OSM file by path, size and modification time, so an edited file is read again); treat
-    the map as read-only.
+    data warnings (default: ``warnings.warn``; a map from the disk cache says its warnings
+    again). Cached twice: the last few maps are kept in memory (an OSM file by path, size and
+    modification time, so an edited file is read again), and OSM-file and procedural maps on
+    disk (:mod:`gcs.terrain_cache`: by content hash, window, cell size and the terrain code's
+    version), so another process or a second run loads in a fraction of a second; treat the
+    map as read-only.
     """
     stamp: tuple[Any, ...] = ()
     if osm_file is not None:
@@ -143,14 +147,71 @@ def load_world(
     hit = _CACHE.get(key)
     if hit is not None:
         return hit
-    terrain = _load_world(
-        seed=seed, osm_file=osm_file, bbox=bbox, place=place, cell_size_m=cell_size_m,
-        size_m=size_m, road_mapping=road_mapping, on_warning=on_warning,
-    )  # fmt: skip
+    if place is None and (osm_file is not None or bbox is None):
+        terrain = _load_cached(
+            seed=seed, osm_file=osm_file, bbox=bbox, cell_size_m=cell_size_m,
+            size_m=size_m, road_mapping=road_mapping, on_warning=on_warning,
+        )  # fmt: skip
+    else:  # a download: osmnx keeps its own HTTP cache
+        terrain = _load_world(
+            seed=seed, osm_file=osm_file, bbox=bbox, place=place, cell_size_m=cell_size_m,
+            size_m=size_m, road_mapping=road_mapping, on_warning=on_warning,
+        )  # fmt: skip
     while len(_CACHE) >= _CACHE_SIZE:
         _CACHE.pop(next(iter(_CACHE)))
     _CACHE[key] = terrain
     return terrain
+
+
+def _load_cached(
+    *,
+    seed: int | None,
+    osm_file: str | Path | None,
+    bbox: tuple[float, float, float, float] | None,
+    cell_size_m: float,
+    size_m: float | None,
+    road_mapping: int,
+    on_warning: Any,
+) -> TerrainMap:
+    """An OSM file's or the procedural world's terrain through the disk cache
+    (:mod:`gcs.terrain_cache`)."""
+    from gcs.terrain_cache import cached_terrain, file_sha256
+
+    description: dict[str, Any]
+    if osm_file is not None:
+        try:
+            digest = file_sha256(osm_file)
+        except OSError as exc:
+            raise ValidationError(f"{osm_file}: {exc.strerror or exc}") from None
+        description = {
+            "kind": "osm_file",
+            "path": os.fspath(osm_file),
+            "sha256": digest,
+            "bbox": None if bbox is None else [float(v) for v in bbox],
+            "cell_size_m": float(cell_size_m),
+        }
+    else:
+        description = {
+            "kind": "procedural",
+            "seed": 0 if seed is None else int(seed),
+            "size_m": None if size_m is None else float(size_m),
+            "cell_size_m": float(cell_size_m),
+            "road_mapping": int(road_mapping),
+        }
+    if on_warning is None and osm_file is not None:
+
+        def on_warning(message: str) -> None:
+            from planners.osm import OsmDataWarning  # imported only when there is one
+
+            warnings.warn(message, OsmDataWarning, stacklevel=4)
+
+    def make(warn: Any) -> TerrainMap:
+        return _load_world(
+            seed=seed, osm_file=osm_file, bbox=bbox, place=None, cell_size_m=cell_size_m,
+            size_m=size_m, road_mapping=road_mapping, on_warning=warn,
+        )  # fmt: skip
+
+    return cached_terrain(description, make, on_warning or (lambda message: None))
 
 
 def _load_world(

@@ -214,9 +214,9 @@ class WorldGenParams:
         if not self.size_m > 0:
             raise ValidationError(f"size_m must be > 0, got {self.size_m}")
         n = round(self.size_m / self.cell_size_m)
-        if not 64 <= n <= 2048:
+        if not 64 <= n <= 4096:
             raise ValidationError(
-                f"size_m / cell_size_m must give 64..2048 cells a side, got {n} "
+                f"size_m / cell_size_m must give 64..4096 cells a side, got {n} "
                 f"(size_m={self.size_m}, cell_size_m={self.cell_size_m})"
             )
         if self.size_m < 1000.0:

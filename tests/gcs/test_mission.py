@@ -218,7 +218,7 @@ def test_a_download_fails_clearly_offline(tmp_path: Path, monkeypatch: pytest.Mo
 
 def test_a_world_the_generator_rejects_names_the_file(tmp_path: Path) -> None:
     m = load(tmp_path, "[world]\nsize_m = 600.0\n" + UGV)  # v1's range, below worldgen's
-    message = r"m\.toml: world\.size_m: size_m / cell_size_m must give 64\.\.2048 cells a side"
+    message = r"m\.toml: world\.size_m: size_m / cell_size_m must give 64\.\.4096 cells a side"
     with pytest.raises(MissionFileError, match=message):
         mission_world(m)
 
