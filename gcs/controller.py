@@ -65,11 +65,10 @@ from planners.coordination import (
     Regime,
     RegionGraph,
     build_regions,
-    effective_rewards,
-    sampling_weights,
+    sampling_factors,
 )
 from planners.errors import ValidationError
-from planners.ipp import CycleStats, IppParams, IppPlanner
+from planners.ipp import CycleStats, IppParams, IppPlanner, RegionScale
 from planners.reward import RewardMap, RewardParams
 from planners.terrain import TerrainMap, TerrainTable
 from planners.ugv import (
@@ -849,24 +848,25 @@ class MissionController:
         ]
         assert self.regions is not None
         own = self.coordinator.update(now_s, self.regions, poses)
-        R = np.asarray(self.rewards.values)
+        # R_i = m_i R (Eq. 11) is formed inside each planner's pass from the shared float32 R
+        # and m_i's value per region: no (N, rows, cols) array (RegionScale)
+        R32 = np.asarray(self.rewards.values).astype(np.float32)
         regime = self.config.coordination.regime
-        eff = effective_rewards(R, self.coordinator.masks())
-        weights = (
-            sampling_weights(
-                self.regions, own, R, outside=self.config.coordination.sampling_bias_outside
-            )
+        factors = self.coordinator.factors()
+        biased = (
+            sampling_factors(own, outside=self.config.coordination.sampling_bias_outside)
             if regime is Regime.SAMPLING_BIAS
             else None
         )
+        labels = own.regions.labels
         cmds = []
         for i in due:
             t = by_id[i + 1]
             last = self._odometer_at_plan[i]
             plan = self.uav_planners[i].plan(
                 pose=(t.x_m, t.y_m, t.yaw_rad),
-                reward=np.asarray(eff[i], dtype=np.float64),
-                sampling_weights=None if weights is None else weights[i],
+                reward=R32,
+                scale=RegionScale(labels, factors[i], None if biased is None else biased[i]),
                 flown_m=None if last is None else max(0.0, t.odometer_m - last),
             )
             self._odometer_at_plan[i] = t.odometer_m

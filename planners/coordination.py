@@ -63,7 +63,9 @@ __all__ = [
     "assign",
     "build_regions",
     "effective_rewards",
+    "mask_factors",
     "reward_masks",
+    "sampling_factors",
     "sampling_weights",
     "travel_cost_s",
 ]
@@ -609,6 +611,8 @@ class Coordinator:
         self._last_assign_s: float | None = None
         self._masks: NDArray[np.float32] | None = None
         self._masks_of: Ownership | None = None
+        self._factors: NDArray[np.float32] | None = None
+        self._factors_of: Ownership | None = None
         self.n_assignments = 0
         """How many times :func:`assign` ran (statistics, tests)."""
 
@@ -673,6 +677,19 @@ class Coordinator:
             self._masks_of = own
         return self._masks
 
+    def factors(self) -> NDArray[np.float32]:
+        """The masks of :meth:`masks` as one value per region, ``(N, n_regions)`` float32
+        (:func:`mask_factors`; ``factors()[i][labels]`` is ``masks()[i]``), cached until the
+        ownership changes: what the planners take at scale instead of the masks."""
+        own = self._ownership
+        if own is None:
+            raise ValidationError("Coordinator.factors() called before the first update()")
+        if self._factors is None or self._factors_of is not own:
+            f = mask_factors(own, regime=self.params.regime, v_f=self.params.v_f)
+            self._factors = _readonly(f)
+            self._factors_of = own
+        return self._factors
+
 
 # ---- reward masks ---------------------------------------------------------------------------
 
@@ -736,6 +753,33 @@ def reward_masks(
     out = np.empty((n, rows, cols), dtype=np.float32)
     _fill_masks(regions.labels, ownership.owner, 1.0, vf, out)
     return out
+
+
+def mask_factors(
+    ownership: Ownership, *, regime: Regime, v_f: float | None = None
+) -> NDArray[np.float32]:
+    """The masks of :func:`reward_masks` per region, ``(N, n_regions)`` float32: entry
+    ``[i, k]`` is m_i on region ``k`` (1 if UAV ``i`` owns it, ``v_f`` otherwise; all ones in
+    NONE and SAMPLING_BIAS). ``mask_factors(...)[:, regions.labels]`` equals the masks."""
+    if not isinstance(regime, Regime):
+        raise ValidationError(f"regime must be a Regime, got {regime!r}")
+    n, k = ownership.n_uavs, ownership.owner.shape[0]
+    if regime in (Regime.NONE, Regime.SAMPLING_BIAS):
+        return np.ones((n, k), dtype=np.float32)
+    vf = _regime_v_f(regime, _DEFAULT_PARAMS) if v_f is None else _check_fraction("v_f", v_f)
+    own = ownership.owner[None, :] == np.arange(n, dtype=np.int16)[:, None]
+    return np.where(own, np.float32(1.0), np.float32(vf)).astype(np.float32)
+
+
+def sampling_factors(
+    ownership: Ownership, *, outside: float = _DEFAULT_PARAMS.sampling_bias_outside
+) -> NDArray[np.float32]:
+    """The SAMPLING_BIAS weights' factor per region, ``(N, n_regions)`` float32: 1 in the UAV's
+    own regions, ``outside`` elsewhere (:func:`sampling_weights` is ``reward`` times it)."""
+    w_out = _check_fraction("outside", outside)
+    n = ownership.n_uavs
+    own = ownership.owner[None, :] == np.arange(n, dtype=np.int16)[:, None]
+    return np.where(own, np.float32(1.0), np.float32(w_out)).astype(np.float32)
 
 
 def effective_rewards(

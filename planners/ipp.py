@@ -51,12 +51,59 @@ from planners.dubins import dubins_pose_at, dubins_shortest
 from planners.errors import ValidationError
 from planners.grid import Grid
 
-__all__ = ["CycleStats", "IppParams", "IppPlan", "IppPlanner", "sweep_edge_cells"]
+__all__ = ["CycleStats", "IppParams", "IppPlan", "IppPlanner", "RegionScale", "sweep_edge_cells"]
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 MAX_IV_PER_ROW = 6  # intervals kept per row while sweeping one edge (more are merged)
+
+
+@dataclass(frozen=True)
+class RegionScale:
+    """A UAV's reward as a shared map times a factor per region, without the per-UAV map.
+
+    Eq. 11's masked reward ``R_i = m_i R`` has one value of ``m_i`` per region (1 in the UAV's
+    own regions, ``v_f`` elsewhere), so :meth:`IppPlanner.plan` takes the shared ``R`` (float32)
+    and this, and forms ``R_i`` cell by cell inside its prefix-sum pass: no ``(N, rows, cols)``
+    array of masks or rewards is ever made (at N = 24 on the 3.2 M cells of a whole-country
+    world those would be 300 MB each), and the values are the same float32 products the
+    materialised ``effective_rewards`` gives, bit for bit.
+
+    labels : ``(rows, cols)`` int32, each cell's region index.
+    reward : ``(n_regions,)`` float32, m_i per region.
+    sampling : ``(n_regions,)`` float32 or None: the sampling weights' factor per region (the
+        SAMPLING_BIAS regime: the tree samples from ``sampling[label] * R``); None samples from
+        the scaled reward itself.
+    """
+
+    labels: NDArray[np.int32]
+    reward: NDArray[np.float32]
+    sampling: NDArray[np.float32] | None = None
+
+    def __post_init__(self) -> None:
+        labels = np.asarray(self.labels)
+        if labels.ndim != 2 or labels.dtype != np.int32:
+            raise ValidationError(
+                f"region labels must be 2-D int32, got {labels.dtype} {labels.shape}"
+            )
+        for name in ("reward", "sampling"):
+            v = getattr(self, name)
+            if v is None:
+                continue
+            v = np.asarray(v)
+            if v.ndim != 1 or v.dtype != np.float32:
+                raise ValidationError(
+                    f"region {name} factors must be 1-D float32, got {v.dtype} {v.shape}"
+                )
+            if not (np.all(np.isfinite(v)) and np.all(v >= 0)):
+                raise ValidationError(f"region {name} factors must be finite and >= 0")
+        if labels.size and (int(labels.min()) < 0 or int(labels.max()) >= len(self.reward)):
+            raise ValidationError(
+                f"region labels must lie in 0..{len(self.reward) - 1} (one factor per region)"
+            )
+        if self.sampling is not None and len(self.sampling) != len(self.reward):
+            raise ValidationError("region sampling factors must have one value per region")
 
 
 @dataclass(frozen=True)
@@ -1128,6 +1175,45 @@ def _prefix_sums(
 
 
 @numba.njit(cache=True, nogil=True)
+def _prefix_sums_scaled(
+    reward: NDArray[np.float32],
+    labels: NDArray[np.int32],
+    factor: NDArray[np.float32],
+    sampling: NDArray[np.float32],
+    power: float,
+    csum: FloatArray,
+    cdf: FloatArray,
+) -> tuple[int, int]:
+    """:func:`_prefix_sums` of ``factor[labels] * reward`` (float32 products, then float64),
+    sampling from ``sampling[labels] * reward`` when ``sampling`` is not empty, else from the
+    scaled reward (:class:`RegionScale`)."""
+    rows, cols = reward.shape
+    acc = 0.0
+    square = power == 2.0
+    biased = sampling.size > 0
+    bad_r = 0
+    bad_w = 0
+    for r in range(rows):
+        run = 0.0
+        csum[r, 0] = 0.0
+        for c in range(cols):
+            x = reward[r, c]
+            lab = labels[r, c]
+            v = float(factor[lab] * x)  # the float32 product, as effective_rewards makes it
+            if not (v >= 0.0 and v < np.inf):
+                bad_r += 1
+            run += v
+            csum[r, c + 1] = run
+            w = float(sampling[lab] * x) if biased else v
+            if not (w >= 0.0 and w < np.inf):
+                bad_w += 1
+                w = 0.0
+            acc += w * w if square else (w**power if w > 0.0 else 0.0)
+            cdf[r * cols + c] = acc
+    return bad_r, bad_w
+
+
+@numba.njit(cache=True, nogil=True)
 def _branch_poses(
     nf: FloatArray, ni: IntArray, nodes: IntArray, rho: float, step: float
 ) -> FloatArray:
@@ -1361,13 +1447,14 @@ class IppPlanner:
         self,
         *,
         pose: tuple[float, float, float],
-        reward: FloatArray,
+        reward: FloatArray | NDArray[np.float32],
         sampling_weights: FloatArray | None = None,
         flown_m: float | None = None,
         n_samples: int | None = None,
         should_stop: Callable[[], bool] | None = None,
         chunk: int = 50,
         recycle: bool = True,
+        scale: RegionScale | None = None,
     ) -> IppPlan:
         """Grow (or recycle and grow) the tree and return its best branch.
 
@@ -1380,24 +1467,47 @@ class IppPlanner:
             the tree grows in chunks of ``chunk`` samples until it returns True (anytime).
         recycle : with ``flown_m``, keep the re-rooted subtree (default); False starts a fresh
             tree at the same root (what a planner without recycling would do).
+        scale : the UAV's region factors (:class:`RegionScale`); ``reward`` is then the shared
+            float32 map and the UAV's reward is ``scale.reward[labels] * reward``.
         """
         p = self.params
-        reward = np.asarray(reward, dtype=np.float64)
-        if reward.shape != self.grid.shape:
-            raise ValidationError(f"reward shape {reward.shape} != grid {self.grid.shape}")
-        weights = reward if sampling_weights is None else np.asarray(sampling_weights, float)
-        if weights.shape != self.grid.shape:
-            raise ValidationError("sampling weights must match the grid")
         if not all(math.isfinite(v) for v in pose):
             raise ValidationError(f"pose must be finite, got {pose}")
         csum, cdf = self._csum, self._cdf
-        bad_r, bad_w = _prefix_sums(
-            np.ascontiguousarray(reward),
-            np.ascontiguousarray(weights, dtype=np.float64),
-            float(p.sampling_power),
-            csum,
-            cdf,
-        )
+        if scale is not None:
+            r32 = np.asarray(reward)
+            if r32.shape != self.grid.shape or r32.dtype != np.float32:
+                raise ValidationError(
+                    f"with a region scale the reward must be float32 of the grid's shape "
+                    f"{self.grid.shape}, got {r32.dtype} {r32.shape}"
+                )
+            if scale.labels.shape != self.grid.shape:
+                raise ValidationError("region labels must match the grid")
+            if sampling_weights is not None:
+                raise ValidationError("give sampling weights or a region scale's, not both")
+            bad_r, bad_w = _prefix_sums_scaled(
+                np.ascontiguousarray(r32),
+                np.ascontiguousarray(scale.labels),
+                np.ascontiguousarray(scale.reward),
+                np.empty(0, np.float32) if scale.sampling is None else scale.sampling,
+                float(p.sampling_power),
+                csum,
+                cdf,
+            )
+        else:
+            reward = np.asarray(reward, dtype=np.float64)
+            if reward.shape != self.grid.shape:
+                raise ValidationError(f"reward shape {reward.shape} != grid {self.grid.shape}")
+            weights = reward if sampling_weights is None else np.asarray(sampling_weights, float)
+            if weights.shape != self.grid.shape:
+                raise ValidationError("sampling weights must match the grid")
+            bad_r, bad_w = _prefix_sums(
+                np.ascontiguousarray(reward),
+                np.ascontiguousarray(weights, dtype=np.float64),
+                float(p.sampling_power),
+                csum,
+                cdf,
+            )
         if bad_r:
             raise ValidationError(f"reward must be finite and >= 0 ({bad_r} cells are not)")
         if bad_w:

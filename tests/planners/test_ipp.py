@@ -10,6 +10,16 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
+from planners.coordination import (
+    Regime,
+    assign,
+    build_regions,
+    effective_rewards,
+    mask_factors,
+    reward_masks,
+    sampling_factors,
+    sampling_weights,
+)
 from planners.errors import ValidationError
 from planners.grid import Grid
 from planners.ipp import (
@@ -24,6 +34,7 @@ from planners.ipp import (
     I_RS,
     IppParams,
     IppPlanner,
+    RegionScale,
     sweep_edge_cells,
 )
 
@@ -279,3 +290,72 @@ def test_zero_reward_and_bad_input() -> None:
         IppParams(budget_m=-1.0)
     with pytest.raises(ValidationError, match="budget_margin_m"):
         IppParams(budget_m=100.0, budget_margin_m=200.0)
+
+
+# ---- the masked reward formed inside the planner (RegionScale) ------------------------------
+
+
+@pytest.mark.parametrize("regime", list(Regime))
+def test_a_region_scale_plans_exactly_what_the_materialised_masks_plan(
+    reward: np.ndarray, regime: Regime
+) -> None:
+    """At scale the controller hands each planner the shared float32 reward and its mask's value
+    per region instead of an (N, rows, cols) array; the plans (tree, waypoints, rewards) must be
+    those of the materialised masks, bit for bit, in every regime and across recycling."""
+    route = np.array([[r, 150] for r in range(20, 280)], dtype=np.intp)
+    regions = build_regions(GRID, route)
+    poses = [(601000.0, 5401000.0, 0.0), (602000.0, 5402000.0, 1.0), None]
+    own = assign(regions, poses)
+    r32 = np.asarray(reward, dtype=np.float32)
+    masks = reward_masks(regions, own, regime=regime)
+    factors = mask_factors(own, regime=regime)
+    np.testing.assert_array_equal(factors[:, regions.labels], masks)
+    biased = regime is Regime.SAMPLING_BIAS
+    weights = sampling_weights(regions, own, r32) if biased else None
+    sfac = sampling_factors(own) if biased else None
+    eff = effective_rewards(r32, masks)
+    for i in (0, 1, 2):
+        a = IppPlanner(GRID, np.random.default_rng(i))
+        b = IppPlanner(GRID, np.random.default_rng(i))
+        scale = RegionScale(regions.labels, factors[i], None if sfac is None else sfac[i])
+        for cycle, flown in enumerate((None, 400.0, 900.0)):
+            pa = a.plan(
+                pose=(*CENTRE, 0.3 * cycle),
+                reward=np.asarray(eff[i], dtype=np.float64),
+                sampling_weights=None if weights is None else weights[i],
+                flown_m=flown,
+            )
+            pb = b.plan(pose=(*CENTRE, 0.3 * cycle), reward=r32, scale=scale, flown_m=flown)
+            np.testing.assert_array_equal(pa.waypoints, pb.waypoints)
+            assert pa.stats == pb.stats
+            np.testing.assert_array_equal(a._csum, b._csum)
+            np.testing.assert_array_equal(a._cdf, b._cdf)
+
+
+def test_a_region_scale_that_does_not_fit_is_refused(reward: np.ndarray) -> None:
+    regions = build_regions(GRID, np.array([[r, 150] for r in range(300)], dtype=np.intp))
+    k = regions.n_regions
+    ones = np.ones(k, np.float32)
+    planner = IppPlanner(GRID, np.random.default_rng(0))
+    r32 = np.asarray(reward, dtype=np.float32)
+    with pytest.raises(ValidationError, match="float32 of the grid's shape"):
+        planner.plan(pose=(*CENTRE, 0.0), reward=reward, scale=RegionScale(regions.labels, ones))
+    with pytest.raises(ValidationError, match=r"lie in 0\.\."):
+        RegionScale(regions.labels, ones[:-1])
+    with pytest.raises(ValidationError, match="finite and >= 0"):
+        RegionScale(regions.labels, np.full(k, np.nan, np.float32))
+    with pytest.raises(ValidationError, match="1-D float32"):
+        RegionScale(regions.labels, np.ones(k))
+    with pytest.raises(ValidationError, match="2-D int32"):
+        RegionScale(regions.labels.astype(np.int64), ones)
+    with pytest.raises(ValidationError, match="not both"):
+        planner.plan(
+            pose=(*CENTRE, 0.0),
+            reward=r32,
+            sampling_weights=reward,
+            scale=RegionScale(regions.labels, ones),
+        )
+    bad = r32.copy()
+    bad[5, 5] = -1.0
+    with pytest.raises(ValidationError, match="reward must be finite and >= 0"):
+        planner.plan(pose=(*CENTRE, 0.0), reward=bad, scale=RegionScale(regions.labels, ones))
