@@ -134,6 +134,12 @@ class ControllerConfig:
         since the route was planned (PARAMETERS.md, "ours, optional": 10%); 0 disables it. A
         replan that finds the same route sends nothing and only takes the new reference.
     seed : seeds the UAV planners' generators (one child seed per UAV).
+    max_plans_per_step : at most this many UAVs plan in one step (0: every UAV that is due, the
+        paper's lockstep). The rest wait for the next step, the longest-waiting first, so a big
+        team's plans spread over the steps instead of all landing in one (a live GCS's step
+        latency); a UAV keeps flying its previous plan while it waits. A plan that comes a
+        whole planning period or more after it was due counts as missed cycles
+        (:attr:`MissionController.missed_cycles`).
     """
 
     start_cell: tuple[int, int]
@@ -151,8 +157,18 @@ class ControllerConfig:
     semantic_threat_cost: float = 20.0
     replan_belief_change: float = 0.10
     seed: int = 0
+    max_plans_per_step: int = 0
 
     def __post_init__(self) -> None:
+        if (
+            isinstance(self.max_plans_per_step, bool)
+            or not isinstance(self.max_plans_per_step, int)
+            or self.max_plans_per_step < 0
+        ):
+            raise ValidationError(
+                f"max_plans_per_step must be an integer >= 0 (0: no limit), got "
+                f"{self.max_plans_per_step!r}"
+            )
         if not (math.isfinite(self.replan_belief_change) and self.replan_belief_change >= 0):
             raise ValidationError(
                 f"replan_belief_change must be >= 0 (0 disables), got {self.replan_belief_change}"
@@ -410,6 +426,9 @@ class MissionController:
         self._belief_moved = False
         self.detected: dict[int, float] = {}  # threat id -> mission time of detection
         self.plan_stats: list[CycleStats] = []
+        self.missed_cycles = 0  # whole planning periods UAVs waited for others' plans
+        self.plan_wait_max_s = 0.0  # the longest a due UAV waited for the others' plans [s]
+        self._waiting_since: dict[int, float] = {}  # UAV index -> when the cap first held it
         # operator inputs (module docstring)
         self.goal_cell: tuple[int, int] = (int(config.goal_cell[0]), int(config.goal_cell[1]))
         self.no_go: dict[str, NDArray[np.bool_]] = {}  # name -> cells (grid-shaped)
@@ -830,8 +849,16 @@ class MissionController:
             and i + 1 not in self.held
             and now_s >= self._next_plan_s[i] - 1e-9
         ]
+        for i in [k for k in self._waiting_since if k not in due]:
+            del self._waiting_since[i]  # lost or held while it waited: no longer waiting
         if not due:
             return []
+        cap = self.config.max_plans_per_step
+        if cap and len(due) > cap:  # the longest-waiting first; the rest plan next step
+            order = sorted(due, key=lambda i: (self._next_plan_s[i], i))
+            for i in order[cap:]:
+                self._waiting_since.setdefault(i, now_s)
+            due = sorted(order[:cap])
         # bring the reward up to date with what was observed since the last cycle
         H, lam = self._reward_layers()
         if self._reward_stale or len(self._dirty) > 256:
@@ -870,7 +897,13 @@ class MissionController:
                 flown_m=None if last is None else max(0.0, t.odometer_m - last),
             )
             self._odometer_at_plan[i] = t.odometer_m
-            self._next_plan_s[i] = now_s + self.config.planning_period_s
+            period = self.config.planning_period_s
+            since = self._waiting_since.pop(i, None)
+            if since is not None:  # it waited for the others (max_plans_per_step)
+                waited = now_s - since
+                self.plan_wait_max_s = max(self.plan_wait_max_s, waited)
+                self.missed_cycles += int(waited / period + 1e-9)
+            self._next_plan_s[i] = now_s + period
             self._plan_version[i] += 1
             self.plan_stats.append(plan.stats)
             alt = self.config.uav_alt_m

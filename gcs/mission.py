@@ -44,6 +44,8 @@ which v2 does only for ``version = 1`` files::
     semantic_threat_cost = 20.0   # method "semantic" only: risk inside detected threats
     replan_belief_change = 0.1    # method "exposure": also replan when the belief exposure of
                                   # the route ahead moved by more than this fraction; 0: off
+    max_plans_per_step = 0   # at most this many UAVs plan in one controller step; 0: all that
+                             # are due (big teams: spreads the plans, keeps each step short)
 
     [planner.belief]         # any field of planners.belief.BeliefParams (kappa_sigma, ...)
     [planner.ugv]            # any field of planners.ugv.UgvParams (beta_s, v_max_m_s, ...)
@@ -173,6 +175,7 @@ _PLANNER_SCALARS = {
     "uav_alt_m",
     "semantic_threat_cost",
     "replan_belief_change",
+    "max_plans_per_step",
 }
 _PLANNER_TABLES: dict[str, type] = {
     "belief": BeliefParams,
@@ -250,6 +253,7 @@ class PlannerSpec:
     uav_alt_m: float = 120.0
     semantic_threat_cost: float = 20.0
     replan_belief_change: float = 0.10
+    max_plans_per_step: int = 0
     belief: BeliefParams = field(default_factory=BeliefParams)
     ugv: UgvParams = field(default_factory=UgvParams)
     reward: RewardParams = field(default_factory=RewardParams)
@@ -347,6 +351,7 @@ def controller_config(m: MissionFile, world: MissionWorld) -> ControllerConfig:
             semantic_threat_cost=p.semantic_threat_cost,
             replan_belief_change=p.replan_belief_change,
             seed=p.seed,
+            max_plans_per_step=p.max_plans_per_step,
         )
     except ValidationError as exc:
         raise m.fail("planner", str(exc)) from None
@@ -617,6 +622,7 @@ def _planner(r: _Reader, p: Any) -> PlannerSpec:
         uav_alt_m=r.number(p, "uav_alt_m", "planner.", 120.0, 1.0, 10000.0),
         semantic_threat_cost=r.number(p, "semantic_threat_cost", "planner.", 20.0, 1e-6, 1e9),
         replan_belief_change=r.number(p, "replan_belief_change", "planner.", 0.10, 0.0, 100.0),
+        max_plans_per_step=r.integer(p, "max_plans_per_step", "planner.", 0, 0, 10000),
         **tables,
     )
 

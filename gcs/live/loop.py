@@ -592,6 +592,9 @@ class GcsResult:
     resume: dict[str, Any] | None = None  # a resumed GCS: what it found and did
     step_ms: dict[str, float] = field(default_factory=dict)  # latency_summary of the steps
     links: dict[str, dict[str, int]] = field(default_factory=dict)  # _link_counts
+    missed_cycles: int = 0  # planning periods UAVs waited for others (max_plans_per_step)
+    plan_wait_max_s: float = 0.0
+    rss_max_mb: float = 0.0  # the GCS process's peak resident memory
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -612,7 +615,20 @@ class GcsResult:
             "payload": self.payload,
             "step_ms": self.step_ms,
             "links": self.links,
+            "missed_cycles": self.missed_cycles,
+            "plan_wait_max_s": round(self.plan_wait_max_s, 3),
+            "rss_max_mb": round(self.rss_max_mb, 1),
         }
+
+
+def _rss_max_mb() -> float:
+    """This process's peak resident memory [MB] (0 where the platform does not say)."""
+    try:
+        import resource
+    except ImportError:  # pragma: no cover - not POSIX
+        return 0.0
+    kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return kb / 1024.0 if sys.platform != "darwin" else kb / 2**20
 
 
 class LiveGcs:
@@ -1489,6 +1505,9 @@ class LiveGcs:
             resume=self.resume_report,
             step_ms=latency_summary(self.step_ms),
             links=self._link_counts(),
+            missed_cycles=ctl.missed_cycles,
+            plan_wait_max_s=ctl.plan_wait_max_s,
+            rss_max_mb=_rss_max_mb(),
         )
         if self.log is not None:
             self.log.summary(res.as_dict())

@@ -74,6 +74,41 @@ def test_commands_follow_the_planning_period_and_a_lost_uav_drops_out() -> None:
     assert own is not None and np.all(own.owner != 1)  # UAV 2 (index 1) owns nothing now
 
 
+def test_max_plans_per_step_spreads_a_team_over_the_steps_longest_waiting_first() -> None:
+    terrain = load_terrain(SMALL)
+    setup = setup_trial(SMALL, terrain, 1, 5)
+    cfg = ControllerConfig(
+        start_cell=setup.start, goal_cell=setup.goal, n_uavs=5, max_plans_per_step=2
+    )
+    ctl = MissionController(terrain, cfg)
+    g = ctl.grid
+    ux, uy = g.cell_to_world(*setup.start)
+    tel = [Telemetry(0, float(ux), float(uy), 0.0)] + [
+        Telemetry(i + 1, x, y, yaw, 120.0) for i, (x, y, yaw) in enumerate(setup.uav_poses)
+    ]
+    planned = [{c.uav for c in ctl.step(t, tel).uavs} for t in (0.0, 0.5, 1.0, 1.5)]
+    assert planned == [{1, 2}, {3, 4}, {5}, set()]  # two a step, then nobody is due
+    assert ctl.missed_cycles == 0 and ctl.plan_wait_max_s == pytest.approx(1.0)
+    # the spread holds: every UAV plans once a period, never more than two in a step
+    seen: dict[int, list[float]] = {}
+    for k in range(4, 4 + 40):
+        t = 0.5 * k
+        out = ctl.step(t, tel).uavs
+        assert len(out) <= 2
+        for c in out:
+            seen.setdefault(c.uav, []).append(t)
+    assert sorted(seen) == [1, 2, 3, 4, 5]
+    assert all(np.allclose(np.diff(ts), 5.0) for ts in seen.values()), seen
+    assert ctl.missed_cycles == 0
+    # a cap too small for the team: plans come late, whole periods late count as missed
+    slow = MissionController(terrain, replace(cfg, max_plans_per_step=1, planning_period_s=1.0))
+    for k in range(12):
+        slow.step(0.5 * k, tel)
+    assert slow.missed_cycles > 0 and slow.plan_wait_max_s >= 1.0
+    with pytest.raises(ValidationError, match="max_plans_per_step must be an integer >= 0"):
+        replace(cfg, max_plans_per_step=-1)
+
+
 def test_oracle_needs_the_known_field_and_bad_time_is_refused() -> None:
     terrain = load_terrain(SMALL)
     setup = setup_trial(SMALL, terrain, 0, 0)

@@ -359,6 +359,7 @@ seed = 7
 planning_period_s = 2.5
 uav_alt_m = 90
 semantic_threat_cost = 12.0
+max_plans_per_step = 4
 
 [planner.belief]
 kappa_sigma = 0.5
@@ -386,6 +387,7 @@ def test_planner_values_reach_the_controller_config(tmp_path: Path) -> None:
         Method.SEMANTIC, 2, 7, 2.5, 90.0,
     )  # fmt: skip
     assert c.semantic_threat_cost == 12.0 and c.reward.kind is RewardKind.ADDITIVE
+    assert c.max_plans_per_step == 4
     assert c.coordination.regime is Regime.HARD and c.coordination.t_ta_s == 15.0
     assert (c.belief.kappa_sigma, c.belief.alpha, c.ugv.beta_s) == (0.5, 2.0, 900.0)
     assert (c.ipp.n_samples, c.ipp.budget_m) == (50, 4000.0)
@@ -416,10 +418,13 @@ def test_reward_and_regime_as_tables(tmp_path: Path) -> None:
         ("method = 'fast'", r"planner\.method: must be one of exposure, semantic, static"),
         ("reward = 'best'", r"planner\.reward: unknown reward 'best' \(known: gated, "),
         ("regime = 'tight'", r"planner\.regime: unknown coordination regime 'tight'"),
-        ("beta = 1500.0", r"planner\.beta: unknown key \(known: belief, coordination, ipp, method"),
+        ("beta = 1500.0",
+         r"planner\.beta: unknown key \(known: belief, coordination, ipp, max_plans_per_step, m"),
         ("seed = -1", r"planner\.seed: -1 is not in 0\.\."),
         ("planning_period_s = 0", r"planner\.planning_period_s: 0 is not in 0\.1\.\.3600"),
         ("uav_alt_m = 'high'", r"planner\.uav_alt_m: must be a number"),
+        ("max_plans_per_step = 1.5", r"planner\.max_plans_per_step: must be an integer"),
+        ("max_plans_per_step = -2", r"planner\.max_plans_per_step: -2 is not in 0\.\.10000"),
         ("[planner.belief]\nkappa = 1.0",
          r"planner\.belief\.kappa: unknown key \(known: mu0, p_obs, gamma_s, kappa_sigma, kappa_"),
         ("[planner.belief]\nkappa_sigma = 1.5",
