@@ -429,6 +429,8 @@ class MissionController:
         self.missed_cycles = 0  # whole planning periods UAVs waited for others' plans
         self.plan_wait_max_s = 0.0  # the longest a due UAV waited for the others' plans [s]
         self._waiting_since: dict[int, float] = {}  # UAV index -> when the cap first held it
+        self._scales: list[RegionScale] = []  # each UAV's reward factors (Eq. 11), per ownership
+        self._scales_of: object = None
         # operator inputs (module docstring)
         self.goal_cell: tuple[int, int] = (int(config.goal_cell[0]), int(config.goal_cell[1]))
         self.no_go: dict[str, NDArray[np.bool_]] = {}  # name -> cells (grid-shaped)
@@ -879,13 +881,19 @@ class MissionController:
         # and m_i's value per region: no (N, rows, cols) array (RegionScale)
         R32 = np.asarray(self.rewards.values).astype(np.float32)
         regime = self.config.coordination.regime
-        factors = self.coordinator.factors()
-        biased = (
-            sampling_factors(own, outside=self.config.coordination.sampling_bias_outside)
-            if regime is Regime.SAMPLING_BIAS
-            else None
-        )
-        labels = own.regions.labels
+        if self._scales_of is not own:  # per ownership: checking the labels costs a grid pass
+            factors = self.coordinator.factors()
+            biased = (
+                sampling_factors(own, outside=self.config.coordination.sampling_bias_outside)
+                if regime is Regime.SAMPLING_BIAS
+                else None
+            )
+            labels = own.regions.labels
+            self._scales = [
+                RegionScale(labels, factors[i], None if biased is None else biased[i])
+                for i in range(self.n_uavs)
+            ]
+            self._scales_of = own
         cmds = []
         for i in due:
             t = by_id[i + 1]
@@ -893,7 +901,7 @@ class MissionController:
             plan = self.uav_planners[i].plan(
                 pose=(t.x_m, t.y_m, t.yaw_rad),
                 reward=R32,
-                scale=RegionScale(labels, factors[i], None if biased is None else biased[i]),
+                scale=self._scales[i],
                 flown_m=None if last is None else max(0.0, t.odometer_m - last),
             )
             self._odometer_at_plan[i] = t.odometer_m

@@ -1145,33 +1145,53 @@ def _reroot_kernel(
 
 @numba.njit(cache=True, nogil=True)
 def _prefix_sums(
-    reward: FloatArray, weights: FloatArray, power: float, csum: FloatArray, cdf: FloatArray
+    reward: FloatArray,
+    weights: FloatArray,
+    same: bool,
+    power: float,
+    csum: FloatArray,
+    cdf: FloatArray,
 ) -> tuple[int, int]:
     """Fill ``csum`` (rows, cols + 1) with the row prefix sums of ``reward`` and ``cdf``
     (rows * cols) with the flat cumulative sum of ``weights ** power`` (the sampling CDF), in
-    one pass; returns how many cells of each are negative or not finite. (The planner keeps
+    one pass; returns how many cells of each are negative or not finite. ``same``: the
+    weights are the reward (the default), which takes the branch-free loop. (The planner keeps
     the two buffers: allocating ~4 MB per cycle cost more in page faults than the pass.)"""
     rows, cols = reward.shape
     acc = 0.0
-    square = power == 2.0
     bad_r = 0
     bad_w = 0
+    k = 0
+    fast = same and power == 2.0
     for r in range(rows):
         run = 0.0
-        csum[r, 0] = 0.0
-        for c in range(cols):
-            v = reward[r, c]
-            if not (v >= 0.0 and v < np.inf):
-                bad_r += 1
-            run += v
-            csum[r, c + 1] = run
-            w = weights[r, c]
-            if not (w >= 0.0 and w < np.inf):
-                bad_w += 1
-                w = 0.0
-            acc += w * w if square else (w**power if w > 0.0 else 0.0)
-            cdf[r * cols + c] = acc
-    return bad_r, bad_w
+        rr = reward[r]
+        cs = csum[r]
+        cs[0] = 0.0
+        if fast:
+            for c in range(cols):
+                v = rr[c]
+                bad_r += not (v >= 0.0 and v < np.inf)
+                run += v
+                cs[c + 1] = run
+                acc += v * v
+                cdf[k] = acc
+                k += 1
+        else:
+            ww = weights[r]
+            for c in range(cols):
+                v = rr[c]
+                bad_r += not (v >= 0.0 and v < np.inf)
+                run += v
+                cs[c + 1] = run
+                w = ww[c]
+                if not (w >= 0.0 and w < np.inf):
+                    bad_w += 1
+                    w = 0.0
+                acc += w * w if power == 2.0 else (w**power if w > 0.0 else 0.0)
+                cdf[k] = acc
+                k += 1
+    return bad_r, bad_r if fast else bad_w
 
 
 @numba.njit(cache=True, nogil=True)
@@ -1186,31 +1206,44 @@ def _prefix_sums_scaled(
 ) -> tuple[int, int]:
     """:func:`_prefix_sums` of ``factor[labels] * reward`` (float32 products, then float64),
     sampling from ``sampling[labels] * reward`` when ``sampling`` is not empty, else from the
-    scaled reward (:class:`RegionScale`)."""
+    scaled reward (:class:`RegionScale`; its labels were checked to lie in ``factor``)."""
     rows, cols = reward.shape
     acc = 0.0
-    square = power == 2.0
-    biased = sampling.size > 0
     bad_r = 0
     bad_w = 0
+    k = 0
+    fast = power == 2.0 and sampling.size == 0
     for r in range(rows):
         run = 0.0
-        csum[r, 0] = 0.0
-        for c in range(cols):
-            x = reward[r, c]
-            lab = labels[r, c]
-            v = float(factor[lab] * x)  # the float32 product, as effective_rewards makes it
-            if not (v >= 0.0 and v < np.inf):
-                bad_r += 1
-            run += v
-            csum[r, c + 1] = run
-            w = float(sampling[lab] * x) if biased else v
-            if not (w >= 0.0 and w < np.inf):
-                bad_w += 1
-                w = 0.0
-            acc += w * w if square else (w**power if w > 0.0 else 0.0)
-            cdf[r * cols + c] = acc
-    return bad_r, bad_w
+        rr = reward[r]
+        ll = labels[r]
+        cs = csum[r]
+        cs[0] = 0.0
+        if fast:  # the default: sample from the scaled reward, squared; branch-free
+            for c in range(cols):
+                v = np.float64(factor[ll[c]] * rr[c])  # the float32 product, then float64
+                bad_r += not (v >= 0.0 and v < np.inf)
+                run += v
+                cs[c + 1] = run
+                acc += v * v
+                cdf[k] = acc
+                k += 1
+        else:
+            for c in range(cols):
+                x = rr[c]
+                lab = ll[c]
+                v = np.float64(factor[lab] * x)
+                bad_r += not (v >= 0.0 and v < np.inf)
+                run += v
+                cs[c + 1] = run
+                w = np.float64(sampling[lab] * x) if sampling.size > 0 else v
+                if not (w >= 0.0 and w < np.inf):
+                    bad_w += 1
+                    w = np.float64(0.0)
+                acc += w * w if power == 2.0 else (w**power if w > 0.0 else 0.0)
+                cdf[k] = acc
+                k += 1
+    return bad_r, bad_r if fast else bad_w
 
 
 @numba.njit(cache=True, nogil=True)
@@ -1504,6 +1537,7 @@ class IppPlanner:
             bad_r, bad_w = _prefix_sums(
                 np.ascontiguousarray(reward),
                 np.ascontiguousarray(weights, dtype=np.float64),
+                sampling_weights is None,
                 float(p.sampling_power),
                 csum,
                 cdf,
