@@ -68,7 +68,7 @@ from planners.coordination import (
     sampling_factors,
 )
 from planners.errors import ValidationError
-from planners.ipp import CycleStats, IppParams, IppPlanner, RegionScale
+from planners.ipp import CycleStats, IppParams, IppPlanner, IppWorkspace, RegionScale
 from planners.reward import RewardMap, RewardParams
 from planners.terrain import TerrainMap, TerrainTable
 from planners.ugv import (
@@ -404,8 +404,9 @@ class MissionController:
         self.coordinator = Coordinator(config.coordination)
         rng = np.random.default_rng(config.seed)
         seeds = rng.integers(0, 2**63, size=max(self.n_uavs, 1))
+        workspace = IppWorkspace(self.grid)  # the planners plan in turn: one set of buffers
         self.uav_planners = [
-            IppPlanner(self.grid, np.random.default_rng(int(s)), config.ipp)
+            IppPlanner(self.grid, np.random.default_rng(int(s)), config.ipp, workspace)
             for s in seeds[: self.n_uavs]
         ]
         self.route: Route | None = None

@@ -51,7 +51,15 @@ from planners.dubins import dubins_pose_at, dubins_shortest
 from planners.errors import ValidationError
 from planners.grid import Grid
 
-__all__ = ["CycleStats", "IppParams", "IppPlan", "IppPlanner", "RegionScale", "sweep_edge_cells"]
+__all__ = [
+    "CycleStats",
+    "IppParams",
+    "IppPlan",
+    "IppPlanner",
+    "IppWorkspace",
+    "RegionScale",
+    "sweep_edge_cells",
+]
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -1380,16 +1388,31 @@ class _Tree:
         return out[::-1]
 
 
+class IppWorkspace:
+    """The buffers of a planner's prefix-sum pass on one grid: ``csum`` (rows, cols + 1) and
+    ``cdf`` (rows * cols), float64 -- 50 MB on a 3.2 M-cell grid. They are only used inside
+    :meth:`IppPlanner.plan`, so planners that plan one after the other (a controller's team)
+    share one; planners that plan at the same time (threads) must not."""
+
+    def __init__(self, grid: Grid) -> None:
+        self.shape = grid.shape
+        self.csum = np.empty((grid.rows, grid.cols + 1))
+        self.cdf = np.empty(grid.rows * grid.cols)
+
+
 @dataclass
 class IppPlanner:
     """The informative path planner of one UAV, holding its tree between cycles.
 
     grid : the mission grid (rewards are arrays on it). rng : the only source of randomness.
+    workspace : the prefix-sum buffers (:class:`IppWorkspace`), shared by planners that plan
+        in turn; None: its own.
     """
 
     grid: Grid
     rng: np.random.Generator
     params: IppParams = field(default_factory=IppParams)
+    workspace: IppWorkspace | None = field(default=None, repr=False)
     _tree: _Tree | None = field(default=None, init=False, repr=False)
     _traj: FloatArray | None = field(default=None, init=False, repr=False)
     _traj_s: FloatArray | None = field(default=None, init=False, repr=False)
@@ -1410,8 +1433,12 @@ class IppPlanner:
             np.empty((4096, 2), dtype=np.int64),
             np.empty((4096, 2), dtype=np.int64),
         )
-        self._csum = np.empty((rows, self.grid.cols + 1))
-        self._cdf = np.empty(rows * self.grid.cols)
+        ws = self.workspace if self.workspace is not None else IppWorkspace(self.grid)
+        if ws.shape != self.grid.shape:
+            raise ValidationError(
+                f"workspace of grid {ws.shape} != the planner's {self.grid.shape}"
+            )
+        self._csum, self._cdf = ws.csum, ws.cdf
         p = self.params
         self._geo = np.array(
             [

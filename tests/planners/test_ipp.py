@@ -34,6 +34,7 @@ from planners.ipp import (
     I_RS,
     IppParams,
     IppPlanner,
+    IppWorkspace,
     RegionScale,
     sweep_edge_cells,
 )
@@ -359,3 +360,22 @@ def test_a_region_scale_that_does_not_fit_is_refused(reward: np.ndarray) -> None
     bad[5, 5] = -1.0
     with pytest.raises(ValidationError, match="reward must be finite and >= 0"):
         planner.plan(pose=(*CENTRE, 0.0), reward=bad, scale=RegionScale(regions.labels, ones))
+
+
+def test_planners_sharing_a_workspace_plan_as_if_each_had_its_own(reward: np.ndarray) -> None:
+    """A controller's team shares one set of prefix-sum buffers (50 MB per planner on a
+    3.2 M-cell grid otherwise): plans made in turn, on different rewards, are unchanged."""
+    shared = IppWorkspace(GRID)
+    other = reward[::-1].copy()
+    a = [IppPlanner(GRID, np.random.default_rng(s), workspace=shared) for s in (1, 2)]
+    b = [IppPlanner(GRID, np.random.default_rng(s)) for s in (1, 2)]
+    for cycle, flown in enumerate((None, 300.0, 700.0)):
+        for k, r in enumerate((reward, other)):
+            pose = (*CENTRE, 0.4 * cycle + k)
+            pa = a[k].plan(pose=pose, reward=r, flown_m=flown)
+            pb = b[k].plan(pose=pose, reward=r, flown_m=flown)
+            np.testing.assert_array_equal(pa.waypoints, pb.waypoints)
+            assert pa.stats == pb.stats
+    small = Grid(100, 100, 10.0, "EPSG:32632", 600000.0, 5403000.0)
+    with pytest.raises(ValidationError, match="workspace of grid"):
+        IppPlanner(small, np.random.default_rng(0), workspace=shared)
