@@ -38,3 +38,16 @@ def test_coordination_benchmark_runs() -> None:
 
     result = run(progress=False)
     assert result["regions_6uav"] > 0 and result["assign_ms_6uav"] > 0
+
+
+def test_scale_benchmark_mission_case_reports_its_figures() -> None:
+    """One team x grid case of ``bench scale`` (the 5 km world, 3 UAVs, 30 s of mission)."""
+    from benchmarks.bench_scale import child_mission
+
+    row = child_mission("0.25M", 3, 30.0)
+    assert row["cells"] == 250_000 and row["uavs"] == 3 and row["steps"] == 60
+    assert row["max_plans_per_step"] == 2 and row["most_plans_in_a_step"] <= 2
+    assert row["plans"] >= 3 * 5  # every UAV plans every 5 s (the first three at t = 0 too)
+    assert row["missed_cycles"] == 0
+    assert 0 < row["step_p50_ms"] <= row["step_p99_ms"] <= row["step_max_ms"]
+    assert row["rss_gb"] > 0 and row["realtime_factor"] > 0

@@ -31,6 +31,10 @@ BENCHMARKS = {
         "benchmarks.bench_soak",
         "a 2-hour mission of the default fleet at speedup 20: RSS, step latency, log size",
     ),
+    "scale": (
+        "benchmarks.bench_scale",
+        "grids 0.25-6.25 M cells x 3-24 UAVs: import, replans vs scipy, step p99, missed cycles",
+    ),
     "sitl": (
         "benchmarks.bench_sitl",
         "ArduPilot SITL: 100-item uploads vs plain pymavlink (clean, 20% loss), cold starts",

@@ -1,0 +1,283 @@
+"""Scale benchmark (issue 17): terrain import, UGV replans, and the controller's step cost over
+grid sizes 0.25 / 1 / 3.2 / 6.25 M cells and teams of N = 3 / 6 / 12 / 24 UAVs.
+
+* **import**: the whole Liechtenstein extract (24.7 km x 12.5 km, 3.2 M cells at 10 m) as one
+  world, uncached (a fresh terrain cache folder) and again from the cache, each in its own
+  process (``import_s_large``, ``import_rss_gb_large``, ``import_s_cached``).
+* **routing**: :func:`benchmarks.bench_ugv.bench_world` on the large world: our exact A*
+  replans after threat detections vs scipy's Dijkstra from the same cell on the same graph
+  (``replan_ratio_vs_scipy_large``; costs checked equal).
+* **team x grid**: for each grid (procedural 5 km and 10 km, the whole of Liechtenstein,
+  procedural 25 km) and each N, one mission in its own process: the trial draw of the paper's
+  setup (UAVs uniform over the domain, start-goal 40-60 % of the world's shorter side apart),
+  soft coordination, gated reward, ``max_plans_per_step = ceil(N dt / period) + 1`` (the
+  setting a big team's mission file carries), ``mission_s`` of mission in the lockstep fleet.
+  Timed: each ``MissionController.step`` -- exactly what the live GCS calls every 0.5 s --
+  as p50 / p99 / max [ms]; planning cycles missed (a UAV that waited a whole period for
+  others' plans); ms per UAV plan; peak RSS of the process (the controller and the lockstep
+  simulator, whose per-UAV coverage counts add N x cells x 2 bytes the GCS does not have);
+  and the realtime factor of the whole lockstep loop (mission s / wall s).
+
+Ratios are against the 5 km, N = 3 case of the same run (``step_p99_ratio``, ...) and against
+scipy for routing. Nothing here is asserted: the figures are reported
+(``outrider bench scale --json``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+GRIDS: dict[str, dict[str, Any]] = {
+    "0.25M": {"size_m": 5000.0},
+    "1M": {"size_m": 10000.0},
+    "3.2M": {"osm": "liechtenstein-2021-10-28.osm.pbf"},
+    "6.25M": {"size_m": 25000.0},
+}
+TEAMS = (3, 6, 12, 24)
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _osm_path(name: str) -> Path:
+    from benchmarks.common import osm_dir
+
+    return osm_dir() / name
+
+
+def _child(args: list[str], env: dict[str, str] | None = None, timeout: float = 3600.0) -> Any:
+    """Run ``python -m benchmarks.bench_scale ARGS`` and return the JSON it prints last."""
+    out = subprocess.run(
+        [sys.executable, "-m", "benchmarks.bench_scale", *args],
+        cwd=ROOT,
+        env={**os.environ, **(env or {})},
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+    if out.returncode != 0:
+        raise RuntimeError(f"bench scale {' '.join(args)} failed:\n{out.stderr[-3000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _rss_gb() -> float:
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6  # kB on Linux
+
+
+# ---- in the child processes ------------------------------------------------------------------
+
+
+def _load(grid: str) -> Any:
+    from gcs.worlds import load_world
+
+    g = GRIDS[grid]
+    if "osm" in g:
+        return load_world(osm_file=_osm_path(g["osm"]), on_warning=lambda m: None)
+    return load_world(seed=0, size_m=g["size_m"])
+
+
+def child_import(grid: str) -> dict[str, Any]:
+    t0 = time.perf_counter()
+    terrain = _load(grid)
+    return {
+        "s": time.perf_counter() - t0,
+        "rss_gb": _rss_gb(),
+        "cells": terrain.grid.rows * terrain.grid.cols,
+    }
+
+
+def child_mission(grid: str, n: int, mission_s: float, seed: int = 0) -> dict[str, Any]:
+    import numpy as np
+
+    from gcs.controller import ControllerConfig, MissionController
+    from gcs.experiments.spec import Condition, ExperimentSpec
+    from gcs.experiments.trial import setup_trial
+    from planners.coordination import CoordinationParams, Regime
+    from sim.local import FleetParams, LocalFleet
+
+    terrain = _load(grid)
+    g = terrain.grid
+    side = min(g.width_m, g.height_m)
+    cond = Condition("scale", regime=Regime.SOFT, uavs=n)
+    spec = ExperimentSpec(
+        name="bench-scale", conditions=(cond,), trials=1, seed=seed,
+        start_goal_m=(0.4 * side, 0.6 * side),
+    )  # fmt: skip
+    t0 = time.perf_counter()
+    setup = setup_trial(spec, terrain, 0, n)
+    setup_s = time.perf_counter() - t0
+    fleet_params = FleetParams()
+    dt = fleet_params.dt_s
+    period = 5.0
+    cap = math.ceil(n * dt / period) + 1
+    config = ControllerConfig(
+        start_cell=setup.start,
+        goal_cell=setup.goal,
+        n_uavs=n,
+        coordination=CoordinationParams(regime=Regime.SOFT),
+        planning_period_s=period,
+        max_plans_per_step=cap,
+        seed=seed,
+    )
+    ctl = MissionController(terrain, config)
+    ux, uy = g.cell_to_world(*setup.start)
+    fleet = LocalFleet(
+        g, setup.truth, terrain.speed_fraction(), (float(ux), float(uy)),
+        list(setup.uav_poses[:n]), fleet_params,
+    )  # fmt: skip
+    step_ms: list[float] = []
+    plans_in_step: list[int] = []
+    t_loop = time.perf_counter()
+    t = time.perf_counter()
+    result = ctl.step(0.0, fleet.telemetry(), [])
+    first_step_ms = 1e3 * (time.perf_counter() - t)
+    fleet.apply(result)
+    replan_ms: list[float] = []
+    while fleet.t < mission_s:
+        obs = fleet.step()
+        replans = ctl.replans
+        t = time.perf_counter()
+        result = ctl.step(fleet.t, fleet.telemetry(), obs)
+        ms = 1e3 * (time.perf_counter() - t)
+        step_ms.append(ms)
+        plans_in_step.append(len(result.uavs))
+        if ctl.replans > replans:
+            replan_ms.append(ms)
+        fleet.apply(result)
+    wall = time.perf_counter() - t_loop
+    steps = np.array(step_ms)
+    plan_steps = np.array(plans_in_step)
+    with_plans = steps[plan_steps > 0]
+    plans = int(plan_steps.sum())
+    return {
+        "grid": grid,
+        "cells": g.rows * g.cols,
+        "uavs": n,
+        "max_plans_per_step": cap,
+        "mission_s": fleet.t,
+        "setup_s": round(setup_s, 2),
+        "first_step_ms": round(first_step_ms, 1),
+        "steps": len(step_ms),
+        "step_p50_ms": round(float(np.percentile(steps, 50)), 2),
+        "step_p99_ms": round(float(np.percentile(steps, 99)), 2),
+        "step_max_ms": round(float(steps.max()), 2),
+        "plans": plans,
+        "ms_per_plan": round(float(with_plans.sum()) / max(1, plans), 2),
+        "most_plans_in_a_step": int(plan_steps.max()),
+        "missed_cycles": ctl.missed_cycles,
+        "plan_wait_max_s": round(ctl.plan_wait_max_s, 2),
+        "ugv_replans": len(replan_ms),
+        "replan_step_ms_max": round(max(replan_ms), 1) if replan_ms else None,
+        "rss_gb": round(_rss_gb(), 3),
+        "realtime_factor": round(fleet.t / wall, 2),
+    }
+
+
+def child_routing(grid: str) -> dict[str, Any]:
+    from benchmarks.bench_ugv import bench_world
+
+    terrain = _load(grid)
+    r = bench_world(grid, terrain, pairs=2, replan_pairs=1)
+    return {k: v for k, v in r.items() if not k.startswith("belief")}
+
+
+# ---- the benchmark -------------------------------------------------------------------------
+
+
+def run(
+    *,
+    progress: bool = True,
+    mission_s: float = 120.0,
+    grids: tuple[str, ...] = tuple(GRIDS),
+    teams: tuple[int, ...] = TEAMS,
+) -> dict[str, Any]:
+    def say(msg: str) -> None:
+        if progress:
+            print(f"bench scale: {msg}", flush=True)
+
+    large = _osm_path(GRIDS["3.2M"]["osm"])
+    if not large.is_file():
+        raise RuntimeError(f"{large}: the whole-Liechtenstein extract is needed (OUTRIDER_OSM_DIR)")
+    out: dict[str, Any] = {"benchmark": "scale", "mission_s": mission_s}
+    with tempfile.TemporaryDirectory(prefix="outrider-bench-cache-") as cache:
+        env = {"OUTRIDER_CACHE_DIR": cache}
+        say("importing the whole Liechtenstein extract (uncached) ...")
+        first = _child(["import", "3.2M"], env)
+        say(f"  {first['s']:.1f} s, peak {first['rss_gb']:.2f} GB; again from the cache ...")
+        again = _child(["import", "3.2M"], env)
+        out.update(
+            import_s_large=round(first["s"], 2),
+            import_rss_gb_large=round(first["rss_gb"], 3),
+            import_s_cached=round(again["s"], 3),
+            cells_large=first["cells"],
+        )
+        say(f"  {again['s']:.2f} s cached")
+        for grid in grids:
+            if grid != "3.2M":
+                say(f"making the {grid}-cell world (cached for the cases) ...")
+                made = _child(["import", grid], env)
+                out.setdefault("procedural_s", {})[grid] = round(made["s"], 2)
+        say("UGV replans on the large world vs scipy's Dijkstra ...")
+        routing = _child(["routing", "3.2M"], env)
+        out["routing_large"] = routing
+        out["replan_ratio_vs_scipy_large"] = routing.get("replan_ratio_vs_scipy")
+        rows = []
+        for grid in grids:
+            for n in teams:
+                say(f"mission on {grid} cells with {n} UAVs ({mission_s:.0f} s of mission) ...")
+                row = _child(["mission", grid, str(n), str(mission_s)], env)
+                say(
+                    f"  step p50 {row['step_p50_ms']} ms, p99 {row['step_p99_ms']} ms, "
+                    f"{row['ms_per_plan']} ms/plan, missed {row['missed_cycles']}, "
+                    f"RSS {row['rss_gb']} GB, realtime x{row['realtime_factor']}"
+                )
+                rows.append(row)
+    ref = next((r for r in rows if r["grid"] == "0.25M" and r["uavs"] == 3), None)
+    for r in rows:
+        if ref is not None:
+            r["step_p99_ratio"] = round(r["step_p99_ms"] / ref["step_p99_ms"], 2)
+            r["ms_per_plan_ratio"] = round(r["ms_per_plan"] / ref["ms_per_plan"], 2)
+    out["table"] = rows
+    n24 = next((r for r in rows if r["grid"] == "3.2M" and r["uavs"] == 24), None)
+    if n24 is not None:
+        out.update(
+            step_p99_ms_n24=n24["step_p99_ms"],
+            missed_cycles_n24=n24["missed_cycles"],
+            rss_gb_n24=n24["rss_gb"],
+            realtime_factor_n24=n24["realtime_factor"],
+        )
+    out["targets"] = {
+        "import_s_large": 60.0,
+        "import_rss_gb_large": 4.0,
+        "replan_ratio_vs_scipy_large": 0.15,
+        "step_p99_ms_n24": 100.0,
+        "missed_cycles_n24": 0,
+        "rss_gb_n24": 4.0,
+        "realtime_factor_n24": 1.0,
+    }
+    return out
+
+
+def main(argv: list[str]) -> None:
+    kind = argv[0]
+    if kind == "import":
+        res = child_import(argv[1])
+    elif kind == "mission":
+        res = child_mission(argv[1], int(argv[2]), float(argv[3]))
+    elif kind == "routing":
+        res = child_routing(argv[1])
+    else:
+        raise SystemExit(f"unknown bench scale part {kind!r}")
+    print(json.dumps(res))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
