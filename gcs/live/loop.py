@@ -258,6 +258,7 @@ class _Sender:
         self._busy = False
         self._stop = False
         self.started = threading.Event()
+        self.start_submitted = False  # a start job was handed over (it may still be running)
         self.failed = False  # a start failed and is being retried
         self.start_tries = 0
         self.start_failures: list[str] = []
@@ -271,6 +272,8 @@ class _Sender:
 
     def submit(self, job: _Job) -> None:
         with self._cond:
+            if job.kind == "start":
+                self.start_submitted = True
             if job.kind in ("start", "finish"):
                 self._queue.append(job)
             else:
@@ -1101,16 +1104,25 @@ class LiveGcs:
             self._uav_plans += 1
             items = self._plan_items(cmd.uav, cmd.waypoints_xyz)
             sender = self.senders[cmd.uav]
-            if not sender.started.is_set() and start:
+            if not sender.started.is_set() and not sender.start_submitted:
+                # its first plan: at the first step, or later when max_plans_per_step made
+                # it wait for the others
                 sender.submit(_Job("start", items))
             else:
                 sender.submit(_Job("plan", items))
             self._log_plan(now, cmd.uav, cmd.waypoints_xyz)
             self._export_plan(cmd.uav, items)
         if start:
-            for i in range(1, len(self.senders)):
-                if i not in started:  # the controller had nothing for it yet
-                    log.warning("%s: no initial plan", self.names[i])
+            waiting = [self.names[i] for i in range(1, len(self.senders)) if i not in started]
+            if waiting and self.controller.config.max_plans_per_step:
+                log.info(
+                    "%d UAVs start at their first plan in the next steps "
+                    "(max_plans_per_step %d): %s",
+                    len(waiting), self.controller.config.max_plans_per_step, ", ".join(waiting),
+                )  # fmt: skip
+            else:
+                for name in waiting:  # the controller had nothing for it yet
+                    log.warning("%s: no initial plan", name)
 
     def _operator_outcomes(
         self, now: float, ops: Sequence[OperatorInput], outcomes: Sequence[OperatorOutcome]

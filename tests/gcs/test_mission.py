@@ -72,8 +72,22 @@ def shipped(name: str) -> MissionFile:
 def test_every_shipped_mission_loads(name: str) -> None:
     m = shipped(name)
     assert m.version == 2
-    assert ugv_vehicle(m).type == "ugv" and len(uav_vehicles(m)) == 3
+    team = 24 if name == "liechtenstein_country" else 3
+    assert ugv_vehicle(m).type == "ugv" and len(uav_vehicles(m)) == team
     assert m.planner.method is Method.EXPOSURE
+
+
+def test_the_whole_country_mission_is_one_world_with_a_road_route() -> None:
+    """missions/liechtenstein_country.toml: the whole extract (no bbox), the UGV from Triesen
+    to Schaan on one connected road network, 24 UAVs planning in turn."""
+    m = shipped("liechtenstein_country")
+    assert m.world.bbox is None and m.planner.max_plans_per_step == 4
+    w = mission_world(m)
+    assert w.grid.rows * w.grid.cols > 3_000_000
+    c = controller_config(m, w)
+    assert c.n_uavs == 24 and c.max_plans_per_step == 4
+    assert w.terrain.classes[w.start_cell] == TerrainClass.ROAD
+    assert w.terrain.classes[w.goal_cell] == TerrainClass.ROAD
 
 
 @pytest.mark.parametrize("name", experiment_names())

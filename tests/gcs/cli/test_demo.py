@@ -269,3 +269,38 @@ def test_silent_vehicles_time_out_in_wall_seconds_and_ctrl_c_stops_the_wait(
     finally:
         for s in servers:
             s.close()
+
+
+@pytest.mark.slow
+def test_a_team_planning_in_turn_starts_every_uav_and_replays(tmp_path: Path) -> None:
+    """``max_plans_per_step = 1`` with four UAVs: three of them get their first plan in later
+    steps than the UGV's route; each is started then (armed, mission flown, not left on the
+    ground), and the log re-runs step for step. (How many cycles are missed depends on how
+    fast a loaded machine steps at speedup 20: reported, not asserted.)"""
+    mission = tmp_path / "team.toml"
+    uavs = "".join(f'\n[[vehicles]]\nname = "s{i}"\ntype = "fixed_wing"\n' for i in range(4))
+    mission.write_text(
+        SHORT_MISSION.split("[[vehicles]]")[0]
+        + '[planner]\nmax_plans_per_step = 1\n\n[[vehicles]]\nname = "ugv"\ntype = "ugv"\n'
+        + uavs,
+        encoding="utf-8",
+    )
+    out = tmp_path / "out"
+    p = _outrider(
+        "demo", "--mission", str(mission), "--speedup", "20", "--out", str(out), "--json",
+        "--quiet", "--no-rrd",
+    )  # fmt: skip
+    assert p.returncode == 0, p.stderr[-3000:]
+    s = json.loads(p.stdout.strip().splitlines()[-1])
+    assert s["reached_goal"] is True and s["errors"] == []
+    assert isinstance(s["missed_cycles"], int) and s["plan_wait_max_s"] >= 0
+    data = read_log(out / "gcs.mcap", frames=False)
+    for name in ("s0", "s1", "s2", "s3"):
+        fixes = data.fixes[name]
+        flown = max(
+            abs(f.lat_deg - fixes[0].lat_deg) + abs(f.lon_deg - fixes[0].lon_deg) for f in fixes
+        )
+        assert flown > 0.005, f"{name} never left its home"  # > ~500 m
+    v = _outrider("replay", str(out / "gcs.mcap"), "--verify", "--json")
+    assert v.returncode == 0, v.stderr[-3000:]
+    assert json.loads(v.stdout)["verify"]["mismatch"] is None
