@@ -266,8 +266,53 @@ def run(
     return out
 
 
+def plot(result: dict[str, Any], path: Path) -> None:
+    """The team x grid table as log-log plots: ms per UAV plan and step p99 against the grid's
+    cells (one line per team size), and step p50 against the team size (one line per grid)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = result["table"]
+    teams = sorted({r["uavs"] for r in rows})
+    grids = sorted({r["cells"] for r in rows})
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.6))
+    for n in teams:
+        sel = sorted((r for r in rows if r["uavs"] == n), key=lambda r: r["cells"])
+        cells = [r["cells"] for r in sel]
+        axes[0].plot(cells, [r["ms_per_plan"] for r in sel], "o-", label=f"N = {n}")
+        axes[1].plot(cells, [r["step_p99_ms"] for r in sel], "o-", label=f"N = {n}")
+    for c in grids:
+        sel = sorted((r for r in rows if r["cells"] == c), key=lambda r: r["uavs"])
+        axes[2].plot(
+            [r["uavs"] for r in sel], [r["step_p50_ms"] for r in sel], "o-",
+            label=f"{c / 1e6:.2f} M cells",
+        )  # fmt: skip
+    axes[1].axhline(100.0, color="grey", ls="--", lw=1, label="target p99 100 ms")
+    titles = ("ms per UAV plan", "controller step p99 [ms]", "controller step p50 [ms]")
+    xlabels = ("grid cells", "grid cells", "UAVs (N)")
+    for ax, title, xl in zip(axes, titles, xlabels, strict=True):
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_title(title)
+        ax.set_xlabel(xl)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(
+        f"outrider bench scale: {result['mission_s']:.0f} s of mission per case, lockstep, "
+        "max_plans_per_step = ceil(N dt / period) + 1"
+    )
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main(argv: list[str]) -> None:
     kind = argv[0]
+    if kind == "plot":  # python -m benchmarks.bench_scale plot RESULT.json OUT.png
+        plot(json.loads(Path(argv[1]).read_text()), Path(argv[2]))
+        return
     if kind == "import":
         res = child_import(argv[1])
     elif kind == "mission":
