@@ -653,6 +653,8 @@ class MissionLog:
         self._sink_error: str | None = None  # foxglove's last word on a failed write
         self._unflushed: list[tuple[int, bytes, bytes]] = []  # steps since the last flush
         self._kick = threading.Event()
+        # a layer snapshot being compressed (its thread, and the box its bytes go into)
+        self._snapshot_job: tuple[threading.Thread, list[bytes]] | None = None
         mission = {
             "mission_text": mission_text,
             "mission_source": mission_source,
@@ -725,6 +727,7 @@ class MissionLog:
     def _tend(self) -> None:
         """The flusher's round (lock held): notice a deleted file, flush when due, go on in a
         new segment when a fault's retry is due."""
+        self._write_snapshot()  # a layer snapshot that is ready
         now = self._wall.now()
         if self._writer is not None and not self._same_file():
             self._file_gone()
@@ -774,6 +777,7 @@ class MissionLog:
         if self._flusher is not threading.current_thread():
             self._flusher.join(timeout=5.0)
         with self._lock:
+            self._write_snapshot(wait=True)  # the last layer snapshot, if one is being made
             if self._writer is not None and not self._same_file():
                 self._file_gone()  # deleted at the last moment: copied back, go on
             if self._writer is None and (self._backlog or self._pending_summary is not None):
@@ -1129,10 +1133,7 @@ class MissionLog:
             if arr.shape != g.shape:
                 raise ValidationError(f"layer {name!r} has shape {arr.shape}, the grid {g.shape}")
             arrays[name] = np.ascontiguousarray(arr, dtype="<f4")
-        buf = io.BytesIO()
         members: dict[str, Any] = {_NOW_KEY: np.float64(now_s), **arrays}
-        np.savez_compressed(buf, **members)
-        snapshot = buf.getvalue()
         with self._lock:
             self._open()
             ns = self._ns(now_s)
@@ -1162,16 +1163,48 @@ class MissionLog:
                     ),
                     log_time=ns,
                 )
-            ch = self._channel(
+            # the full-resolution snapshot is compressed off the caller's thread (zlib lets
+            # go of the GIL: 0.7 s for the 3.2 M cells of a whole-country world) and written
+            # when it is ready, at the latest mission time logged by then (its own time is
+            # inside it): a controller step never waits for it
+            self._write_snapshot(wait=True)  # the one before, if it is still being made
+            box: list[bytes] = []
+            job = threading.Thread(
+                target=self._compress_snapshot, args=(members, box), name="log-snapshot",
+                daemon=True,
+            )  # fmt: skip
+            self._snapshot_job = (job, box)
+            job.start()
+
+    def _compress_snapshot(self, members: dict[str, Any], box: list[bytes]) -> None:
+        """The snapshot thread: compress, put the bytes in ``box``, wake the flusher (no lock:
+        the writer of the log may be waiting for this thread while it holds it)."""
+        buf = io.BytesIO()
+        np.savez_compressed(buf, **members)
+        box.append(buf.getvalue())
+        self._kick.set()
+
+    def _write_snapshot(self, *, wait: bool = False) -> None:
+        """Write the layer snapshot if it is compressed (lock held); ``wait``: wait for it."""
+        if self._snapshot_job is None:
+            return
+        job, box = self._snapshot_job
+        if wait:
+            job.join()
+        if not box:
+            return
+        self._snapshot_job = None
+        data = box[0]
+        ch = self._channel(
+            SNAPSHOT_TOPIC,
+            lambda: foxglove.Channel(
                 SNAPSHOT_TOPIC,
-                lambda: foxglove.Channel(
-                    SNAPSHOT_TOPIC,
-                    schema=SNAPSHOT_SCHEMA,
-                    message_encoding="npz",
-                    context=self._ctx,
-                ),
-            )
-            ch.log(snapshot, log_time=ns)
+                schema=SNAPSHOT_SCHEMA,
+                message_encoding="npz",
+                context=self._ctx,
+            ),
+        )
+        ch.log(data, log_time=self._ns(self._last_now_s or 0.0))
 
     @property
     def context(self) -> foxglove.Context:

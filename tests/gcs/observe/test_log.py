@@ -135,6 +135,48 @@ def test_layers_are_checked_and_a_closed_log_refuses_writes(tmp_path: Path) -> N
         _small_log(path)
 
 
+def test_a_layer_snapshot_is_compressed_while_the_steps_go_on(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The full-resolution snapshot of a whole-country world takes ~0.7 s to compress: it is
+    made off the caller's thread, so steps logged meanwhile do not wait, and it reaches the
+    file with its own mission time (written when ready, or at close)."""
+    import threading
+
+    import gcs.observe.log as log_mod
+
+    release = threading.Event()
+    real = np.savez_compressed
+
+    def slow(*a: object, **kw: object) -> None:
+        assert release.wait(30.0), "the test never released the compression"
+        real(*a, **kw)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(log_mod.np, "savez_compressed", slow)
+    path = tmp_path / "gcs.mcap"
+    mlog = _small_log(path)
+    layer = np.arange(24, dtype=float).reshape(GRID.shape)
+    done = threading.Event()
+
+    def steps() -> None:
+        mlog.layers(1.0, {"reward": layer})
+        for k in range(5):
+            mlog.step({"now_s": 1.0 + 0.5 * k}, {"now_s": 1.0 + 0.5 * k})
+        done.set()
+
+    worker = threading.Thread(target=steps, daemon=True)
+    worker.start()
+    assert done.wait(20.0), "a step waited for the snapshot's compression"
+    release.set()
+    mlog.layers(4.0, {"reward": 2 * layer})  # waits for the first (written first)
+    mlog.close()  # the second is written before the file ends
+    data = read_log(path)
+    assert [now for now, _ in data.snapshots] == [1.0, 4.0]
+    assert np.array_equal(data.snapshots[0][1]["reward"], layer)
+    assert np.array_equal(data.snapshots[1][1]["reward"], 2 * layer)
+    assert len(data.steps) == 5
+
+
 # ---- crash safety -----------------------------------------------------------------------------
 
 _WRITER = textwrap.dedent(
