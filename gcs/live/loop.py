@@ -760,11 +760,31 @@ class LiveGcs:
         self._now = max(self._now, boot - self._t0)
         return self._now
 
-    def _telemetry(self, i: int, st: VehicleState) -> Telemetry | None:
+    def _telemetry_all(self, states: Sequence[VehicleState]) -> list[Telemetry | None]:
+        """:meth:`_telemetry` of every vehicle, their positions projected in one call (a
+        call per vehicle was a tenth of a 24-UAV GCS's main thread)."""
+        known = [
+            i for i, st in enumerate(states)
+            if st.latitude_deg is not None and st.longitude_deg is not None
+        ]  # fmt: skip
+        xy: dict[int, tuple[float, float]] = {}
+        if known:
+            lat = np.array([states[i].latitude_deg for i in known], dtype=np.float64)
+            lon = np.array([states[i].longitude_deg for i in known], dtype=np.float64)
+            xs, ys = self.grid.latlon_to_world(lat, lon)
+            pairs = zip(known, np.atleast_1d(xs), np.atleast_1d(ys), strict=True)
+            xy = {i: (float(x), float(y)) for i, x, y in pairs}
+        return [self._telemetry(i, st, xy.get(i)) for i, st in enumerate(states)]
+
+    def _telemetry(
+        self, i: int, st: VehicleState, xy: tuple[float, float] | None = None
+    ) -> Telemetry | None:
         if st.latitude_deg is None or st.longitude_deg is None:
             return None
-        x0, y0 = self.grid.latlon_to_world(st.latitude_deg, st.longitude_deg)
-        x, y = float(x0), float(y0)
+        if xy is None:
+            x0, y0 = self.grid.latlon_to_world(st.latitude_deg, st.longitude_deg)
+            xy = (float(x0), float(y0))
+        x, y = xy
         if st.heading_deg is not None:
             self._yaw[i] = math.pi / 2 - math.radians(st.heading_deg)
         elif st.velocity_north_m_s is not None and st.velocity_east_m_s is not None:
@@ -988,7 +1008,7 @@ class LiveGcs:
             if opt.max_time_s is not None and now >= opt.max_time_s:
                 self.request_stop(f"mission time limit {opt.max_time_s:g} s reached")
                 break
-            tel = [self._telemetry(i, s) for i, s in enumerate(states)]
+            tel = self._telemetry_all(states)
             self._log_fixes(now, states, tel)
             self._log_status(now, states)
             if first or now >= next_step - 1e-9:
