@@ -880,7 +880,7 @@ class MissionController:
         own = self.coordinator.update(now_s, self.regions, poses)
         # R_i = m_i R (Eq. 11) is formed inside each planner's pass from the shared float32 R
         # and m_i's value per region: no (N, rows, cols) array (RegionScale)
-        R32 = np.asarray(self.rewards.values).astype(np.float32)
+        R32 = self.rewards.values32
         regime = self.config.coordination.regime
         if self._scales_of is not own:  # per ownership: checking the labels costs a grid pass
             factors = self.coordinator.factors()

@@ -311,6 +311,7 @@ class RewardMap:
         self._scale = 0.0
         self._lam = np.zeros(grid.shape)
         self._R = np.zeros(grid.shape)
+        self._R32 = np.zeros(grid.shape, dtype=np.float32)  # float32(R), kept with it
         self.version = 0
         self.full_recomputes = 0
 
@@ -324,6 +325,14 @@ class RewardMap:
     def values(self) -> FloatArray:
         """R(x, t) (read-only)."""
         return self._ro(self._R)
+
+    @property
+    def values32(self) -> NDArray[np.float32]:
+        """``float32(R)`` (read-only), what the UAV planners take (`planners.ipp.RegionScale`):
+        updated where R changed, so it costs no grid pass per planning cycle."""
+        v = self._R32.view()
+        v.flags.writeable = False
+        return v
 
     @property
     def corridor(self) -> FloatArray:
@@ -374,6 +383,7 @@ class RewardMap:
                     sub, np.clip(self._lam[rs, cs] / self._scale, 0.0, 1.0), 0.0
                 )
             self._R[rs, cs] = reward(self._P[rs, cs], self._H[rs, cs], self._lam_bar[rs, cs], p)
+            self._R32[rs, cs] = self._R[rs, cs]
         self.version += 1
 
     def _quantile(self) -> float:
@@ -393,5 +403,6 @@ class RewardMap:
             self._lam, p.lambda_quantile, scale=q, cells=self._cells
         )
         self._R = reward(self._P, self._H, self._lam_bar, p)
+        self._R32 = self._R.astype(np.float32)
         self.version += 1
         self.full_recomputes += 1

@@ -161,6 +161,10 @@ def test_window_updates_match_a_full_recompute() -> None:
     # the default keeps a stale normaliser within 2%: rewards move by a bounded amount
     assert np.max(np.abs(approx.values - reference.values)) < 0.05
     assert approx.full_recomputes < exact.full_recomputes
+    # the float32 copy the planners take follows every window and full update, exactly
+    for m in (exact, approx, reference):
+        assert m.values32.dtype == np.float32 and not m.values32.flags.writeable
+        np.testing.assert_array_equal(m.values32, m.values.astype(np.float32))
 
 
 def test_route_change_moves_the_reward() -> None:
