@@ -308,10 +308,39 @@ def plot(result: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
+def table_md(result: dict[str, Any]) -> str:
+    """The team x grid table (and the top-level figures against their targets) in Markdown."""
+    lines = [
+        "| grid cells | N | step p50 [ms] | step p99 [ms] | step max [ms] | ms / plan "
+        "| plans / step (max) | missed cycles | longest wait [s] | UGV replans | RSS [GB] "
+        "| realtime x |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in result["table"]:
+        lines.append(
+            f"| {r['cells'] / 1e6:.2f} M | {r['uavs']} | {r['step_p50_ms']} | {r['step_p99_ms']} "
+            f"| {r['step_max_ms']} | {r['ms_per_plan']} | {r['most_plans_in_a_step']} "
+            f"| {r['missed_cycles']} | {r['plan_wait_max_s']} | {r['ugv_replans']} "
+            f"| {r['rss_gb']} | {r['realtime_factor']} |"
+        )
+    top = ["", "| figure | value | target |", "|---|---|---|"]
+    for key, target in result["targets"].items():
+        top.append(f"| `{key}` | {result.get(key)} | {target} |")
+    return "\n".join(lines + top) + "\n"
+
+
 def main(argv: list[str]) -> None:
     kind = argv[0]
     if kind == "plot":  # python -m benchmarks.bench_scale plot RESULT.json OUT.png
         plot(json.loads(Path(argv[1]).read_text()), Path(argv[2]))
+        return
+    if kind == "report":  # python -m benchmarks.bench_scale report RESULT.json DIR
+        result = json.loads(Path(argv[1]).read_text())
+        out = Path(argv[2])
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "scale.json").write_text(json.dumps(result, indent=1) + "\n")
+        (out / "table.md").write_text(table_md(result))
+        plot(result, out / "scale.png")
         return
     if kind == "import":
         res = child_import(argv[1])
