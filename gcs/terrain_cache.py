@@ -5,14 +5,16 @@ Importing a whole-country OSM extract (Liechtenstein: 3.2 M cells at 10 m) or ge
 that needs the same world -- the GCS, ``outrider sim``, each experiment worker, a rerun --
 reads it from here instead.
 
-Key: the SHA-256 of a JSON description of the world -- for an OSM file the **content hash**
-of the file (not its name or time: a copied or touched file still hits, an edited one
-misses), the crop bbox, the cell size and :data:`planners.osm.TAG_MAPPING_VERSION`; for a
-procedural world its seed, size, cell size and road mapping -- together with the hash of the
-code that makes terrain (``planners/osm.py``, ``worldgen.py``, ``terrain.py``, ``grid.py``)
-and the versions of the libraries it rasterizes with. Any change to the file, the window,
-the mapping or that code is a different key, so a stale raster is never served. Downloads
-(Overpass) are not cached here (osmnx keeps its own HTTP cache).
+Key: the SHA-256 of a JSON description of the world -- for an OSM file its path as given
+(the data warnings a hit says again name it) and the **content hash** of the file (not its
+time: a touched file still hits, an edited one misses), the crop bbox and the cell size; for
+a procedural world its seed, size, cell size and road mapping -- together with the hash of
+the code that makes terrain (``planners/osm.py``, with its ``TAG_MAPPING_VERSION``,
+``worldgen.py``, ``terrain.py``, ``grid.py``), the versions of the libraries it rasterizes
+with, and numpy's SIMD extensions on this CPU (the generator's rasters differ in the last bits
+between AVX2 and AVX-512 machines). Any change to the file, the window, the mapping or that
+code is a different key, so a stale raster is never served. Downloads (Overpass) are not
+cached here (osmnx keeps its own HTTP cache).
 
 Entries are ``<key>.npz`` (the class raster, compressed, and the grid, source, attribution
 and the data warnings the import gave, which a hit says again) in :func:`cache_dir`:
@@ -95,6 +97,14 @@ def _code_version() -> str:
             except importlib.metadata.PackageNotFoundError:
                 v = "-"
             h.update(f"{lib}={v};".encode())
+        # numpy picks its SIMD loops by CPU, and they round in the last bit differently: the
+        # generator's rasters differ between AVX2 and AVX-512 machines (docs/results), so a
+        # cache folder shared between machines keeps one entry per kind
+        try:
+            simd = sorted(np.show_config(mode="dicts")["SIMD Extensions"]["found"])
+        except (KeyError, TypeError, ValueError):
+            simd = ["?"]
+        h.update(("simd=" + ",".join(simd)).encode())
         _code_hash = h.hexdigest()
     return _code_hash
 
