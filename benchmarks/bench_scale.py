@@ -199,9 +199,8 @@ def run(
     grids: tuple[str, ...] = tuple(GRIDS),
     teams: tuple[int, ...] = TEAMS,
 ) -> dict[str, Any]:
-    def say(msg: str) -> None:
-        if progress:
-            print(f"bench scale: {msg}", flush=True)
+    def say(msg: str) -> None:  # on stderr: a quarter of an hour, also with --json
+        print(f"bench scale: {msg}", file=sys.stderr, flush=True)
 
     large = _osm_path(GRIDS["3.2M"]["osm"])
     if not large.is_file():
