@@ -272,6 +272,7 @@ def plot(result: dict[str, Any], path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     rows = result["table"]
     teams = sorted({r["uavs"] for r in rows})
@@ -294,6 +295,7 @@ def plot(result: dict[str, Any], path: Path) -> None:
     for ax, title, xl in zip(axes, titles, xlabels, strict=True):
         ax.set_xscale("log")
         ax.set_yscale("log")
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         ax.set_title(title)
         ax.set_xlabel(xl)
         ax.grid(True, which="both", alpha=0.3)
