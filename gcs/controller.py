@@ -137,9 +137,9 @@ class ControllerConfig:
     max_plans_per_step : at most this many UAVs plan in one step (0: every UAV that is due, the
         paper's lockstep). The rest wait for the next step, the longest-waiting first, so a big
         team's plans spread over the steps instead of all landing in one (a live GCS's step
-        latency); a UAV keeps flying its previous plan while it waits. A plan that comes a
-        whole planning period or more after it was due counts as missed cycles
-        (:attr:`MissionController.missed_cycles`).
+        latency); a UAV keeps flying its previous plan while it waits. A UAV held back a whole
+        planning period or more counts as missed cycles (one per whole period;
+        :attr:`MissionController.missed_cycles`).
     """
 
     start_cell: tuple[int, int]
