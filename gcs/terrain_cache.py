@@ -120,15 +120,7 @@ def _read(path: Path) -> tuple[TerrainMap, list[str]]:
     with open(path, "rb") as f, np.load(f, allow_pickle=False) as z:
         meta = json.loads(bytes(z["meta"]).decode())
         classes = np.ascontiguousarray(z["classes"], dtype=np.uint8)
-    g = meta["grid"]
-    grid = Grid(
-        rows=int(g["rows"]),
-        cols=int(g["cols"]),
-        cell_size_m=float(g["cell_size_m"]),
-        crs=str(g["crs"]),
-        origin_x_m=float(g["origin_x_m"]),
-        origin_y_m=float(g["origin_y_m"]),
-    )
+    grid = Grid.from_dict(meta["grid"])
     terrain = TerrainMap(
         grid, classes, source=str(meta["source"]), attribution=str(meta["attribution"])
     )
@@ -136,16 +128,8 @@ def _read(path: Path) -> tuple[TerrainMap, list[str]]:
 
 
 def _write(folder: Path, path: Path, terrain: TerrainMap, warnings: list[str]) -> None:
-    g = terrain.grid
     meta = {
-        "grid": {
-            "rows": g.rows,
-            "cols": g.cols,
-            "cell_size_m": g.cell_size_m,
-            "crs": g.crs,
-            "origin_x_m": g.origin_x_m,
-            "origin_y_m": g.origin_y_m,
-        },
+        "grid": terrain.grid.as_dict(),
         "source": terrain.source,
         "attribution": terrain.attribution,
         "warnings": warnings,

@@ -10,8 +10,10 @@ cell ``[0, 0]``; the centre of cell ``[r, c]`` is at
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -58,6 +60,29 @@ class Grid:
     crs: str
     origin_x_m: float
     origin_y_m: float
+
+    def as_dict(self) -> dict[str, int | float | str]:
+        """The fields as plain values (JSON-ready), in field order; :meth:`from_dict` reads it."""
+        return {
+            "rows": int(self.rows),
+            "cols": int(self.cols),
+            "cell_size_m": float(self.cell_size_m),
+            "crs": str(self.crs),
+            "origin_x_m": float(self.origin_x_m),
+            "origin_y_m": float(self.origin_y_m),
+        }
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Grid:
+        """The grid :meth:`as_dict` wrote (a log's or the terrain cache's metadata)."""
+        return cls(
+            int(d["rows"]),
+            int(d["cols"]),
+            float(d["cell_size_m"]),
+            str(d["crs"]),
+            float(d["origin_x_m"]),
+            float(d["origin_y_m"]),
+        )
 
     def __post_init__(self) -> None:
         if int(self.rows) != self.rows or int(self.cols) != self.cols:

@@ -661,16 +661,7 @@ class MissionLog:
             "outrider_version": outrider_version(),
             "record_version": str(RECORD_VERSION),
             "log_version": str(LOG_VERSION),
-            "grid": json.dumps(
-                {
-                    "rows": grid.rows,
-                    "cols": grid.cols,
-                    "cell_size_m": grid.cell_size_m,
-                    "crs": grid.crs,
-                    "origin_x_m": grid.origin_x_m,
-                    "origin_y_m": grid.origin_y_m,
-                }
-            ),
+            "grid": json.dumps(grid.as_dict()),
             "vehicles": json.dumps([list(v) for v in self.vehicles]),
             "unix_epoch_ns": str(self.epoch_ns),
             "frame": (
@@ -1451,15 +1442,7 @@ def _decode_snapshot(data: bytes) -> tuple[float, dict[str, NDArray[np.float32]]
 def _grid_from(text: str | None) -> Grid | None:
     if not text:
         return None
-    d = json.loads(text)
-    return Grid(
-        int(d["rows"]),
-        int(d["cols"]),
-        float(d["cell_size_m"]),
-        str(d["crs"]),
-        float(d["origin_x_m"]),
-        float(d["origin_y_m"]),
-    )
+    return Grid.from_dict(json.loads(text))
 
 
 def segment_paths(path: str | Path) -> list[Path]:

@@ -148,3 +148,9 @@ def test_disc_window(grid: Grid) -> None:
     rs, cs, mask = grid.disc_window(x0, y1, 50.0)  # type: ignore[misc]
     assert rs.start == 0 and cs.start == 0 and mask.shape == (5, 5)
     assert grid.disc_window(x0 - 1000.0, y1, 50.0) is None
+
+
+def test_a_grid_round_trips_through_its_dict() -> None:
+    g = Grid(4, 6, 10.0, "EPSG:32632", 650_000.0, 5_480_000.0)
+    assert Grid.from_dict(g.as_dict()) == g
+    assert list(g.as_dict()) == ["rows", "cols", "cell_size_m", "crs", "origin_x_m", "origin_y_m"]
