@@ -418,10 +418,16 @@ def test_a_gcs_killed_mid_mission_resumes_on_sitl_and_the_log_verifies(tmp_path:
     assert summary["reached_goal"], summary
     resume = summary["resume"]
     assert set(resume["vehicles"]) == {"rover", "plane1", "plane2", "plane3"}
-    # kept if still in AUTO (the rover, driving its route), started again if not (a plane
-    # whose plan ran out meanwhile is in RTL: ArduPlane's end of mission)
+    # a vehicle still flying its mission (AUTO, armed) is never restarted: kept, or -- when the
+    # GCS died between logging a plan (written ahead) and its upload, which a kill right after a
+    # planning cycle hits -- re-uploaded, saying what differs; one not flying (a plane whose
+    # plan ran out meanwhile is in RTL: ArduPlane's end of mission) is started again
     for v in resume["vehicles"].values():
-        assert v["action"] == ("kept" if v["mode"] == "AUTO" and v["armed"] else "restarted")
+        if v["mode"] == "AUTO" and v["armed"]:
+            assert v["action"] in ("kept", "re-uploaded"), v
+            assert v["action"] == "kept" or "differs" in v["why"], v
+        else:
+            assert v["action"] == "restarted", v
     assert resume["vehicles"]["rover"]["action"] == "kept", resume
     data = read_log(out / "gcs.mcap", frames=False)
     assert [s.path.name for s in data.segments] == ["gcs.mcap", "gcs.1.mcap"]
