@@ -31,6 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planners.belief import Threat
+from planners.distance import distance_to
 from planners.grid import Grid
 
 __all__ = ["TrialMetrics", "cvar", "trial_metrics"]
@@ -127,11 +128,9 @@ def trial_metrics(
     rows, cols = np.mgrid[0 : grid.rows, 0 : grid.cols]
     relevant = np.zeros(grid.shape, dtype=bool)
     if xy.size:
-        import scipy.ndimage
-
         on = np.zeros(grid.shape, dtype=bool)
         on[r, c] = True
-        d = scipy.ndimage.distance_transform_edt(~on, sampling=grid.cell_size_m)
+        d = distance_to(on, grid.cell_size_m)
         relevant |= d <= d_prio_m
     cx, cy = grid.cell_to_world(rows, cols)
     for th in threats:

@@ -3,7 +3,8 @@
 Layers (all of the grid's shape):
 
 * corridor relevance ``P(x, t) = exp(-d(x)^2 / (2 w_c^2))``, ``d`` the distance from cell
-  ``x`` to the current UGV route (a Euclidean distance transform) [PARAMETERS.md];
+  ``x`` to the current UGV route (an exact Euclidean distance transform, `planners.distance`)
+  [PARAMETERS.md];
 * coverage entropy ``H(x, t)`` in [0, 1] from the belief;
 * normalised exposure ``lambda_bar = clip(lambda_risk / q_99(lambda_risk), 0, 1)``, ``q_99`` the
   99th percentile of lambda_risk over the passable cells; impassable cells (buildings, water:
@@ -39,9 +40,9 @@ from enum import Enum
 
 import numba
 import numpy as np
-import scipy.ndimage
 from numpy.typing import NDArray
 
+from planners.distance import distance_to
 from planners.errors import ValidationError
 from planners.grid import Grid
 
@@ -160,10 +161,13 @@ def corridor_relevance(grid: Grid, route_cells: NDArray[np.intp], width_m: float
         return np.zeros(grid.shape)
     if np.any(~grid.contains_cell(cells[:, 0], cells[:, 1])):
         raise ValidationError("route cells lie outside the grid")
-    off_route = np.ones(grid.shape, dtype=bool)
-    off_route[cells[:, 0], cells[:, 1]] = False
-    d = scipy.ndimage.distance_transform_edt(off_route, sampling=grid.cell_size_m)
-    return np.asarray(np.exp(-(d * d) / (2.0 * width_m * width_m)), dtype=np.float64)
+    on_route = np.zeros(grid.shape, dtype=bool)
+    on_route[cells[:, 0], cells[:, 1]] = True
+    d = distance_to(on_route, grid.cell_size_m)  # scipy's exact EDT, bit for bit, ~15x faster
+    d *= d  # in place, the same operations as exp(-(d * d) / (2 w^2)): one buffer, no copies
+    np.negative(d, out=d)
+    d /= 2.0 * width_m * width_m
+    return np.exp(d, out=d)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -312,6 +316,7 @@ class RewardMap:
         self._lam = np.zeros(grid.shape)
         self._R = np.zeros(grid.shape)
         self._R32 = np.zeros(grid.shape, dtype=np.float32)  # float32(R), kept with it
+        self._work = np.zeros(grid.shape)  # the sigmoid's argument of a whole-grid recompute
         self.version = 0
         self.full_recomputes = 0
 
@@ -396,13 +401,95 @@ class RewardMap:
         return grid_quantile(self._lam.ravel()[self._cells_flat], q)
 
     def _recompute_all(self, q: float | None = None) -> None:
+        """lambda_bar at normaliser ``q`` (None: the current one) and R over the whole grid, in
+        place: the same floats as `normalised_exposure` and `reward`, in two compiled passes
+        and numpy's tanh for the gated reward (no temporaries of the grid's size to allocate
+        and fault in: 3.2 M cells, 0.12 s before, ~0.02 s now)."""
         p = self.params
         if q is None:
             q = self._quantile()
-        self._lam_bar, self._scale = normalised_exposure(
-            self._lam, p.lambda_quantile, scale=q, cells=self._cells
+        self._scale = q
+        lam = self._lam.ravel()
+        lam_bar = self._lam_bar.ravel()
+        cells = self._cells.ravel() if self._cells is not None else np.ones(1, dtype=np.bool_)
+        gated = p.kind is RewardKind.GATED
+        work = self._work.ravel()
+        _exposure_pass(
+            lam, cells, self._cells is not None, q, gated, p.kappa, p.theta_sigma, lam_bar, work
         )
-        self._R = reward(self._P, self._H, self._lam_bar, p)
-        self._R32 = self._R.astype(np.float32)
+        if gated:
+            np.tanh(work, out=work)
+            square = p.eta_p == 2.0
+            Pe = self._P if square else self._P**p.eta_p  # numpy's own power (and its 2.0 path)
+            _gated_pass(
+                self._P.ravel(), np.asarray(Pe).ravel(), square, self._H.ravel(), lam_bar, work,
+                p.w_p, p.w_h, p.delta_f, 1.0 - p.delta_f, p.w_p + p.w_h, p.gamma_0, p.sigma_g,
+                p.w_lambda, self._R.ravel(), self._R32.ravel(),
+            )  # fmt: skip
+        else:
+            self._R[...] = reward(self._P, self._H, self._lam_bar, p)
+            self._R32[...] = self._R
         self.version += 1
         self.full_recomputes += 1
+
+
+@numba.njit(cache=True, nogil=True)
+def _exposure_pass(
+    lam: FloatArray,
+    cells: NDArray[np.bool_],
+    masked: bool,
+    q: float,
+    gated: bool,
+    kappa: float,
+    theta: float,
+    lam_bar: FloatArray,
+    work: FloatArray,
+) -> None:
+    """lam_bar = clip(lam / q, 0, 1) (0 off ``cells`` when ``masked``; 0 everywhere unless
+    q > 0), numpy's clip exactly (NaN kept, -0 to +0); for the gated reward also the
+    argument of the sigmoid's tanh, ``0.5 * (kappa * (lam_bar - theta))``, into ``work``."""
+    positive = q > 0
+    for i in range(lam.size):
+        x = 0.0
+        if positive and (not masked or cells[i]):
+            x = lam[i] / q
+            if x == x:  # numpy's clip: NaN stays, else max(x, 0) then min(., 1)
+                x = x if x > 0.0 else 0.0
+                x = x if x < 1.0 else 1.0
+        lam_bar[i] = x
+        if gated:
+            work[i] = 0.5 * (kappa * (x - theta))
+
+
+@numba.njit(cache=True, nogil=True)
+def _gated_pass(
+    P: FloatArray,
+    Pe: FloatArray,
+    square: bool,
+    H: FloatArray,
+    lam_bar: FloatArray,
+    tanh: FloatArray,
+    w_p: float,
+    w_h: float,
+    delta_f: float,
+    one_minus_delta_f: float,
+    w_sum: float,
+    gamma_0: float,
+    sigma_g: float,
+    w_lambda: float,
+    R: FloatArray,
+    R32: NDArray[np.float32],
+) -> None:
+    """`gated_reward`, operation for operation (``tanh`` holds numpy's tanh of the sigmoid's
+    half argument; ``Pe`` is P ** eta_p unless ``square``, where it is P * P as numpy's
+    power takes it)."""
+    for i in range(P.size):
+        p = P[i]
+        i_base = (w_p * p + w_h) * H[i]
+        pe = p * p if square else Pe[i]
+        gate = delta_f + one_minus_delta_f * pe
+        i_bar = gate * i_base / w_sum
+        g_exp = 0.5 * (1.0 + tanh[i])
+        r = (gamma_0 + sigma_g * g_exp) * i_bar + w_lambda * lam_bar[i]
+        R[i] = r
+        R32[i] = np.float32(r)

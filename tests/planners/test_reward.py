@@ -220,3 +220,34 @@ def test_the_exposure_normaliser_is_taken_over_passable_cells() -> None:
     assert not exact.exposure[~passable].any()
     with pytest.raises(ValidationError, match="passable mask"):
         RewardMap(GRID, passable=np.ones((3, 3), dtype=bool))
+
+
+@pytest.mark.parametrize("kind", list(RewardKind))
+@pytest.mark.parametrize("eta_p", [2.0, 1.5])
+@pytest.mark.parametrize("passable", [True, False])
+def test_a_whole_grid_recompute_is_the_numpy_forms_to_the_bit(
+    kind: RewardKind, eta_p: float, passable: bool
+) -> None:
+    """RewardMap's compiled in-place recompute gives exactly `normalised_exposure` and
+    `reward` (the published results depend on every bit)."""
+    rng = np.random.default_rng(7)
+    H, lam = layers(5)
+    lam[rng.random(GRID.shape) < 0.05] *= 40.0  # above the normaliser: clipped to 1
+    lam[:3, :3] = 0.0
+    cells = rng.random(GRID.shape) < 0.9 if passable else None
+    p = RewardParams(kind=kind, eta_p=eta_p)
+    m = RewardMap(GRID, p, passable=cells)
+    for route in (ROUTE, np.array([[r, 10] for r in range(60)])):
+        m.set_route(route)
+        m.set_belief(H, lam)
+        P = corridor_relevance(GRID, route, p.corridor_width_m)
+        lam_bar, _ = normalised_exposure(lam, p.lambda_quantile, cells=cells)
+        want = reward(P, H, lam_bar, p)
+        np.testing.assert_array_equal(m.exposure, lam_bar)
+        np.testing.assert_array_equal(m.values, want)
+        np.testing.assert_array_equal(m.values32, want.astype(np.float32))
+    zero = RewardMap(GRID, p)  # no exposure anywhere: normaliser 0, lambda_bar 0
+    zero.set_route(ROUTE)
+    zero.set_belief(H, np.zeros(GRID.shape))
+    P = corridor_relevance(GRID, ROUTE, p.corridor_width_m)
+    np.testing.assert_array_equal(zero.values, reward(P, H, np.zeros(GRID.shape), p))
