@@ -94,7 +94,13 @@ def child_import(grid: str) -> dict[str, Any]:
     }
 
 
-def child_mission(grid: str, n: int, mission_s: float, seed: int = 0) -> dict[str, Any]:
+def child_mission(
+    grid: str, n: int, mission_s: float, seed: int = 0, *, paced: bool = False
+) -> dict[str, Any]:
+    """One mission in the lockstep fleet; ``paced``: at speedup 1 as the live GCS steps (one
+    controller step per 0.5 s of wall time, the loop sleeping between them) with the UGV's
+    route changes beside the step (``route_in_background``), else as fast as it goes with
+    them in the step."""
     import numpy as np
 
     from gcs.controller import ControllerConfig, MissionController
@@ -126,6 +132,7 @@ def child_mission(grid: str, n: int, mission_s: float, seed: int = 0) -> dict[st
         planning_period_s=period,
         max_plans_per_step=cap,
         seed=seed,
+        route_in_background=paced,
     )
     ctl = MissionController(terrain, config)
     ux, uy = g.cell_to_world(*setup.start)
@@ -141,7 +148,15 @@ def child_mission(grid: str, n: int, mission_s: float, seed: int = 0) -> dict[st
     first_step_ms = 1e3 * (time.perf_counter() - t)
     fleet.apply(result)
     replan_ms: list[float] = []
+    late = 0  # paced: steps that began after their tick (the loop fell behind)
+    t_start = time.perf_counter()
     while fleet.t < mission_s:
+        if paced:
+            wait = t_start + fleet.t - time.perf_counter()
+            if wait > 0:
+                time.sleep(wait)
+            else:
+                late += wait < -dt
         obs = fleet.step()
         replans = ctl.replans
         t = time.perf_counter()
@@ -178,6 +193,8 @@ def child_mission(grid: str, n: int, mission_s: float, seed: int = 0) -> dict[st
         "replan_step_ms_max": round(max(replan_ms), 1) if replan_ms else None,
         "rss_gb": round(_rss_gb(), 3),
         "realtime_factor": round(fleet.t / wall, 2),
+        "paced": paced,
+        "steps_late": late,
     }
 
 
@@ -239,6 +256,14 @@ def run(
                     f"RSS {row['rss_gb']} GB, realtime x{row['realtime_factor']}"
                 )
                 rows.append(row)
+        paced = None
+        if "3.2M" in grids and 24 in teams:
+            say(f"the 3.2M x 24 mission at speedup 1, route changes beside the step "
+                f"({mission_s:.0f} s of wall time) ...")  # fmt: skip
+            paced = _child(["mission", "3.2M", "24", str(mission_s), "paced"], env)
+            say(f"  step p50 {paced['step_p50_ms']} ms, p99 {paced['step_p99_ms']} ms, "
+                f"max {paced['step_max_ms']} ms, late steps {paced['steps_late']}")  # fmt: skip
+            out["paced_n24"] = paced
     ref = next((r for r in rows if r["grid"] == "0.25M" and r["uavs"] == 3), None)
     for r in rows:
         if ref is not None:
@@ -246,11 +271,13 @@ def run(
             r["ms_per_plan_ratio"] = round(r["ms_per_plan"] / ref["ms_per_plan"], 2)
     out["table"] = rows
     n24 = next((r for r in rows if r["grid"] == "3.2M" and r["uavs"] == 24), None)
-    if n24 is not None:
+    if n24 is not None:  # step latency as the live GCS has it: paced, at speedup 1
+        live = paced or n24
         out.update(
-            step_p99_ms_n24=n24["step_p99_ms"],
-            missed_cycles_n24=n24["missed_cycles"],
-            rss_gb_n24=n24["rss_gb"],
+            step_p99_ms_n24=live["step_p99_ms"],
+            step_p99_ms_n24_lockstep=n24["step_p99_ms"],
+            missed_cycles_n24=max(n24["missed_cycles"], live["missed_cycles"]),
+            rss_gb_n24=max(n24["rss_gb"], live["rss_gb"]),
             realtime_factor_n24=n24["realtime_factor"],
         )
     out["targets"] = {
@@ -346,7 +373,7 @@ def main(argv: list[str]) -> None:
     if kind == "import":
         res = child_import(argv[1])
     elif kind == "mission":
-        res = child_mission(argv[1], int(argv[2]), float(argv[3]))
+        res = child_mission(argv[1], int(argv[2]), float(argv[3]), paced="paced" in argv[4:])
     elif kind == "routing":
         res = child_routing(argv[1])
     else:

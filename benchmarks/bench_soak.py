@@ -180,9 +180,7 @@ def run(
     return result
 
 
-def _plot(
-    path: Path, sn: Any, st: Any, mt: Any, rss_mb: Any, log_mb: Any, warmup_s: float
-) -> None:
+def _plot(path: Path, sn: Any, st: Any, mt: Any, rss_mb: Any, log_mb: Any, warmup_s: float) -> None:
     import matplotlib
 
     matplotlib.use("Agg")

@@ -51,7 +51,8 @@ from __future__ import annotations
 
 import enum
 import math
-from collections.abc import Sequence
+import threading
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import ClassVar
 
@@ -69,7 +70,7 @@ from planners.coordination import (
 )
 from planners.errors import ValidationError
 from planners.ipp import CycleStats, IppParams, IppPlanner, IppWorkspace, RegionScale
-from planners.reward import RewardMap, RewardParams
+from planners.reward import RewardMap, RewardParams, corridor_relevance
 from planners.terrain import TerrainMap, TerrainTable
 from planners.ugv import (
     NoPath,
@@ -140,6 +141,14 @@ class ControllerConfig:
         latency); a UAV keeps flying its previous plan while it waits. A UAV held back a whole
         planning period or more counts as missed cycles (one per whole period;
         :attr:`MissionController.missed_cycles`).
+    route_in_background : compute a UGV route change (the A* replan, the corridor layer, the
+        region graph, the waypoints) beside the step instead of in it: from the belief and the
+        UGV position of the step that asked for it, on a thread, and applied at the start of
+        the next step, one step later whatever the timing (so a log still replays exactly).
+        The step a threat is detected in stays short on a big world (the route change is
+        ~0.1-0.2 s on 3.2 M cells, the time between steps 0.5 s); the UGV drives on along its
+        committed prefix meanwhile. False (default): applied in the step that asked, as in
+        the paper's lockstep (every published result).
     """
 
     start_cell: tuple[int, int]
@@ -158,8 +167,13 @@ class ControllerConfig:
     replan_belief_change: float = 0.10
     seed: int = 0
     max_plans_per_step: int = 0
+    route_in_background: bool = False
 
     def __post_init__(self) -> None:
+        if not isinstance(self.route_in_background, bool):
+            raise ValidationError(
+                f"route_in_background must be true or false, got {self.route_in_background!r}"
+            )
         if (
             isinstance(self.max_plans_per_step, bool)
             or not isinstance(self.max_plans_per_step, int)
@@ -375,6 +389,45 @@ class StepResult:
     ended: bool = False  # an operator ended the mission (this step or before)
 
 
+@dataclass(frozen=True, eq=False)
+class _RouteChange:
+    """A computed UGV route change (:meth:`MissionController._route_change`); ``route`` None:
+    the route stays (only its reference ``dt``, ``lam_ref`` is new)."""
+
+    route: Route | None
+    dt: FloatArray
+    lam_ref: FloatArray
+    corridor: FloatArray | None
+    regions: RegionGraph | None
+    waypoints: list[int]
+    leg: int
+    belief: bool
+
+
+class _Background:
+    """``fn(*args)`` on a thread; :meth:`result` waits for it (and raises what it raised)."""
+
+    def __init__(self, fn: Callable[..., _RouteChange | None], args: tuple[object, ...]) -> None:
+        self._out: list[_RouteChange | None] = []
+        self._err: list[BaseException] = []
+        self._thread = threading.Thread(
+            target=self._run, args=(fn, args), name="route-change", daemon=True
+        )
+        self._thread.start()
+
+    def _run(self, fn: Callable[..., _RouteChange | None], args: tuple[object, ...]) -> None:
+        try:
+            self._out.append(fn(*args))
+        except BaseException as exc:  # handed to the step that applies it
+            self._err.append(exc)
+
+    def result(self) -> _RouteChange | None:
+        self._thread.join()
+        if self._err:
+            raise self._err[0]
+        return self._out[0]
+
+
 class MissionController:
     """Belief + planners -> commands (see the module docstring)."""
 
@@ -438,6 +491,8 @@ class MissionController:
         self.no_go_areas: dict[str, AddNoGo] = {}  # name -> the input that added it
         self._blocked: NDArray[np.bool_] | None = None  # union of no_go, None when empty
         self.held: set[int] = set()  # UAV vehicle indices (1..N) on hold
+        self._done_route: _RouteChange | None = None  # computed in this step, to apply
+        self._pending_route: _Background | None = None  # computing beside the step
         self.reported = 0  # operator-reported threats so far (ids -1, -2, ...)
         self.ended: str | None = None  # why the operator ended the mission
 
@@ -492,10 +547,12 @@ class MissionController:
         self.route_version += 1
         return UgvRouteCommand(self.route_version, tuple(self._wp_xy), cells, continues_from)
 
-    def _simplify(self, cells: NDArray[np.intp]) -> list[int]:
-        cost = self.ugv_planner.cost(self._ugv_lambda())
-        if self._blocked is not None:
-            cost = blocked_cost(cost, self._blocked, keep=(int(cells[0, 0]), int(cells[0, 1])))
+    def _simplify(
+        self, cells: NDArray[np.intp], lam: FloatArray, blocked: NDArray[np.bool_] | None
+    ) -> list[int]:
+        cost = self.ugv_planner.cost(lam)
+        if blocked is not None:
+            cost = blocked_cost(cost, blocked, keep=(int(cells[0, 0]), int(cells[0, 1])))
         idx = route_waypoint_indices(cells, cost, tolerance=self.config.ugv.waypoint_cost_tolerance)
         return [int(i) for i in idx]
 
@@ -507,9 +564,11 @@ class MissionController:
 
     def _take_reference(self, cells: NDArray[np.intp]) -> None:
         """Remember the route's step times and the belief along it (the trigger's reference)."""
+        self._route_dt, self._route_lam_ref = self._reference(cells, self._ugv_lambda())
+
+    def _reference(self, cells: NDArray[np.intp], lam: FloatArray) -> tuple[FloatArray, FloatArray]:
         cells = np.asarray(cells, dtype=np.intp)
-        self._route_dt = self.ugv_planner.evaluate_steps(cells)
-        self._route_lam_ref = np.asarray(self._ugv_lambda())[cells[:-1, 0], cells[:-1, 1]]
+        return self.ugv_planner.evaluate_steps(cells), np.asarray(lam)[cells[:-1, 0], cells[:-1, 1]]
 
     def _belief_changed(self) -> bool:
         """Has the belief exposure of the route still ahead moved by more than the threshold?"""
@@ -525,30 +584,74 @@ class MissionController:
         now = float((lam * dt).sum())
         return abs(now - ref) > self.config.replan_belief_change * ref
 
-    def _replan(self, ugv: Telemetry, *, keep_if_same: bool = False) -> UgvRouteCommand | None:
+    def _replan(self, ugv: Telemetry, *, keep_if_same: bool = False, belief: bool = False) -> None:
         """Keep the waypoints of the next ``committed_prefix_m`` of the commanded route (the
         UGV drives on along the same legs, never back) and replan from the last one kept.
-        ``keep_if_same``: if the new route is the old one, send nothing (take the reference)."""
+        ``keep_if_same``: if the new route is the old one, send nothing (take the reference).
+        ``belief``: the belief-change trigger asked. The change is computed now, or beside the
+        step with ``route_in_background``; :meth:`_route_changed` applies it."""
         assert self.route is not None
         j, m, end_cell = self._prefix_end(ugv)
-        idx = self._wp_idx
-        old = self.route.cells
+        lam = self._ugv_lambda()  # nothing writes the belief until the change is applied
+        args = (self.route.cells, list(self._wp_idx), j, m, end_cell, lam, self._blocked,
+                self.goal_cell, keep_if_same, belief)  # fmt: skip
+        if self.config.route_in_background:
+            self._pending_route = _Background(self._route_change, args)
+        else:
+            self._done_route = self._route_change(*args)
+
+    def _route_change(
+        self,
+        old: NDArray[np.intp],
+        idx: list[int],
+        j: int,
+        m: int,
+        end_cell: tuple[int, int],
+        lam: FloatArray,
+        blocked: NDArray[np.bool_] | None,
+        goal: tuple[int, int],
+        keep_if_same: bool,
+        belief: bool,
+    ) -> _RouteChange | None:
+        """The new route, its reference, corridor layer, regions and waypoints: everything a
+        route change needs, from its inputs alone (no controller state is read or written,
+        so it may run beside the step). None: no path (the route is kept)."""
         start = idx[j - 1] if j > 0 else idx[0]
-        suffix = self._plan_from(end_cell)
+        suffix = self.ugv_planner.plan(end_cell, goal, lam, blocked=blocked)
         if isinstance(suffix, NoPath):
             return None
         cells = np.concatenate([old[start : idx[m]], suffix.cells], axis=0)
         if keep_if_same and np.array_equal(cells, old[start:]):
-            self._take_reference(old)
-            return None
-        route = self.ugv_planner.evaluate(cells, self._ugv_lambda())
-        self._set_route(
-            Route(route.cells, route.time_s, route.exposure, route.cost, suffix.expanded)
-        )
+            return _RouteChange(None, *self._reference(old, lam), None, None, [], j, belief)
+        r = self.ugv_planner.evaluate(cells, lam)
+        route = Route(r.cells, r.time_s, r.exposure, r.cost, suffix.expanded)
+        corridor = corridor_relevance(self.grid, route.cells, self.config.reward.corridor_width_m)
+        regions = build_regions(self.grid, route.cells, self.config.coordination)
         kept = [i - start for i in idx[j : m + 1]]
         offset = idx[m] - start
-        rest = [offset + i for i in self._simplify(suffix.cells)[1:]]
-        return self._command(cells, kept + rest, continues_from=j)
+        rest = [offset + i for i in self._simplify(suffix.cells, lam, blocked)[1:]]
+        return _RouteChange(
+            route, *self._reference(route.cells, lam), corridor, regions, kept + rest, j, belief
+        )
+
+    def _route_changed(self) -> UgvRouteCommand | None:
+        """Apply the route change computed since the last step (or in this one): the command
+        to send, None if the route stays."""
+        change, self._done_route = self._done_route, None
+        if self._pending_route is not None:
+            change, self._pending_route = self._pending_route.result(), None
+        if change is None:
+            return None
+        self._route_dt, self._route_lam_ref = change.dt, change.lam_ref
+        if change.route is None:  # the same route: only the new reference
+            return None
+        assert change.corridor is not None and change.regions is not None
+        self.route = change.route
+        self.rewards.set_corridor(change.corridor)
+        self.regions = change.regions
+        self.replans += 1
+        self.belief_replans += change.belief
+        return self._command(change.route.cells, change.waypoints, continues_from=change.leg)
 
     def _prefix_end(self, ugv: Telemetry) -> tuple[int, int, tuple[int, int]]:
         """The leg ``j`` the UGV drives, the last waypoint ``m`` of its committed prefix (the
@@ -776,6 +879,9 @@ class MissionController:
             raise ValidationError(f"mission time must be finite, got {now_s}")
         by_id = {t.vehicle: t for t in telemetry}
         method = self.config.method
+        # a route change asked for in the last step and computed beside it (route_in_background)
+        ugv_cmd: UgvRouteCommand | None = self._route_changed()
+        replanned = ugv_cmd is not None
         new_threats: list[int] = []
         outcomes: list[OperatorOutcome] = []
         holds: list[UavPathCommand] = []
@@ -807,35 +913,29 @@ class MissionController:
                         self._dirty.append((window[0], window[1]))
         if self.ended is not None:
             return StepResult(None, tuple(holds), False, tuple(new_threats), tuple(outcomes), True)
-        ugv_cmd: UgvRouteCommand | None = None
-        replanned = False
         ugv = by_id.get(0)
         if self.route is None:
             route = self._plan_from(self.config.start_cell)
             if isinstance(route, NoPath):
                 raise ValidationError(f"no UGV route from start to goal: {route.reason}")
             self._set_route(route)
-            ugv_cmd = self._command(route.cells, self._simplify(route.cells))
+            wps = self._simplify(route.cells, self._ugv_lambda(), self._blocked)
+            ugv_cmd = self._command(route.cells, wps)
         elif ugv is not None and ugv.active:
             self._ugv_leg(ugv)
             if (new_threats and method in (Method.EXPOSURE, Method.SEMANTIC)) or route_changed:
                 # an area that the route does not cross changes nothing (nothing is sent)
-                ugv_cmd = self._replan(ugv, keep_if_same=not (new_threats or goal_changed))
-                if ugv_cmd is not None:
-                    self.replans += 1
-                    replanned = True
+                self._replan(ugv, keep_if_same=not (new_threats or goal_changed))
             elif (
                 self._belief_moved
                 and method is Method.EXPOSURE
                 and self.config.replan_belief_change > 0
                 and self._belief_changed()
             ):
-                ugv_cmd = self._replan(ugv, keep_if_same=True)
-                if ugv_cmd is not None:
-                    self.replans += 1
-                    self.belief_replans += 1
-                    replanned = True
+                self._replan(ugv, keep_if_same=True, belief=True)
             self._belief_moved = False
+            if not self.config.route_in_background and (cmd := self._route_changed()) is not None:
+                ugv_cmd, replanned = cmd, True
         uav_cmds = holds + self._plan_uavs(now_s, by_id)
         return StepResult(
             ugv_cmd, tuple(uav_cmds), replanned, tuple(new_threats), tuple(outcomes), False

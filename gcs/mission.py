@@ -46,6 +46,8 @@ which v2 does only for ``version = 1`` files::
                                   # the route ahead moved by more than this fraction; 0: off
     max_plans_per_step = 0   # at most this many UAVs plan in one controller step; 0: all that
                              # are due (big teams: spreads the plans, keeps each step short)
+    route_in_background = false   # compute UGV route changes beside the step, applied at the
+                             # next step (big worlds: keeps the step short); false: in the step
 
     [planner.belief]         # any field of planners.belief.BeliefParams (kappa_sigma, ...)
     [planner.ugv]            # any field of planners.ugv.UgvParams (beta_s, v_max_m_s, ...)
@@ -176,6 +178,7 @@ _PLANNER_SCALARS = {
     "semantic_threat_cost",
     "replan_belief_change",
     "max_plans_per_step",
+    "route_in_background",
 }
 _PLANNER_TABLES: dict[str, type] = {
     "belief": BeliefParams,
@@ -254,6 +257,7 @@ class PlannerSpec:
     semantic_threat_cost: float = 20.0
     replan_belief_change: float = 0.10
     max_plans_per_step: int = 0
+    route_in_background: bool = False
     belief: BeliefParams = field(default_factory=BeliefParams)
     ugv: UgvParams = field(default_factory=UgvParams)
     reward: RewardParams = field(default_factory=RewardParams)
@@ -352,6 +356,7 @@ def controller_config(m: MissionFile, world: MissionWorld) -> ControllerConfig:
             replan_belief_change=p.replan_belief_change,
             seed=p.seed,
             max_plans_per_step=p.max_plans_per_step,
+            route_in_background=p.route_in_background,
         )
     except ValidationError as exc:
         raise m.fail("planner", str(exc)) from None
@@ -401,6 +406,12 @@ class _Reader:
             raise self.fail(f"{where}{key}", f"must be an integer, got {v!r}")
         if not lo <= v <= hi:
             raise self.fail(f"{where}{key}", f"{v} is not in {lo}..{hi}")
+        return v
+
+    def flag(self, table: dict[str, Any], key: str, where: str, default: bool) -> bool:
+        v = table.get(key, default)
+        if not isinstance(v, bool):
+            raise self.fail(f"{where}{key}", f"must be true or false, got {v!r}")
         return v
 
     def number(
@@ -623,6 +634,7 @@ def _planner(r: _Reader, p: Any) -> PlannerSpec:
         semantic_threat_cost=r.number(p, "semantic_threat_cost", "planner.", 20.0, 1e-6, 1e9),
         replan_belief_change=r.number(p, "replan_belief_change", "planner.", 0.10, 0.0, 100.0),
         max_plans_per_step=r.integer(p, "max_plans_per_step", "planner.", 0, 0, 10000),
+        route_in_background=r.flag(p, "route_in_background", "planner.", False),
         **tables,
     )
 

@@ -171,41 +171,59 @@ def corridor_relevance(grid: Grid, route_cells: NDArray[np.intp], width_m: float
 
 
 @numba.njit(cache=True, nogil=True)
-def _at_or_above(flat: FloatArray, t: float, out: FloatArray) -> int:
-    """Copy the values >= ``t`` into ``out`` (in order); their count, or -1 if one is NaN."""
+def _above(
+    flat: FloatArray, index: NDArray[np.intp], indexed: bool, t: float, out: FloatArray
+) -> tuple[int, int, bool]:
+    """Copy the values > ``t`` into ``out`` (in order; of ``flat[index]`` when ``indexed``);
+    their count, the count of values equal to ``t``, and whether one is NaN."""
     c = 0
+    eq = 0
     nan = False
-    for v in flat:  # branch-free: a branch on v >= t would mispredict on every candidate
+    n = index.size if indexed else flat.size
+    for j in range(n):  # branch-free: a branch on v > t would mispredict on every candidate
+        v = flat[index[j]] if indexed else flat[j]
         out[c] = v
-        c += v >= t
+        c += v > t
+        eq += v == t
         nan |= v != v
-    return -1 if nan else c
+    return c, eq, nan
 
 
-def grid_quantile(values: FloatArray, q: float) -> float:
-    """``np.quantile(values, q)`` (linear interpolation), the same float, ~10x faster on a
-    grid: the two order statistics it interpolates lie above a threshold read off a strided
-    subsample, so only the values above it are partitioned, and the interpolation is numpy's
-    own (``np.quantile`` of those two values at the same fraction). Falls back to
-    ``np.quantile`` when the threshold turns out too high, for NaN and for small arrays."""
+def grid_quantile(values: FloatArray, q: float, *, index: NDArray[np.intp] | None = None) -> float:
+    """``np.quantile(values, q)`` (linear interpolation; of ``values.ravel()[index]`` when
+    ``index`` is given, without gathering them), the same float, ~10x faster on a grid: the
+    two order statistics it interpolates lie at or above a threshold read off a strided
+    subsample, so only the values above it are partitioned (a block of values equal to it, the
+    prior of unobserved cells, is counted, not sorted), and the interpolation is numpy's own
+    (``np.quantile`` of those two values at the same fraction). Falls back to ``np.quantile``
+    when the threshold turns out too high, for NaN and for small arrays."""
     flat = np.ravel(np.asarray(values, dtype=np.float64))
-    n = flat.size
+    idx = np.zeros(0, dtype=np.intp) if index is None else np.asarray(index, dtype=np.intp)
+    n = flat.size if index is None else idx.size
+
+    def exact() -> float:
+        return float(np.quantile(flat if index is None else flat[idx], q))
+
     if n < 4096 or not (0.0 < q < 1.0):
-        return float(np.quantile(flat, q))
+        return exact()
     virtual = (n - 1) * q  # numpy's virtual index for the linear method
     k = math.floor(virtual)
     if k + 1 >= n:
-        return float(np.quantile(flat, q))
-    sub = flat[:: n // 2048]
+        return exact()
+    step = n // 2048
+    sub = flat[::step] if index is None else flat[idx[::step]]
     j = int((sub.size - 1) * max(0.0, q - 0.01))
     t = float(np.partition(sub, j)[j])  # at q = 0.99, ~4.5 standard errors below it
-    out = np.empty(n)
-    c = _at_or_above(flat, t, out)
-    if c < 0 or n - c > k:  # NaN, or fewer values above t than the order statistics need
-        return float(np.quantile(flat, q))
-    i = k - (n - c)  # every value below t precedes the candidates in sorted order
-    part = np.partition(out[:c], [i, i + 1])
-    return float(np.quantile(np.array([part[i], part[i + 1]]), virtual - k))
+    out = np.empty(n)  # only the pages of the values above t are ever touched
+    c, eq, nan = _above(flat, idx, index is not None, t, out)
+    below = n - c - eq
+    if nan or below > k or (t == 0.0 and eq > 0):  # NaN, t too high, or zeros of two signs
+        return exact()
+    # ranks below + eq and up are the values above t, in sorted order; those below are t
+    ranks = [r - below - eq for r in (k, k + 1) if r >= below + eq]
+    part = np.partition(out[:c], ranks) if ranks else out[:0]
+    a, b = (t if r < below + eq else float(part[r - below - eq]) for r in (k, k + 1))
+    return float(np.quantile(np.array([a, b]), virtual - k))
 
 
 def normalised_exposure(
@@ -224,7 +242,7 @@ def normalised_exposure(
     elif cells is None:
         q = grid_quantile(lam, quantile)
     else:
-        q = grid_quantile(lam[cells], quantile) if cells.any() else 0.0
+        q = grid_quantile(lam, quantile, index=np.flatnonzero(cells)) if cells.any() else 0.0
     if not q > 0:
         return np.zeros_like(lam), q
     out = np.clip(lam / q, 0.0, 1.0)
@@ -350,7 +368,17 @@ class RewardMap:
 
     def set_route(self, route_cells: NDArray[np.intp]) -> None:
         """A new UGV route: recompute the corridor layer and the whole reward."""
-        self._P = corridor_relevance(self.grid, route_cells, self.params.corridor_width_m)
+        self.set_corridor(corridor_relevance(self.grid, route_cells, self.params.corridor_width_m))
+
+    def set_corridor(self, corridor: FloatArray) -> None:
+        """A new corridor layer P (`corridor_relevance` of the new route, made elsewhere, e.g.
+        beside the controller's step): recompute the whole reward."""
+        P = np.asarray(corridor, dtype=np.float64)
+        if P.shape != self.grid.shape:
+            raise ValidationError(
+                f"corridor layer {P.shape} does not match the grid {self.grid.shape}"
+            )
+        self._P = np.ascontiguousarray(P)
         self._recompute_all()
 
     def set_belief(
@@ -398,7 +426,7 @@ class RewardMap:
             return grid_quantile(self._lam, q)
         if self._cells_flat.size == 0:
             return 0.0
-        return grid_quantile(self._lam.ravel()[self._cells_flat], q)
+        return grid_quantile(self._lam, q, index=self._cells_flat)
 
     def _recompute_all(self, q: float | None = None) -> None:
         """lambda_bar at normaliser ``q`` (None: the current one) and R over the whole grid, in

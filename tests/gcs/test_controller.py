@@ -174,3 +174,86 @@ def test_small_belief_changes_do_not_replan_and_a_bad_threshold_is_refused() -> 
     assert not ctl.step(1.0, [ugv], [Observation(1, float(gx), float(gy), 100.0)]).replanned
     with pytest.raises(ValidationError, match="replan_belief_change"):
         ControllerConfig(start_cell=(0, 0), goal_cell=(1, 1), replan_belief_change=-0.1)
+
+
+def _lockstep_inputs(cfg: ControllerConfig, k: int, after_replans: int = 1) -> tuple[
+    list[tuple[float, list[Telemetry], list[Observation]]], list[object]
+]:
+    """The inputs and results of a lockstep run of ``cfg`` on trial ``k`` of SMALL, up to one
+    step past its ``after_replans``-th UGV replan."""
+    from sim.local import FleetParams, LocalFleet
+
+    terrain = load_terrain(SMALL)
+    setup = setup_trial(SMALL, terrain, k, cfg.n_uavs)
+    ctl = MissionController(terrain, cfg)
+    g = terrain.grid
+    ux, uy = g.cell_to_world(*setup.start)
+    fleet = LocalFleet(
+        g, setup.truth, terrain.speed_fraction(), (float(ux), float(uy)),
+        list(setup.uav_poses[: cfg.n_uavs]), FleetParams(),
+    )  # fmt: skip
+    inputs: list[tuple[float, list[Telemetry], list[Observation]]] = [
+        (0.0, fleet.telemetry(), [])
+    ]
+    results = [ctl.step(0.0, inputs[0][1], [])]
+    fleet.apply(results[0])
+    extra = None
+    while fleet.t < SMALL.max_time_s and (extra is None or len(results) < extra):
+        obs = fleet.step()
+        inputs.append((fleet.t, fleet.telemetry(), obs))
+        results.append(ctl.step(*inputs[-1]))
+        fleet.apply(results[-1])
+        if extra is None and ctl.replans >= after_replans:
+            extra = len(results) + 1
+    assert extra is not None, "this trial needs a UGV replan"
+    return inputs, results
+
+
+def test_a_route_change_beside_the_step_is_the_same_change_one_step_later() -> None:
+    """``route_in_background``: the step a threat is detected in sends no route; the next step
+    sends exactly the route the in-step controller sent (the same inputs, the same A*, the same
+    waypoints and version), and the decisions before it are the same."""
+    terrain = load_terrain(SMALL)
+    setup = setup_trial(SMALL, terrain, 0, 2)
+    cfg = ControllerConfig(start_cell=setup.start, goal_cell=setup.goal, n_uavs=2)
+    inputs, in_step = _lockstep_inputs(cfg, 0)
+    k = next(i for i, r in enumerate(in_step) if r.replanned)  # type: ignore[attr-defined]
+    bg = MissionController(terrain, replace(cfg, route_in_background=True))
+    out = [bg.step(*inp) for inp in inputs]
+    for a, b in zip(in_step[:k], out[:k], strict=True):  # identical up to the change
+        assert (a.ugv is None) == (b.ugv is None) and a.uavs == b.uavs  # type: ignore[attr-defined]
+    want = in_step[k].ugv  # type: ignore[attr-defined]
+    assert want is not None and out[k].ugv is None and not out[k].replanned
+    got = out[k + 1].ugv
+    assert got is not None and out[k + 1].replanned
+    assert got.waypoints_xy == want.waypoints_xy and got.version == want.version
+    assert got.continues_from == want.continues_from
+    np.testing.assert_array_equal(got.cells, want.cells)
+    assert bg.replans == 1
+    # and the reward and regions it applied are the in-step controller's at that change
+    ref = MissionController(terrain, cfg)
+    for inp in inputs[: k + 1]:
+        ref.step(*inp)
+    np.testing.assert_array_equal(bg.rewards.corridor, ref.rewards.corridor)
+    assert bg.regions is not None and ref.regions is not None
+    np.testing.assert_array_equal(bg.regions.labels, ref.regions.labels)
+
+
+def test_a_route_change_that_failed_beside_the_step_fails_the_next_step() -> None:
+    terrain = load_terrain(SMALL)
+    setup = setup_trial(SMALL, terrain, 0, 2)
+    cfg = ControllerConfig(
+        start_cell=setup.start, goal_cell=setup.goal, n_uavs=2, route_in_background=True
+    )
+    inputs, _ = _lockstep_inputs(replace(cfg, route_in_background=False), 0)
+    bg = MissionController(terrain, cfg)
+
+    def broken(*args: object) -> None:
+        raise RuntimeError("planner blew up")
+
+    bg._route_change = broken  # type: ignore[method-assign]
+    with pytest.raises(RuntimeError, match="planner blew up"):
+        for inp in inputs:
+            bg.step(*inp)
+    with pytest.raises(ValidationError, match="route_in_background must be true or false"):
+        replace(cfg, route_in_background=1)  # type: ignore[arg-type]

@@ -70,6 +70,26 @@ def quantile_cases() -> list[tuple[str, np.ndarray, float]]:
         ("q = 1", rng.random(10_000), 1.0),
         ("q = 0", rng.random(10_000), 0.0),
         ("with inf", np.append(rng.random(9999), np.inf), 0.9999),
+        (
+            "a tied block across the quantile",
+            np.concatenate([rng.random(9000), np.full(900, 2.0), 3 + rng.random(100)]),
+            0.99,
+        ),
+        (
+            "a tied block just below it",
+            np.concatenate([rng.random(9800), np.full(150, 2.0), 3 + rng.random(50)]),
+            0.99,
+        ),
+        (
+            "a tied block ending at it",
+            np.concatenate([rng.random(9000), np.full(901, 2.0), 3 + rng.random(99)]),
+            0.99,
+        ),
+        (
+            "mostly one prior",
+            np.where(rng.random(300_000) < 0.97, 0.0041, rng.random(300_000)),
+            0.99,
+        ),
     ]
 
 
@@ -77,6 +97,13 @@ def quantile_cases() -> list[tuple[str, np.ndarray, float]]:
 def test_grid_quantile_is_numpys_to_the_bit(case: tuple[str, np.ndarray, float]) -> None:
     _, x, q = case
     assert grid_quantile(x, q) == float(np.quantile(x, q))
+    # over a subset of the cells (the passable ones), by index, without gathering them
+    rng = np.random.default_rng(x.size)
+    for frac in (0.9, 0.5):
+        index = np.flatnonzero(rng.random(x.size) < frac)
+        if index.size:
+            want = float(np.quantile(x.ravel()[index], q))
+            assert grid_quantile(x, q, index=index) == want
 
 
 def test_grid_quantile_propagates_nan_like_numpy() -> None:
