@@ -10,8 +10,8 @@ grid sizes 0.25 / 1 / 3.2 / 6.25 M cells and teams of N = 3 / 6 / 12 / 24 UAVs.
 * **team x grid**: for each grid (procedural 5 km and 10 km, the whole of Liechtenstein,
   procedural 25 km) and each N, one mission in its own process: the trial draw of the paper's
   setup (UAVs uniform over the domain, start-goal 40-60 % of the world's shorter side apart),
-  soft coordination, gated reward, ``max_plans_per_step = ceil(N dt / period) + 1`` (the
-  setting a big team's mission file carries), ``mission_s`` of mission in the lockstep fleet.
+  soft coordination, gated reward, ``max_plans_per_step = ceil(1.25 N dt / period)`` (the
+  plans due per step and a quarter more: the setting a big team's mission file carries), ``mission_s`` of mission in the lockstep fleet.
   Timed: each ``MissionController.step`` -- exactly what the live GCS calls every 0.5 s --
   as p50 / p99 / max [ms]; planning cycles missed (a UAV that waited a whole period for
   others' plans); ms per UAV plan; peak RSS of the process (the controller and the lockstep
@@ -123,7 +123,7 @@ def child_mission(
     fleet_params = FleetParams()
     dt = fleet_params.dt_s
     period = 5.0
-    cap = math.ceil(n * dt / period) + 1
+    cap = math.ceil(1.25 * n * dt / period)  # the plans due per step, and a quarter more
     config = ControllerConfig(
         start_cell=setup.start,
         goal_cell=setup.goal,
@@ -329,7 +329,7 @@ def plot(result: dict[str, Any], path: Path) -> None:
         ax.legend(fontsize=8)
     fig.suptitle(
         f"outrider bench scale: {result['mission_s']:.0f} s of mission per case, lockstep, "
-        "max_plans_per_step = ceil(N dt / period) + 1"
+        "max_plans_per_step = ceil(1.25 N dt / period)"
     )
     fig.tight_layout()
     fig.savefig(path, dpi=110)

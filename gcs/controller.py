@@ -49,6 +49,7 @@ off); ``static`` never replans and has no UAVs; ``oracle`` plans once on a known
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 import threading
@@ -70,7 +71,7 @@ from planners.coordination import (
 )
 from planners.errors import ValidationError
 from planners.ipp import CycleStats, IppParams, IppPlanner, IppWorkspace, RegionScale
-from planners.reward import RewardMap, RewardParams, corridor_relevance
+from planners.reward import RewardMap, RewardParams, StagedCorridor, corridor_relevance
 from planners.terrain import TerrainMap, TerrainTable
 from planners.ugv import (
     NoPath,
@@ -402,22 +403,38 @@ class _RouteChange:
     waypoints: list[int]
     leg: int
     belief: bool
+    staged: StagedCorridor | None = None  # the reward it makes, computed beside the step
 
 
 class _Background:
-    """``fn(*args)`` on a thread; :meth:`result` waits for it (and raises what it raised)."""
+    """A route change on a thread: ``fn(*args)``, then, once the step that started it is over
+    (:attr:`step_over`; the reward's belief layers no longer change until the next step), the
+    reward of its corridor staged into spare buffers (``rewards``). :meth:`result` waits for
+    it (and raises what it raised)."""
 
-    def __init__(self, fn: Callable[..., _RouteChange | None], args: tuple[object, ...]) -> None:
+    def __init__(
+        self,
+        fn: Callable[..., _RouteChange | None],
+        args: tuple[object, ...],
+        rewards: RewardMap,
+    ) -> None:
         self._out: list[_RouteChange | None] = []
         self._err: list[BaseException] = []
+        self.step_over = threading.Event()
         self._thread = threading.Thread(
-            target=self._run, args=(fn, args), name="route-change", daemon=True
+            target=self._run, args=(fn, args, rewards), name="route-change", daemon=True
         )
         self._thread.start()
 
-    def _run(self, fn: Callable[..., _RouteChange | None], args: tuple[object, ...]) -> None:
+    def _run(
+        self, fn: Callable[..., _RouteChange | None], args: tuple[object, ...], rewards: RewardMap
+    ) -> None:
         try:
-            self._out.append(fn(*args))
+            change = fn(*args)
+            if change is not None and change.corridor is not None:
+                self.step_over.wait()
+                change = dataclasses.replace(change, staged=rewards.stage_corridor(change.corridor))
+            self._out.append(change)
         except BaseException as exc:  # handed to the step that applies it
             self._err.append(exc)
 
@@ -548,9 +565,10 @@ class MissionController:
         return UgvRouteCommand(self.route_version, tuple(self._wp_xy), cells, continues_from)
 
     def _simplify(
-        self, cells: NDArray[np.intp], lam: FloatArray, blocked: NDArray[np.bool_] | None
+        self, cells: NDArray[np.intp], cost: FloatArray, blocked: NDArray[np.bool_] | None
     ) -> list[int]:
-        cost = self.ugv_planner.cost(lam)
+        """The waypoints of a cell route on ``cost`` (the UGV planner's, of the belief it was
+        planned on) around the ``blocked`` cells."""
         if blocked is not None:
             cost = blocked_cost(cost, blocked, keep=(int(cells[0, 0]), int(cells[0, 1])))
         idx = route_waypoint_indices(cells, cost, tolerance=self.config.ugv.waypoint_cost_tolerance)
@@ -596,7 +614,7 @@ class MissionController:
         args = (self.route.cells, list(self._wp_idx), j, m, end_cell, lam, self._blocked,
                 self.goal_cell, keep_if_same, belief)  # fmt: skip
         if self.config.route_in_background:
-            self._pending_route = _Background(self._route_change, args)
+            self._pending_route = _Background(self._route_change, args, self.rewards)
         else:
             self._done_route = self._route_change(*args)
 
@@ -617,7 +635,8 @@ class MissionController:
         route change needs, from its inputs alone (no controller state is read or written,
         so it may run beside the step). None: no path (the route is kept)."""
         start = idx[j - 1] if j > 0 else idx[0]
-        suffix = self.ugv_planner.plan(end_cell, goal, lam, blocked=blocked)
+        cost = self.ugv_planner.cost(lam)  # once, for the A* and the waypoints
+        suffix = self.ugv_planner.plan(end_cell, goal, lam, blocked=blocked, cost=cost)
         if isinstance(suffix, NoPath):
             return None
         cells = np.concatenate([old[start : idx[m]], suffix.cells], axis=0)
@@ -629,7 +648,7 @@ class MissionController:
         regions = build_regions(self.grid, route.cells, self.config.coordination)
         kept = [i - start for i in idx[j : m + 1]]
         offset = idx[m] - start
-        rest = [offset + i for i in self._simplify(suffix.cells, lam, blocked)[1:]]
+        rest = [offset + i for i in self._simplify(suffix.cells, cost, blocked)[1:]]
         return _RouteChange(
             route, *self._reference(route.cells, lam), corridor, regions, kept + rest, j, belief
         )
@@ -647,7 +666,10 @@ class MissionController:
             return None
         assert change.corridor is not None and change.regions is not None
         self.route = change.route
-        self.rewards.set_corridor(change.corridor)
+        if change.staged is not None:
+            self.rewards.commit(change.staged)
+        else:
+            self.rewards.set_corridor(change.corridor)
         self.regions = change.regions
         self.replans += 1
         self.belief_replans += change.belief
@@ -875,6 +897,19 @@ class MissionController:
     ) -> StepResult:
         """Advance the mission to ``now_s`` given what the vehicles reported and what the
         operator asked (applied first, in order); returns commands."""
+        try:
+            return self._step(now_s, telemetry, observations, operator)
+        finally:  # a route change started in this step may now stage its reward
+            if self._pending_route is not None:
+                self._pending_route.step_over.set()
+
+    def _step(
+        self,
+        now_s: float,
+        telemetry: Sequence[Telemetry],
+        observations: Sequence[Observation],
+        operator: Sequence[OperatorInput],
+    ) -> StepResult:
         if not math.isfinite(now_s):
             raise ValidationError(f"mission time must be finite, got {now_s}")
         by_id = {t.vehicle: t for t in telemetry}
@@ -919,7 +954,8 @@ class MissionController:
             if isinstance(route, NoPath):
                 raise ValidationError(f"no UGV route from start to goal: {route.reason}")
             self._set_route(route)
-            wps = self._simplify(route.cells, self._ugv_lambda(), self._blocked)
+            cost = self.ugv_planner.cost(self._ugv_lambda())
+            wps = self._simplify(route.cells, cost, self._blocked)
             ugv_cmd = self._command(route.cells, wps)
         elif ugv is not None and ugv.active:
             self._ugv_leg(ugv)

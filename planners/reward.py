@@ -50,6 +50,7 @@ __all__ = [
     "RewardKind",
     "RewardMap",
     "RewardParams",
+    "StagedCorridor",
     "additive_reward",
     "corridor_relevance",
     "gated_reward",
@@ -335,6 +336,7 @@ class RewardMap:
         self._R = np.zeros(grid.shape)
         self._R32 = np.zeros(grid.shape, dtype=np.float32)  # float32(R), kept with it
         self._work = np.zeros(grid.shape)  # the sigmoid's argument of a whole-grid recompute
+        self._spare: tuple[FloatArray, FloatArray, NDArray[np.float32]] | None = None
         self.version = 0
         self.full_recomputes = 0
 
@@ -373,13 +375,16 @@ class RewardMap:
     def set_corridor(self, corridor: FloatArray) -> None:
         """A new corridor layer P (`corridor_relevance` of the new route, made elsewhere, e.g.
         beside the controller's step): recompute the whole reward."""
+        self._P = self._checked(corridor)
+        self._recompute_all()
+
+    def _checked(self, corridor: FloatArray) -> FloatArray:
         P = np.asarray(corridor, dtype=np.float64)
         if P.shape != self.grid.shape:
             raise ValidationError(
                 f"corridor layer {P.shape} does not match the grid {self.grid.shape}"
             )
-        self._P = np.ascontiguousarray(P)
-        self._recompute_all()
+        return np.ascontiguousarray(P)
 
     def set_belief(
         self,
@@ -430,35 +435,87 @@ class RewardMap:
 
     def _recompute_all(self, q: float | None = None) -> None:
         """lambda_bar at normaliser ``q`` (None: the current one) and R over the whole grid, in
-        place: the same floats as `normalised_exposure` and `reward`, in two compiled passes
-        and numpy's tanh for the gated reward (no temporaries of the grid's size to allocate
-        and fault in: 3.2 M cells, 0.12 s before, ~0.02 s now)."""
-        p = self.params
+        place (see :meth:`_compute_into`)."""
         if q is None:
             q = self._quantile()
         self._scale = q
-        lam = self._lam.ravel()
-        lam_bar = self._lam_bar.ravel()
-        cells = self._cells.ravel() if self._cells is not None else np.ones(1, dtype=np.bool_)
-        gated = p.kind is RewardKind.GATED
-        work = self._work.ravel()
-        _exposure_pass(
-            lam, cells, self._cells is not None, q, gated, p.kappa, p.theta_sigma, lam_bar, work
-        )
-        if gated:
-            np.tanh(work, out=work)
-            square = p.eta_p == 2.0
-            Pe = self._P if square else self._P**p.eta_p  # numpy's own power (and its 2.0 path)
-            _gated_pass(
-                self._P.ravel(), np.asarray(Pe).ravel(), square, self._H.ravel(), lam_bar, work,
-                p.w_p, p.w_h, p.delta_f, 1.0 - p.delta_f, p.w_p + p.w_h, p.gamma_0, p.sigma_g,
-                p.w_lambda, self._R.ravel(), self._R32.ravel(),
-            )  # fmt: skip
-        else:
-            self._R[...] = reward(self._P, self._H, self._lam_bar, p)
-            self._R32[...] = self._R
+        self._compute_into(self._P, q, self._lam_bar, self._work, self._R, self._R32)
         self.version += 1
         self.full_recomputes += 1
+
+    def _compute_into(
+        self,
+        P: FloatArray,
+        q: float,
+        lam_bar: FloatArray,
+        work: FloatArray,
+        R: FloatArray,
+        R32: NDArray[np.float32],
+    ) -> None:
+        """lambda_bar and R of corridor ``P`` over the current belief layers at normaliser
+        ``q``, into the given buffers: the same floats as `normalised_exposure` and `reward`,
+        in two compiled passes and numpy's tanh for the gated reward (no temporaries of the
+        grid's size to allocate and fault in: 3.2 M cells, 0.12 s before, ~0.02 s now)."""
+        p = self.params
+        lam = self._lam.ravel()
+        lb = lam_bar.ravel()
+        cells = self._cells.ravel() if self._cells is not None else np.ones(1, dtype=np.bool_)
+        gated = p.kind is RewardKind.GATED
+        w = work.ravel()
+        _exposure_pass(lam, cells, self._cells is not None, q, gated, p.kappa, p.theta_sigma, lb, w)
+        if gated:
+            np.tanh(w, out=w)
+            square = p.eta_p == 2.0
+            Pe = P if square else P**p.eta_p  # numpy's own power (and its 2.0 path)
+            _gated_pass(
+                P.ravel(), np.asarray(Pe).ravel(), square, self._H.ravel(), lb, w,
+                p.w_p, p.w_h, p.delta_f, 1.0 - p.delta_f, p.w_p + p.w_h, p.gamma_0, p.sigma_g,
+                p.w_lambda, R.ravel(), R32.ravel(),
+            )  # fmt: skip
+        else:
+            R[...] = reward(P, self._H, lam_bar, p)
+            R32[...] = R
+
+    def stage_corridor(self, corridor: FloatArray) -> StagedCorridor:
+        """What :meth:`set_corridor` would make of ``corridor`` now, computed into spare
+        buffers without changing the map: for a thread beside the map's owner, while nothing
+        changes the belief layers. :meth:`commit` makes it current."""
+        P = self._checked(corridor)
+        q = self._quantile()
+        spare = self._spare
+        self._spare = None
+        if spare is None:
+            shape = self.grid.shape
+            spare = (np.empty(shape), np.empty(shape), np.empty(shape, dtype=np.float32))
+        lam_bar, R, R32 = spare
+        work = np.empty(self.grid.shape)
+        self._compute_into(P, q, lam_bar, work, R, R32)
+        return StagedCorridor(P, q, lam_bar, R, R32, self.version)
+
+    def commit(self, staged: StagedCorridor) -> None:
+        """Make a staged corridor current: the map then is what :meth:`set_corridor` would
+        have made at staging. If the belief layers changed since, it is computed again now."""
+        if staged.version != self.version:
+            self.set_corridor(staged.corridor)
+            return
+        self._spare = (self._lam_bar, self._R, self._R32)
+        self._P, self._scale = staged.corridor, staged.scale
+        self._lam_bar, self._R, self._R32 = staged.lam_bar, staged.R, staged.R32
+        self.version += 1
+        self.full_recomputes += 1
+
+
+@dataclass(frozen=True, eq=False)
+class StagedCorridor:
+    """A corridor layer and the reward it makes, computed beside :class:`RewardMap`'s owner
+    (:meth:`RewardMap.stage_corridor`) for :meth:`RewardMap.commit`."""
+
+    corridor: FloatArray
+    scale: float
+    lam_bar: FloatArray
+    R: FloatArray
+    R32: NDArray[np.float32]
+    version: int
 
 
 @numba.njit(cache=True, nogil=True)

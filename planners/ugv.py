@@ -133,9 +133,26 @@ def cost_per_metre(
     lam = np.asarray(lambda_risk, dtype=np.float64)
     if v.shape != lam.shape:
         raise ValidationError(f"speed field {v.shape} and lambda_risk {lam.shape} differ in shape")
-    with np.errstate(divide="ignore"):
-        c = np.where(v > 0.0, (1.0 + params.beta_s * lam) / (params.v_max_m_s * v), np.inf)
-    return np.asarray(c, dtype=np.float64)
+    out = np.empty(v.shape)
+    _cost_kernel(
+        np.ascontiguousarray(v).ravel(), np.ascontiguousarray(lam).ravel(), float(params.beta_s),
+        float(params.v_max_m_s), out.ravel(),
+    )  # fmt: skip
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _cost_kernel(
+    v: NDArray[np.float64],
+    lam: NDArray[np.float64],
+    beta: float,
+    v_max: float,
+    out: NDArray[np.float64],
+) -> None:
+    """``np.where(v > 0, (1 + beta lam) / (v_max v), inf)``, the same floats, one pass (numpy
+    made five temporaries of the grid's size: ~60 ms on 3.2 M cells)."""
+    for i in range(v.size):
+        out[i] = (1.0 + beta * lam[i]) / (v_max * v[i]) if v[i] > 0.0 else np.inf
 
 
 # ---- compiled kernels -------------------------------------------------------------------
@@ -735,6 +752,7 @@ class UgvPlanner:
         *,
         warm: bool = True,
         blocked: NDArray[np.bool_] | None = None,
+        cost: NDArray[np.float64] | None = None,
     ) -> Route | NoPath:
         """Optimal route from ``start`` to ``goal`` under ``lambda_risk``.
 
@@ -747,8 +765,11 @@ class UgvPlanner:
         areas), on top of the impassable terrain; the start cell is never blocked (a route may
         leave an area it starts in). The heuristic is built on the costs without the blocks,
         which are a floor of the blocked costs, so it stays admissible when blocks come and go.
+
+        ``cost``: :meth:`cost` of ``lambda_risk``, when the caller has it already.
         """
-        cost = self.cost(lambda_risk)
+        if cost is None:
+            cost = self.cost(lambda_risk)
         heuristic = None
         if warm:
             heuristic = self._heuristic(_check_cell("goal", goal, cost.shape), cost)

@@ -46,7 +46,7 @@ def test_scale_benchmark_mission_case_reports_its_figures() -> None:
 
     row = child_mission("0.25M", 3, 30.0)
     assert row["cells"] == 250_000 and row["uavs"] == 3 and row["steps"] == 60
-    assert row["max_plans_per_step"] == 2 and row["most_plans_in_a_step"] <= 2
+    assert row["max_plans_per_step"] == 1 and row["most_plans_in_a_step"] <= 1
     assert row["plans"] >= 3 * 5  # every UAV plans every 5 s (the first three at t = 0 too)
     assert row["missed_cycles"] == 0
     assert 0 < row["step_p50_ms"] <= row["step_p99_ms"] <= row["step_max_ms"]

@@ -309,6 +309,7 @@ def fly(cfg: GcsCmdConfig, *, stream: Any = None) -> dict[str, Any]:
                 info["foxglove"] = foxglove.url
                 print(f"Foxglove live: {foxglove.url} (layout: {layout_path})",
                       file=stream or sys.stderr, flush=True)  # fmt: skip
+
             def handle(req: Any) -> dict[str, Any]:
                 if isinstance(req, dict) and req.get("kind") == "status":
                     return {"gcs_status": None if gcs is None else gcs.last_status}

@@ -124,8 +124,7 @@ def run_experiment(
         # into out/trials (a worker's disk is not the client's)
         with Client(dask_address) as client:  # type: ignore[no-untyped-call]
             futures = {
-                client.submit(run_trial_condition, spec, c, k, pure=False): (c, k)
-                for c, k in todo
+                client.submit(run_trial_condition, spec, c, k, pure=False): (c, k) for c, k in todo
             }
             for fut in as_completed(list(futures)):  # type: ignore[no-untyped-call]
                 c, k = futures[fut]

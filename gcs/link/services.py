@@ -40,8 +40,10 @@ class FleetServices(Protocol):
     def lock(self) -> Any: ...  # the fleet's RLock: its state and its vehicles' state
     def wait_for(self, predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
         """Block until ``predicate()`` holds (``timeout_s`` of mission time)."""
+
     def sleep(self, seconds: float) -> None:
         """Wait ``seconds`` of mission time."""
+
     def submit_io(
         self,
         vehicle: Any,
@@ -49,11 +51,15 @@ class FleetServices(Protocol):
         future: Future[Any] | None = None,
     ) -> None:
         """Run ``fn(protocol time)`` in the I/O thread and send what it returns to ``vehicle``."""
+
     def send_message(self, vehicle: Any, msg: Any) -> None:
         """Send ``msg`` to ``vehicle`` from the I/O thread."""
+
     def io_send(self, vehicle: Any, msgs: list[Any]) -> None:
         """Send to ``vehicle`` now (call from the I/O thread only)."""
+
     def emit(self, event: LinkEvent) -> None:
         """Record a link event."""
+
     def count_stray(self) -> None:
         """Count a request that belonged to no transfer."""

@@ -159,7 +159,8 @@ def _state(s: Mapping[str, Any]) -> str:
         n = len(s["damaged"])
         parts.append(
             f"DAMAGED: {n} corrupt chunk{'s' if n > 1 else ''} skipped, the rest was read ("
-            + "; ".join(s["damaged"]) + ")"
+            + "; ".join(s["damaged"])
+            + ")"
         )
     if s["truncated"]:
         parts.append("TRUNCATED: " + str(s["problem"]))
@@ -288,8 +289,10 @@ def rerun(data: MissionLogData, build: Builder) -> tuple[Any, Any, VerifyResult]
     logged_version, current = data.outrider_version, outrider_version()
 
     def result(steps: int, mismatch: Mismatch | None) -> tuple[Any, Any, VerifyResult]:
-        return controller, world, VerifyResult(
-            steps, len(data.steps), mismatch, logged_version, current
+        return (
+            controller,
+            world,
+            VerifyResult(steps, len(data.steps), mismatch, logged_version, current),
         )
 
     for k, (inp, out) in enumerate(data.steps):

@@ -278,3 +278,32 @@ def test_a_whole_grid_recompute_is_the_numpy_forms_to_the_bit(
     zero.set_belief(H, np.zeros(GRID.shape))
     P = corridor_relevance(GRID, ROUTE, p.corridor_width_m)
     np.testing.assert_array_equal(zero.values, reward(P, H, np.zeros(GRID.shape), p))
+
+
+def test_a_staged_corridor_is_what_set_corridor_makes_and_a_stale_one_is_made_again() -> None:
+    H, lam = layers(6)
+    other = np.array([[r, 20] for r in range(60)])
+    P = corridor_relevance(GRID, other, 250.0)
+    direct, staged = RewardMap(GRID), RewardMap(GRID)
+    for m in (direct, staged):
+        m.set_route(ROUTE)
+        m.set_belief(H, lam)
+    before = staged.values.copy()
+    s = staged.stage_corridor(P)
+    np.testing.assert_array_equal(staged.values, before)  # staging changes nothing
+    direct.set_corridor(P)
+    staged.commit(s)
+    for a, b in ((direct.values, staged.values), (direct.values32, staged.values32),
+                 (direct.exposure, staged.exposure), (direct.corridor, staged.corridor)):  # fmt: skip
+        np.testing.assert_array_equal(a, b)
+    # staged, then the belief moved: the commit computes it again on the new layers
+    s = staged.stage_corridor(corridor_relevance(GRID, ROUTE, 250.0))
+    H2 = H.copy()
+    H2[10:20, 10:20] *= 0.3
+    for m in (direct, staged):
+        m.set_belief(H2, lam, window=(slice(10, 20), slice(10, 20)))
+    staged.commit(s)
+    direct.set_route(ROUTE)
+    np.testing.assert_array_equal(direct.values, staged.values)
+    with pytest.raises(ValidationError, match="does not match the grid"):
+        staged.stage_corridor(np.zeros((3, 3)))

@@ -265,3 +265,19 @@ def test_waypoints_on_open_ground_are_the_end_points() -> None:
     wps = route_waypoints(route[0], cost)
     assert wps.tolist() == [[0, 0], [49, 30]]
     assert polyline_cost(cost, wps, CELL) == pytest.approx(CELL * math.hypot(49, 30))
+
+
+def test_the_cost_grid_is_numpys_formula_to_the_bit() -> None:
+    from planners.ugv import UgvParams, cost_per_metre
+
+    rng = np.random.default_rng(3)
+    v = rng.random((90, 70))
+    v[rng.random(v.shape) < 0.2] = 0.0
+    lam = 0.003 * np.exp(rng.normal(0, 1.0, v.shape))
+    lam[0, :5] = [0.0, np.inf, np.nan, 1e300, 5e-324]
+    p = UgvParams()
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        want = np.where(v > 0.0, (1.0 + p.beta_s * lam) / (p.v_max_m_s * v), np.inf)
+    np.testing.assert_array_equal(cost_per_metre(v, lam, p), want)
+    # and any layout the caller has (a transposed view)
+    np.testing.assert_array_equal(cost_per_metre(v.T, lam.T, p), want.T)
