@@ -63,6 +63,12 @@ __all__ = [
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
+# The row prefix sums of a plan's reward and its sampling CDF, each row made on first use
+# (:func:`_row`): (csum, cdf, stamp, gen, reward32, labels, factor, sampling, power, row_end)
+RowSums = tuple[
+    FloatArray, FloatArray, IntArray, IntArray, NDArray[np.float32], NDArray[np.int32],
+    NDArray[np.float32], NDArray[np.float32], FloatArray, FloatArray,
+]  # fmt: skip
 
 MAX_IV_PER_ROW = 6  # intervals kept per row while sweeping one edge (more are merged)
 
@@ -462,7 +468,7 @@ def _sweep(
 
 @numba.njit(cache=True, nogil=True)
 def _new_reward(
-    csum: FloatArray,  # (rows, cols + 1) row prefix sums of R
+    csum: RowSums,  # (rows, cols + 1) row prefix sums of R, each row made on first use
     e_rows: IntArray,
     e_iv: IntArray,
     e_ptr: IntArray,
@@ -486,6 +492,7 @@ def _new_reward(
     total = 0.0
     if nr == 0:
         return 0.0
+    cs = csum[0]
     er0 = e_rows[0]
     er1 = e_rows[nr - 1]
     ec0 = e_iv[e_ptr[0], 0]
@@ -517,6 +524,7 @@ def _new_reward(
         n_act += 1
     for i in range(nr):
         r = e_rows[i]
+        _row(csum, r)
         m = 0
         for q in range(n_act):
             k0 = cursor[q, 0]
@@ -553,12 +561,12 @@ def _new_reward(
                 if ca > b:
                     break
                 if ca > cur:
-                    total += csum[r, ca] - csum[r, cur]
+                    total += cs[r, ca] - cs[r, cur]
                 cur = max(cur, cb + 1)
                 if cur > b:
                     break
             if cur <= b:
-                total += csum[r, b + 1] - csum[r, cur]
+                total += cs[r, b + 1] - cs[r, cur]
     return total
 
 
@@ -595,7 +603,7 @@ def _sweep_and_score(
     nf: FloatArray,
     ni: IntArray,
     pools: tuple[IntArray, IntArray, IntArray, IntArray],
-    csum: FloatArray,
+    csum: RowSums,
     geo: FloatArray,
     shape: tuple[int, int],
     scratch: tuple[IntArray, IntArray, IntArray, IntArray, IntArray, IntArray, IntArray, IntArray],
@@ -658,7 +666,7 @@ def _edge_gain(
     nf: FloatArray,
     ni: IntArray,
     pools: tuple[IntArray, IntArray, IntArray, IntArray],
-    csum: FloatArray,
+    csum: RowSums,
     geo: FloatArray,
     shape: tuple[int, int],
     scratch: tuple[IntArray, IntArray, IntArray, IntArray, IntArray, IntArray, IntArray, IntArray],
@@ -682,7 +690,7 @@ def _try_add(
     n_nodes: int,
     pools: tuple[IntArray, IntArray, IntArray, IntArray],
     pool_used: IntArray,  # [rows used, intervals used]
-    csum: FloatArray,
+    csum: RowSums,
     geo: FloatArray,  # ox, oy, cell, rho, chord, radius, budget, margin, prune_r, prune_h, spread
     shape: tuple[int, int],
     scratch: tuple[IntArray, IntArray, IntArray, IntArray, IntArray, IntArray, IntArray, IntArray],
@@ -775,7 +783,7 @@ def _greedy_step(
     n_nodes: int,
     pools: tuple[IntArray, IntArray, IntArray, IntArray],
     pool_used: IntArray,
-    csum: FloatArray,
+    csum: RowSums,
     geo: FloatArray,
     shape: tuple[int, int],
     scratch: tuple[IntArray, IntArray, IntArray, IntArray, IntArray, IntArray, IntArray, IntArray],
@@ -842,13 +850,12 @@ def _greedy_step(
 def _grow_kernel(
     n_samples: int,
     uniforms: FloatArray,  # (n_samples, 3)
-    cdf: FloatArray,  # cumulative sampling weights over flat cells
     nf: FloatArray,
     ni: IntArray,
     n_nodes: int,
     pools: tuple[IntArray, IntArray, IntArray, IntArray],
     pool_used: IntArray,
-    csum: FloatArray,
+    csum: RowSums,
     geo: FloatArray,
     shape: tuple[int, int],
     max_edge: float,
@@ -866,7 +873,7 @@ def _grow_kernel(
     oy = geo[1]
     cell = geo[2]
     rho = geo[3]
-    total_w = cdf[cdf.size - 1]
+    total_w = csum[9][rows - 1]  # the sampling CDF's total: the last row's end
     turn_w = 0.5 * math.pi * rho  # (1 - cos a) is 2 at a = pi: a turn-around costs pi rho
     near_idx = np.empty(max_near + 1, dtype=np.int64)
     near_d = np.empty(max_near + 1)
@@ -874,9 +881,7 @@ def _grow_kernel(
         if total_w <= 0:
             break
         u = uniforms[it, 0] * total_w
-        flat = np.searchsorted(cdf, u, side="right")
-        if flat >= rows * cols:
-            flat = rows * cols - 1
+        flat = _sample_cell(csum, u)
         r = flat // cols
         c = flat % cols
         sx = ox + (c + uniforms[it, 1]) * cell
@@ -1013,7 +1018,7 @@ def _reevaluate_kernel(
     ni: IntArray,
     n_nodes: int,
     pools: tuple[IntArray, IntArray, IntArray, IntArray],
-    csum: FloatArray,
+    csum: RowSums,
     budget: float,
     margin: float,
     anc: IntArray,
@@ -1203,55 +1208,105 @@ def _prefix_sums(
 
 
 @numba.njit(cache=True, nogil=True)
-def _prefix_sums_scaled(
+def _row_totals_scaled(
     reward: NDArray[np.float32],
     labels: NDArray[np.int32],
     factor: NDArray[np.float32],
     sampling: NDArray[np.float32],
     power: float,
-    csum: FloatArray,
-    cdf: FloatArray,
+    row_end: FloatArray,
 ) -> tuple[int, int]:
-    """:func:`_prefix_sums` of ``factor[labels] * reward`` (float32 products, then float64),
-    sampling from ``sampling[labels] * reward`` when ``sampling`` is not empty, else from the
-    scaled reward (:class:`RegionScale`; its labels were checked to lie in ``factor``)."""
+    """The read-only pass of a plan on ``factor[labels] * reward`` (float32 products, then
+    float64; :class:`RegionScale`), sampling from ``sampling[labels] * reward`` when
+    ``sampling`` is not empty, else from the scaled reward: ``row_end[r]``, the flat sampling
+    CDF at the end of row ``r`` (the same running float64 sum :func:`_prefix_sums` makes), and
+    how many cells of the reward and of the weights are negative or not finite. :func:`_row`
+    makes a row's prefix sums and CDF from it, exactly as the whole pass would."""
     rows, cols = reward.shape
     acc = 0.0
     bad_r = 0
     bad_w = 0
-    k = 0
     fast = power == 2.0 and sampling.size == 0
     for r in range(rows):
-        run = 0.0
         rr = reward[r]
         ll = labels[r]
-        cs = csum[r]
-        cs[0] = 0.0
         if fast:  # the default: sample from the scaled reward, squared; branch-free
             for c in range(cols):
                 v = np.float64(factor[ll[c]] * rr[c])  # the float32 product, then float64
                 bad_r += not (v >= 0.0 and v < np.inf)
-                run += v
-                cs[c + 1] = run
                 acc += v * v
-                cdf[k] = acc
-                k += 1
         else:
             for c in range(cols):
                 x = rr[c]
                 lab = ll[c]
                 v = np.float64(factor[lab] * x)
                 bad_r += not (v >= 0.0 and v < np.inf)
-                run += v
-                cs[c + 1] = run
                 w = np.float64(sampling[lab] * x) if sampling.size > 0 else v
                 if not (w >= 0.0 and w < np.inf):
                     bad_w += 1
                     w = np.float64(0.0)
                 acc += w * w if power == 2.0 else (w**power if w > 0.0 else 0.0)
-                cdf[k] = acc
-                k += 1
+        row_end[r] = acc
     return bad_r, bad_r if fast else bad_w
+
+
+@numba.njit(cache=True, nogil=True)
+def _row(lz: RowSums, r: int) -> None:
+    """Make row ``r`` of the plan's prefix sums and sampling CDF, if this plan has not yet:
+    the same floats the whole pass (:func:`_prefix_sums`) gives, the CDF's running sum taken
+    on from the end of the row before (``row_end``)."""
+    csum, cdf, stamp, gen, reward, labels, factor, sampling, power_a, row_end = lz
+    if stamp[r] == gen[0]:
+        return
+    cols = csum.shape[1] - 1
+    power = power_a[0]
+    acc = row_end[r - 1] if r > 0 else 0.0
+    run = 0.0
+    rr = reward[r]
+    ll = labels[r]
+    cs = csum[r]
+    cs[0] = 0.0
+    k = r * cols
+    if power == 2.0 and sampling.size == 0:
+        for c in range(cols):
+            v = np.float64(factor[ll[c]] * rr[c])
+            run += v
+            cs[c + 1] = run
+            acc += v * v
+            cdf[k] = acc
+            k += 1
+    else:
+        for c in range(cols):
+            x = rr[c]
+            lab = ll[c]
+            v = np.float64(factor[lab] * x)
+            run += v
+            cs[c + 1] = run
+            w = np.float64(sampling[lab] * x) if sampling.size > 0 else v
+            if not (w >= 0.0 and w < np.inf):
+                w = np.float64(0.0)
+            acc += w * w if power == 2.0 else (w**power if w > 0.0 else 0.0)
+            cdf[k] = acc
+            k += 1
+    stamp[r] = gen[0]
+
+
+@numba.njit(cache=True, nogil=True)
+def _sample_cell(lz: RowSums, u: float) -> int:
+    """``searchsorted(cdf, u, side="right")`` over the whole flat CDF (clipped to the last
+    cell), from the row ends and the one row it falls in: the first row whose end exceeds
+    ``u`` holds the first cell whose CDF does (the CDF never decreases)."""
+    csum = lz[0]
+    cdf = lz[1]
+    row_end = lz[9]
+    rows: int = row_end.size
+    cols: int = csum.shape[1] - 1
+    r = int(np.searchsorted(row_end, u, side="right"))
+    if r >= rows:
+        return rows * cols - 1
+    _row(lz, r)
+    c = int(np.searchsorted(cdf[r * cols : (r + 1) * cols], u, side="right"))
+    return r * cols + min(c, cols - 1)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -1398,6 +1453,9 @@ class IppWorkspace:
         self.shape = grid.shape
         self.csum = np.empty((grid.rows, grid.cols + 1))
         self.cdf = np.empty(grid.rows * grid.cols)
+        self.row_end = np.zeros(grid.rows)  # the sampling CDF at the end of each row
+        self.stamp = np.zeros(grid.rows, dtype=np.int64)  # the plan each row was made for
+        self.gen = np.zeros(1, dtype=np.int64)  # the plan being made
 
 
 @dataclass
@@ -1438,7 +1496,7 @@ class IppPlanner:
             raise ValidationError(
                 f"workspace of grid {ws.shape} != the planner's {self.grid.shape}"
             )
-        self._csum, self._cdf = ws.csum, ws.cdf
+        self._ws = ws
         p = self.params
         self._geo = np.array(
             [
@@ -1533,7 +1591,9 @@ class IppPlanner:
         p = self.params
         if not all(math.isfinite(v) for v in pose):
             raise ValidationError(f"pose must be finite, got {pose}")
-        csum, cdf = self._csum, self._cdf
+        ws = self._ws
+        ws.gen[0] += 1  # a new plan: every row of the prefix sums is stale
+        power = np.array([float(p.sampling_power)])
         if scale is not None:
             r32 = np.asarray(reward)
             if r32.shape != self.grid.shape or r32.dtype != np.float32:
@@ -1545,15 +1605,15 @@ class IppPlanner:
                 raise ValidationError("region labels must match the grid")
             if sampling_weights is not None:
                 raise ValidationError("give sampling weights or a region scale's, not both")
-            bad_r, bad_w = _prefix_sums_scaled(
-                np.ascontiguousarray(r32),
-                np.ascontiguousarray(scale.labels),
-                np.ascontiguousarray(scale.reward),
+            lz: RowSums = (
+                ws.csum, ws.cdf, ws.stamp, ws.gen, np.ascontiguousarray(r32),
+                np.ascontiguousarray(scale.labels), np.ascontiguousarray(scale.reward),
                 np.empty(0, np.float32) if scale.sampling is None else scale.sampling,
-                float(p.sampling_power),
-                csum,
-                cdf,
-            )
+                power, ws.row_end,
+            )  # fmt: skip
+            # one read-only pass (the row ends of the sampling CDF, and the checks); the rows
+            # of the prefix sums and the CDF are made when an edge or a sample first needs them
+            bad_r, bad_w = _row_totals_scaled(*lz[4:8], float(power[0]), ws.row_end)
         else:
             reward = np.asarray(reward, dtype=np.float64)
             if reward.shape != self.grid.shape:
@@ -1566,9 +1626,16 @@ class IppPlanner:
                 np.ascontiguousarray(weights, dtype=np.float64),
                 sampling_weights is None,
                 float(p.sampling_power),
-                csum,
-                cdf,
+                ws.csum,
+                ws.cdf,
             )
+            ws.row_end[:] = ws.cdf.reshape(self.grid.shape)[:, -1]
+            ws.stamp[:] = ws.gen[0]  # every row made
+            lz = (
+                ws.csum, ws.cdf, ws.stamp, ws.gen, np.empty((0, 0), np.float32),
+                np.empty((0, 0), np.int32), np.empty(0, np.float32), np.empty(0, np.float32),
+                power, ws.row_end,
+            )  # fmt: skip
         if bad_r:
             raise ValidationError(f"reward must be finite and >= 0 ({bad_r} cells are not)")
         if bad_w:
@@ -1603,7 +1670,7 @@ class IppPlanner:
                     tree.ni,
                     tree.n,
                     tree.pools,
-                    csum,
+                    lz,
                     p.budget_m,
                     p.budget_margin_m,
                     sc[5],
@@ -1622,11 +1689,9 @@ class IppPlanner:
         n_before = tree.n
         default_n = p.n_samples_recycled if recycled else p.n_samples
         if should_stop is None:
-            self._grow(
-                tree, default_n if n_samples is None else int(n_samples), csum, cdf, counters
-            )
+            self._grow(tree, default_n if n_samples is None else int(n_samples), lz, counters)
         else:
-            while not should_stop() and self._grow(tree, chunk, csum, cdf, counters):
+            while not should_stop() and self._grow(tree, chunk, lz, counters):
                 pass
         self._tree = tree
         return self._result(
@@ -1649,9 +1714,7 @@ class IppPlanner:
             return later if len(later) else first[None, :]
         return np.concatenate([first[None, :], later])
 
-    def _grow(
-        self, tree: _Tree, n: int, csum: FloatArray, cdf: FloatArray, counters: IntArray
-    ) -> bool:
+    def _grow(self, tree: _Tree, n: int, csum: RowSums, counters: IntArray) -> bool:
         """Draw ``n`` samples into the tree; False when it cannot grow any more (every node
         closed, or ``max_nodes`` reached)."""
         p = self.params
@@ -1662,7 +1725,6 @@ class IppPlanner:
             res = _grow_kernel(
                 left,
                 uniforms,
-                cdf,
                 tree.nf,
                 tree.ni,
                 tree.n,

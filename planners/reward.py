@@ -337,6 +337,7 @@ class RewardMap:
         self._R32 = np.zeros(grid.shape, dtype=np.float32)  # float32(R), kept with it
         self._work = np.zeros(grid.shape)  # the sigmoid's argument of a whole-grid recompute
         self._spare: tuple[FloatArray, FloatArray, NDArray[np.float32]] | None = None
+        self._stage_work: FloatArray | None = None
         self.version = 0
         self.full_recomputes = 0
 
@@ -488,8 +489,9 @@ class RewardMap:
             shape = self.grid.shape
             spare = (np.empty(shape), np.empty(shape), np.empty(shape, dtype=np.float32))
         lam_bar, R, R32 = spare
-        work = np.empty(self.grid.shape)
-        self._compute_into(P, q, lam_bar, work, R, R32)
+        if self._stage_work is None:  # the staging thread's own (the map's is the owner's)
+            self._stage_work = np.empty(self.grid.shape)
+        self._compute_into(P, q, lam_bar, self._stage_work, R, R32)
         return StagedCorridor(P, q, lam_bar, R, R32, self.version)
 
     def commit(self, staged: StagedCorridor) -> None:

@@ -329,8 +329,14 @@ def test_a_region_scale_plans_exactly_what_the_materialised_masks_plan(
             pb = b.plan(pose=(*CENTRE, 0.3 * cycle), reward=r32, scale=scale, flown_m=flown)
             np.testing.assert_array_equal(pa.waypoints, pb.waypoints)
             assert pa.stats == pb.stats
-            np.testing.assert_array_equal(a._csum, b._csum)
-            np.testing.assert_array_equal(a._cdf, b._cdf)
+            # the rows the scaled plan made (on first use) are the whole pass's
+            wa, wb = a._ws, b._ws
+            made = wb.stamp == wb.gen[0]  # (none where the UAV's reward is all zero)
+            np.testing.assert_array_equal(wa.csum[made], wb.csum[made])
+            np.testing.assert_array_equal(
+                wa.cdf.reshape(GRID.shape)[made], wb.cdf.reshape(GRID.shape)[made]
+            )
+            np.testing.assert_array_equal(wa.row_end, wb.row_end)
 
 
 def test_a_region_scale_that_does_not_fit_is_refused(reward: np.ndarray) -> None:
@@ -379,3 +385,37 @@ def test_planners_sharing_a_workspace_plan_as_if_each_had_its_own(reward: np.nda
     small = Grid(100, 100, 10.0, "EPSG:32632", 600000.0, 5403000.0)
     with pytest.raises(ValidationError, match="workspace of grid"):
         IppPlanner(small, np.random.default_rng(0), workspace=shared)
+
+
+@pytest.mark.parametrize("power", [2.0, 1.5])
+@pytest.mark.parametrize("biased", [False, True])
+def test_rows_made_on_first_use_are_the_whole_pass_to_the_bit(power: float, biased: bool) -> None:
+    """A plan's prefix sums and sampling CDF, made row by row when first needed from the
+    read-only pass's row ends, are the whole pass's floats; a sample falls in the cell the
+    whole CDF's searchsorted gives."""
+    from planners.ipp import _prefix_sums, _row, _row_totals_scaled, _sample_cell
+
+    rng = np.random.default_rng(11)
+    rows, cols = 37, 53
+    r32 = rng.random((rows, cols)).astype(np.float32)
+    r32[rng.random((rows, cols)) < 0.3] = 0.0
+    r32[5] = 0.0  # a row of nothing
+    labels = rng.integers(0, 4, (rows, cols)).astype(np.int32)
+    factor = np.array([1.0, 0.4, 0.0, 0.7], np.float32)
+    sampling = np.array([1.0, 0.2, 0.5, 0.0], np.float32) if biased else np.empty(0, np.float32)
+    v = (factor[labels] * r32).astype(np.float64)
+    w = (sampling[labels] * r32).astype(np.float64) if biased else v
+    csum_ref, cdf_ref = np.empty((rows, cols + 1)), np.empty(rows * cols)
+    _prefix_sums(v, w, not biased, power, csum_ref, cdf_ref)
+    csum, cdf = np.full((rows, cols + 1), np.nan), np.full(rows * cols, np.nan)
+    stamp, gen, row_end = np.zeros(rows, np.int64), np.ones(1, np.int64), np.zeros(rows)
+    assert _row_totals_scaled(r32, labels, factor, sampling, power, row_end) == (0, 0)
+    np.testing.assert_array_equal(row_end, cdf_ref.reshape(rows, cols)[:, -1])
+    lz = (csum, cdf, stamp, gen, r32, labels, factor, sampling, np.array([power]), row_end)
+    for u in rng.random(200) * row_end[-1]:
+        want = min(int(np.searchsorted(cdf_ref, u, side="right")), rows * cols - 1)
+        assert _sample_cell(lz, float(u)) == want
+    for r in rng.permutation(rows):
+        _row(lz, int(r))
+    np.testing.assert_array_equal(csum, csum_ref)
+    np.testing.assert_array_equal(cdf, cdf_ref)

@@ -275,13 +275,16 @@ def test_silent_vehicles_time_out_in_wall_seconds_and_ctrl_c_stops_the_wait(
 def test_a_team_planning_in_turn_starts_every_uav_and_replays(tmp_path: Path) -> None:
     """``max_plans_per_step = 1`` with four UAVs: three of them get their first plan in later
     steps than the UGV's route; each is started then (armed, mission flown, not left on the
-    ground), and the log re-runs step for step. (How many cycles are missed depends on how
-    fast a loaded machine steps at speedup 20: reported, not asserted.)"""
+    ground), and the log re-runs step for step -- with the UGV's route changes computed beside
+    the step (``route_in_background``), each applied one step after the detection that asked
+    for it. (How many cycles are missed depends on how fast a loaded machine steps at speedup
+    20: reported, not asserted.)"""
     mission = tmp_path / "team.toml"
     uavs = "".join(f'\n[[vehicles]]\nname = "s{i}"\ntype = "fixed_wing"\n' for i in range(4))
     mission.write_text(
         SHORT_MISSION.split("[[vehicles]]")[0]
-        + '[planner]\nmax_plans_per_step = 1\n\n[[vehicles]]\nname = "ugv"\ntype = "ugv"\n'
+        + "[planner]\nmax_plans_per_step = 1\nroute_in_background = true\n\n"
+        + '[[vehicles]]\nname = "ugv"\ntype = "ugv"\n'
         + uavs,
         encoding="utf-8",
     )
@@ -294,7 +297,14 @@ def test_a_team_planning_in_turn_starts_every_uav_and_replays(tmp_path: Path) ->
     s = json.loads(p.stdout.strip().splitlines()[-1])
     assert s["reached_goal"] is True and s["errors"] == []
     assert isinstance(s["missed_cycles"], int) and s["plan_wait_max_s"] >= 0
+    assert s["replans"] >= 1  # a threat detected on the way: a route change beside the step
     data = read_log(out / "gcs.mcap", frames=False)
+    outs = [out_rec for _, out_rec in data.steps]
+    k = next(i for i, o in enumerate(outs) if o["replanned"])  # the first route change
+    assert outs[k]["ugv"] is not None and outs[k]["ugv"]["continues_from"] is not None
+    # asked for one step before (a detection, or the belief along the route), which sent no
+    # route itself: the change was computed beside that step
+    assert k >= 2 and outs[k - 1]["ugv"] is None
     for name in ("s0", "s1", "s2", "s3"):
         fixes = data.fixes[name]
         flown = max(
