@@ -7,16 +7,26 @@ grid sizes 0.25 / 1 / 3.2 / 6.25 M cells and teams of N = 3 / 6 / 12 / 24 UAVs.
 * **routing**: :func:`benchmarks.bench_ugv.bench_world` on the large world: our exact A*
   replans after threat detections vs scipy's Dijkstra from the same cell on the same graph
   (``replan_ratio_vs_scipy_large``; costs checked equal).
+* **route change**: a UGV route change's whole-grid layers on the large world, ours against the
+  numpy/scipy forms they replace, the same floats (checked): the corridor layer (exact EDT and
+  exp; scipy's ``distance_transform_edt``), the reward's whole-grid recompute, the UGV cost
+  grid (``route_change_large``, ratios).
 * **team x grid**: for each grid (procedural 5 km and 10 km, the whole of Liechtenstein,
   procedural 25 km) and each N, one mission in its own process: the trial draw of the paper's
   setup (UAVs uniform over the domain, start-goal 40-60 % of the world's shorter side apart),
   soft coordination, gated reward, ``max_plans_per_step = ceil(1.25 N dt / period)`` (the
-  plans due per step and a quarter more: the setting a big team's mission file carries), ``mission_s`` of mission in the lockstep fleet.
-  Timed: each ``MissionController.step`` -- exactly what the live GCS calls every 0.5 s --
-  as p50 / p99 / max [ms]; planning cycles missed (a UAV that waited a whole period for
-  others' plans); ms per UAV plan; peak RSS of the process (the controller and the lockstep
-  simulator, whose per-UAV coverage counts add N x cells x 2 bytes the GCS does not have);
+  plans due per step and a quarter more: the setting a big team's mission file carries),
+  ``mission_s`` of mission in the lockstep fleet, route changes in the step. Timed: each
+  ``MissionController.step`` -- exactly what the live GCS calls every 0.5 s -- as p50 / p99 /
+  max [ms]; planning cycles missed (a UAV that waited a whole period for others' plans); ms
+  per UAV plan; peak RSS of the process (the controller and the lockstep simulator, whose
+  per-UAV coverage counts add N x cells x 2 bytes the GCS does not have);
   and the realtime factor of the whole lockstep loop (mission s / wall s).
+
+* **speedup 1**: the 3.2 M x 24 case again, paced as the live GCS steps (one step per 0.5 s of
+  wall time, the loop sleeping between steps) with route changes beside the step
+  (``route_in_background``, as ``missions/liechtenstein_country.toml``): ``step_p99_ms_n24``
+  is its step p99 (``step_p99_ms_n24_lockstep`` the unpaced case's).
 
 Ratios are against the 5 km, N = 3 case of the same run (``step_p99_ratio``, ...) and against
 scipy for routing. Nothing here is asserted: the figures are reported
@@ -206,6 +216,100 @@ def child_routing(grid: str) -> dict[str, Any]:
     return {k: v for k, v in r.items() if not k.startswith("belief")}
 
 
+def child_route_change(grid: str, repeat: int = 5) -> dict[str, Any]:
+    """A UGV route change's whole-grid layers on ``grid``, ours against the numpy/scipy forms
+    they replace (same floats, checked): the corridor layer (exact EDT + exp), the reward's
+    whole-grid recompute, the UGV cost grid. Median of ``repeat`` after a warm-up."""
+    import numpy as np
+    import scipy.ndimage
+
+    from gcs.experiments.spec import Condition, ExperimentSpec
+    from gcs.experiments.trial import setup_trial
+    from planners.coordination import Regime
+    from planners.reward import (
+        RewardMap,
+        RewardParams,
+        corridor_relevance,
+        normalised_exposure,
+        reward,
+    )
+    from planners.ugv import NoPath, UgvParams, UgvPlanner, cost_per_metre
+
+    terrain = _load(grid)
+    g = terrain.grid
+    side = min(g.width_m, g.height_m)
+    spec = ExperimentSpec(
+        name="bench-scale", conditions=(Condition("scale", regime=Regime.SOFT, uavs=3),),
+        trials=1, seed=0, start_goal_m=(0.4 * side, 0.6 * side),
+    )  # fmt: skip
+    setup = setup_trial(spec, terrain, 0, 3)
+    speed = terrain.speed_fraction()
+    p = UgvParams()
+    rng = np.random.default_rng(0)
+    lam = 0.003 * np.exp(rng.normal(0.0, 0.6, g.shape))
+    planner = UgvPlanner(speed, g.cell_size_m, p)
+    route = planner.plan(setup.start, setup.goal, lam)
+    if isinstance(route, NoPath):
+        raise RuntimeError(f"no route on {grid}: {route.reason}")
+    cells = route.cells
+    w = RewardParams().corridor_width_m
+
+    def median_ms(fn: Any) -> tuple[float, Any]:
+        out = fn()
+        ts = []
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            out = fn()
+            ts.append(time.perf_counter() - t0)
+        return 1e3 * float(np.median(ts)), out
+
+    def corridor_scipy() -> Any:
+        off = np.ones(g.shape, dtype=bool)
+        off[cells[:, 0], cells[:, 1]] = False
+        d = scipy.ndimage.distance_transform_edt(off, sampling=g.cell_size_m)
+        return np.exp(-(d * d) / (2.0 * w * w))
+
+    ours_c, P = median_ms(lambda: corridor_relevance(g, cells, w))
+    ref_c, P_ref = median_ms(corridor_scipy)
+    H = rng.uniform(0.0, 1.0, g.shape)
+    passable = terrain.passable()
+    rp = RewardParams()
+    rmap = RewardMap(g, rp, passable=passable)
+    rmap.set_belief(H, lam)
+    ours_r, _ = median_ms(lambda: rmap.set_corridor(P))
+
+    def reward_numpy() -> Any:
+        lam_bar, _ = normalised_exposure(lam, rp.lambda_quantile, cells=passable)
+        return reward(P, H, lam_bar, rp)
+
+    ref_r, R_ref = median_ms(reward_numpy)
+    ours_k, cost = median_ms(lambda: cost_per_metre(speed, lam, p))
+
+    def cost_numpy() -> Any:
+        with np.errstate(divide="ignore"):
+            return np.where(speed > 0.0, (1.0 + p.beta_s * lam) / (p.v_max_m_s * speed), np.inf)
+
+    ref_k, cost_ref = median_ms(cost_numpy)
+    return {
+        "cells": g.rows * g.cols,
+        "route_cells": int(len(cells)),
+        "corridor_ms": round(ours_c, 1),
+        "corridor_scipy_ms": round(ref_c, 1),
+        "corridor_ratio": round(ours_c / ref_c, 3),
+        "reward_recompute_ms": round(ours_r, 1),
+        "reward_numpy_ms": round(ref_r, 1),
+        "reward_ratio": round(ours_r / ref_r, 3),
+        "cost_ms": round(ours_k, 1),
+        "cost_numpy_ms": round(ref_k, 1),
+        "cost_ratio": round(ours_k / ref_k, 3),
+        "identical": bool(
+            np.array_equal(P, P_ref)
+            and np.array_equal(rmap.values, R_ref)
+            and np.array_equal(cost, cost_ref)
+        ),
+    }
+
+
 # ---- the benchmark -------------------------------------------------------------------------
 
 
@@ -245,6 +349,13 @@ def run(
         routing = _child(["routing", "3.2M"], env)
         out["routing_large"] = routing
         out["replan_ratio_vs_scipy_large"] = routing.get("replan_ratio_vs_scipy")
+        say("a route change's whole-grid layers on the large world vs numpy/scipy ...")
+        change = _child(["route_change", "3.2M"], env)
+        out["route_change_large"] = change
+        say(f"  corridor {change['corridor_ms']} ms (scipy {change['corridor_scipy_ms']}), reward "
+            f"{change['reward_recompute_ms']} ms (numpy {change['reward_numpy_ms']}), cost "
+            f"{change['cost_ms']} ms (numpy {change['cost_numpy_ms']}), identical "
+            f"{change['identical']}")  # fmt: skip
         rows = []
         for grid in grids:
             for n in teams:
@@ -376,6 +487,8 @@ def main(argv: list[str]) -> None:
         res = child_mission(argv[1], int(argv[2]), float(argv[3]), paced="paced" in argv[4:])
     elif kind == "routing":
         res = child_routing(argv[1])
+    elif kind == "route_change":
+        res = child_route_change(argv[1])
     else:
         raise SystemExit(f"unknown bench scale part {kind!r}")
     print(json.dumps(res))

@@ -25,6 +25,11 @@ intervals the discs cover there. The reward of an edge is the sum of R over the 
 sweeps that no edge above it on its branch swept (interval differences per row, summed with
 row prefix sums of R, so a 1 km edge costs a few microseconds). R already holds the remaining
 value of cells the belief has observed (its entropy term), so well-observed cells add little.
+With a :class:`RegionScale` (the controller's way), a plan makes one read-only pass over the
+grid (the checks and the sampling CDF's value at each row's end: a running float64 sum, so
+exact sampling over the whole grid needs it) and makes each row's prefix sums and CDF when an
+edge or a sample first touches that row -- the same floats as a whole pass, about half the
+cost on a 3.2 M-cell grid.
 
 Recycling (:meth:`IppPlanner.plan` with ``flown_m``): the tree is re-rooted at the node of the
 previous best branch that the UAV reaches when the new plan takes effect, ancestors and
@@ -1445,7 +1450,8 @@ class _Tree:
 
 class IppWorkspace:
     """The buffers of a planner's prefix-sum pass on one grid: ``csum`` (rows, cols + 1) and
-    ``cdf`` (rows * cols), float64 -- 50 MB on a 3.2 M-cell grid. They are only used inside
+    ``cdf`` (rows * cols), float64 -- 50 MB on a 3.2 M-cell grid -- with the CDF's row ends and
+    which plan made each row (``stamp``, ``gen``). They are only used inside
     :meth:`IppPlanner.plan`, so planners that plan one after the other (a controller's team)
     share one; planners that plan at the same time (threads) must not."""
 
