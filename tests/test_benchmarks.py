@@ -51,3 +51,22 @@ def test_scale_benchmark_mission_case_reports_its_figures() -> None:
     assert row["missed_cycles"] == 0
     assert 0 < row["step_p50_ms"] <= row["step_p99_ms"] <= row["step_max_ms"]
     assert row["rss_gb"] > 0 and row["realtime_factor"] > 0
+
+
+def test_scale_benchmark_route_change_layers_are_the_floats_they_replace() -> None:
+    from benchmarks.bench_scale import child_route_change
+
+    row = child_route_change("0.25M", repeat=1)
+    assert row["identical"] is True and row["cells"] == 250_000 and row["route_cells"] > 10
+    for k in ("corridor", "reward", "cost"):
+        assert row[f"{k}_ratio"] > 0
+
+
+def test_scale_benchmark_paced_case_steps_at_speedup_1() -> None:
+    """The paced case (the live GCS's timing, route changes beside the step) never runs ahead
+    of wall time."""
+    from benchmarks.bench_scale import child_mission
+
+    row = child_mission("0.25M", 3, 5.0, paced=True)
+    assert row["paced"] is True and row["steps"] == 10 and row["missed_cycles"] == 0
+    assert 0 < row["realtime_factor"] <= 1.05
