@@ -146,6 +146,13 @@ def bench_edges(grid: Grid, R: np.ndarray, pose: tuple[float, float, float]) -> 
     gy = tree.nf[F_Y, par] + 1000.0 * np.sin(ang)
     csum = np.zeros((grid.rows, grid.cols + 1))
     np.cumsum(R, axis=1, out=csum[:, 1:])
+    rows = grid.rows
+    made = np.ones(rows, np.int64)  # every row made (the planner's RowSums, stamped current)
+    sums = (
+        csum, np.empty(0), made, np.ones(1, np.int64), np.empty((0, 0), np.float32),
+        np.empty((0, 0), np.int32), np.empty(0, np.float32), np.empty(0, np.float32),
+        np.array([2.0]), np.zeros(rows),
+    )  # fmt: skip
     args = (
         par,
         gx,
@@ -154,7 +161,7 @@ def bench_edges(grid: Grid, R: np.ndarray, pose: tuple[float, float, float]) -> 
         tree.nf,
         tree.ni,
         tree.pools,
-        csum,
+        sums,
         planner._geo,
         grid.shape,
         planner._scratch,

@@ -24,9 +24,9 @@ grid sizes 0.25 / 1 / 3.2 / 6.25 M cells and teams of N = 3 / 6 / 12 / 24 UAVs.
   and the realtime factor of the whole lockstep loop (mission s / wall s).
 
 * **speedup 1**: the 3.2 M x 24 case again, paced as the live GCS steps (one step per 0.5 s of
-  wall time, the loop sleeping between steps) with route changes beside the step
-  (``route_in_background``, as ``missions/liechtenstein_country.toml``): ``step_p99_ms_n24``
-  is its step p99 (``step_p99_ms_n24_lockstep`` the unpaced case's).
+  wall time, the loop sleeping between steps) with route changes and UAV plans beside the step
+  (``route_in_background``, ``plans_in_background``, as ``missions/liechtenstein_country.toml``):
+  ``step_p99_ms_n24`` is its step p99 (``step_p99_ms_n24_lockstep`` the unpaced case's).
 
 Ratios are against the 5 km, N = 3 case of the same run (``step_p99_ratio``, ...) and against
 scipy for routing. Nothing here is asserted: the figures are reported
@@ -109,8 +109,8 @@ def child_mission(
 ) -> dict[str, Any]:
     """One mission in the lockstep fleet; ``paced``: at speedup 1 as the live GCS steps (one
     controller step per 0.5 s of wall time, the loop sleeping between them) with the UGV's
-    route changes beside the step (``route_in_background``), else as fast as it goes with
-    them in the step."""
+    route changes and the UAV plans beside the step (``route_in_background``,
+    ``plans_in_background``), else as fast as it goes with them in the step."""
     import numpy as np
 
     from gcs.controller import ControllerConfig, MissionController
@@ -143,6 +143,7 @@ def child_mission(
         max_plans_per_step=cap,
         seed=seed,
         route_in_background=paced,
+        plans_in_background=paced,
     )
     ctl = MissionController(terrain, config)
     ux, uy = g.cell_to_world(*setup.start)
@@ -159,10 +160,9 @@ def child_mission(
     fleet.apply(result)
     replan_ms: list[float] = []
     late = 0  # paced: steps that began after their tick (the loop fell behind)
-    t_start = time.perf_counter()
     while fleet.t < mission_s:
-        if paced:
-            wait = t_start + fleet.t - time.perf_counter()
+        if paced:  # the step of mission time t at wall time t (the first, t = 0, at t_loop)
+            wait = t_loop + fleet.t + dt - time.perf_counter()
             if wait > 0:
                 time.sleep(wait)
             else:
@@ -369,7 +369,7 @@ def run(
                 rows.append(row)
         paced = None
         if "3.2M" in grids and 24 in teams:
-            say(f"the 3.2M x 24 mission at speedup 1, route changes beside the step "
+            say(f"the 3.2M x 24 mission at speedup 1, planning beside the step "
                 f"({mission_s:.0f} s of wall time) ...")  # fmt: skip
             paced = _child(["mission", "3.2M", "24", str(mission_s), "paced"], env)
             say(f"  step p50 {paced['step_p50_ms']} ms, p99 {paced['step_p99_ms']} ms, "

@@ -70,7 +70,7 @@ from planners.coordination import (
     sampling_factors,
 )
 from planners.errors import ValidationError
-from planners.ipp import CycleStats, IppParams, IppPlanner, IppWorkspace, RegionScale
+from planners.ipp import CycleStats, IppParams, IppPlan, IppPlanner, IppWorkspace, RegionScale
 from planners.reward import RewardMap, RewardParams, StagedCorridor, corridor_relevance
 from planners.terrain import TerrainMap, TerrainTable
 from planners.ugv import (
@@ -150,6 +150,11 @@ class ControllerConfig:
         ~0.1-0.2 s on 3.2 M cells, the time between steps 0.5 s); the UGV drives on along its
         committed prefix meanwhile. False (default): applied in the step that asked, as in
         the paper's lockstep (every published result).
+    plans_in_background : the same for the UAV plans: the UAVs due in a step are chosen, the
+        reward brought up to date and the regions assigned in the step, and their trees grown
+        on a thread; the plans are sent at the start of the next step (a UAV flies its last
+        plan 0.5 s longer, well inside the ``commit_m`` its new tree is rooted ahead). A plan
+        for a UAV held in the meantime is not sent. False (default): sent in the step.
     """
 
     start_cell: tuple[int, int]
@@ -169,12 +174,12 @@ class ControllerConfig:
     seed: int = 0
     max_plans_per_step: int = 0
     route_in_background: bool = False
+    plans_in_background: bool = False
 
     def __post_init__(self) -> None:
-        if not isinstance(self.route_in_background, bool):
-            raise ValidationError(
-                f"route_in_background must be true or false, got {self.route_in_background!r}"
-            )
+        for name in ("route_in_background", "plans_in_background"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValidationError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if (
             isinstance(self.max_plans_per_step, bool)
             or not isinstance(self.max_plans_per_step, int)
@@ -445,6 +450,31 @@ class _Background:
         return self._out[0]
 
 
+class _Plans:
+    """UAV plans grown on a thread (``plans_in_background``): ``(i, plan)`` for each
+    ``(i, planner, kwargs)``, in order; :meth:`result` waits (and raises what it raised)."""
+
+    def __init__(self, jobs: list[tuple[int, IppPlanner, dict[str, object]]]) -> None:
+        self._out: list[tuple[int, IppPlan]] = []
+        self._err: list[BaseException] = []
+        self._thread = threading.Thread(target=self._run, args=(jobs,), name="uav-plans")
+        self._thread.daemon = True
+        self._thread.start()
+
+    def _run(self, jobs: list[tuple[int, IppPlanner, dict[str, object]]]) -> None:
+        try:
+            for i, planner, kwargs in jobs:
+                self._out.append((i, planner.plan(**kwargs)))  # type: ignore[arg-type]
+        except BaseException as exc:  # handed to the step that sends them
+            self._err.append(exc)
+
+    def result(self) -> list[tuple[int, IppPlan]]:
+        self._thread.join()
+        if self._err:
+            raise self._err[0]
+        return self._out
+
+
 class MissionController:
     """Belief + planners -> commands (see the module docstring)."""
 
@@ -510,6 +540,7 @@ class MissionController:
         self.held: set[int] = set()  # UAV vehicle indices (1..N) on hold
         self._done_route: _RouteChange | None = None  # computed in this step, to apply
         self._pending_route: _Background | None = None  # computing beside the step
+        self._pending_plans: _Plans | None = None  # UAV plans growing beside the step
         self.reported = 0  # operator-reported threats so far (ids -1, -2, ...)
         self.ended: str | None = None  # why the operator ended the mission
 
@@ -914,7 +945,9 @@ class MissionController:
             raise ValidationError(f"mission time must be finite, got {now_s}")
         by_id = {t.vehicle: t for t in telemetry}
         method = self.config.method
-        # a route change asked for in the last step and computed beside it (route_in_background)
+        # the UAV plans of the last step, grown beside it (plans_in_background; first: they
+        # read the reward a route change replaces), and its route change (route_in_background)
+        grown = self._plans_grown()
         ugv_cmd: UgvRouteCommand | None = self._route_changed()
         replanned = ugv_cmd is not None
         new_threats: list[int] = []
@@ -948,6 +981,7 @@ class MissionController:
                         self._dirty.append((window[0], window[1]))
         if self.ended is not None:
             return StepResult(None, tuple(holds), False, tuple(new_threats), tuple(outcomes), True)
+        # (a mission ended by the operator sends no plans grown for it)
         ugv = by_id.get(0)
         if self.route is None:
             route = self._plan_from(self.config.start_cell)
@@ -972,7 +1006,8 @@ class MissionController:
             self._belief_moved = False
             if not self.config.route_in_background and (cmd := self._route_changed()) is not None:
                 ugv_cmd, replanned = cmd, True
-        uav_cmds = holds + self._plan_uavs(now_s, by_id)
+        grown = [c for c in grown if c.uav not in self.held]  # held since: its hold stands
+        uav_cmds = holds + grown + self._plan_uavs(now_s, by_id)
         return StepResult(
             ugv_cmd, tuple(uav_cmds), replanned, tuple(new_threats), tuple(outcomes), False
         )
@@ -1031,16 +1066,17 @@ class MissionController:
                 for i in range(self.n_uavs)
             ]
             self._scales_of = own
-        cmds = []
+        jobs: list[tuple[int, IppPlanner, dict[str, object]]] = []
         for i in due:
             t = by_id[i + 1]
             last = self._odometer_at_plan[i]
-            plan = self.uav_planners[i].plan(
-                pose=(t.x_m, t.y_m, t.yaw_rad),
-                reward=R32,
-                scale=self._scales[i],
-                flown_m=None if last is None else max(0.0, t.odometer_m - last),
-            )
+            kwargs: dict[str, object] = {
+                "pose": (t.x_m, t.y_m, t.yaw_rad),
+                "reward": R32,
+                "scale": self._scales[i],
+                "flown_m": None if last is None else max(0.0, t.odometer_m - last),
+            }
+            jobs.append((i, self.uav_planners[i], kwargs))
             self._odometer_at_plan[i] = t.odometer_m
             period = self.config.planning_period_s
             since = self._waiting_since.pop(i, None)
@@ -1049,6 +1085,22 @@ class MissionController:
                 self.plan_wait_max_s = max(self.plan_wait_max_s, waited)
                 self.missed_cycles += int(waited / period + 1e-9)
             self._next_plan_s[i] = now_s + period
+        if self.config.plans_in_background:
+            # nothing changes R32, the scales or the trees until the next step joins it
+            self._pending_plans = _Plans(jobs)
+            return []
+        return self._commands([(i, planner.plan(**kw)) for i, planner, kw in jobs])  # type: ignore[arg-type]
+
+    def _plans_grown(self) -> list[UavPathCommand]:
+        """The commands of the UAV plans grown beside the last step (none without)."""
+        if self._pending_plans is None:
+            return []
+        done, self._pending_plans = self._pending_plans.result(), None
+        return self._commands(done)
+
+    def _commands(self, plans: list[tuple[int, IppPlan]]) -> list[UavPathCommand]:
+        cmds = []
+        for i, plan in plans:
             self._plan_version[i] += 1
             self.plan_stats.append(plan.stats)
             alt = self.config.uav_alt_m

@@ -48,6 +48,8 @@ which v2 does only for ``version = 1`` files::
                              # are due (big teams: spreads the plans, keeps each step short)
     route_in_background = false   # compute UGV route changes beside the step, applied at the
                              # next step (big worlds: keeps the step short); false: in the step
+    plans_in_background = false   # the same for the UAV plans: grown beside the step, sent at
+                             # the next (big teams on big worlds); false: in the step
 
     [planner.belief]         # any field of planners.belief.BeliefParams (kappa_sigma, ...)
     [planner.ugv]            # any field of planners.ugv.UgvParams (beta_s, v_max_m_s, ...)
@@ -179,6 +181,7 @@ _PLANNER_SCALARS = {
     "replan_belief_change",
     "max_plans_per_step",
     "route_in_background",
+    "plans_in_background",
 }
 _PLANNER_TABLES: dict[str, type] = {
     "belief": BeliefParams,
@@ -258,6 +261,7 @@ class PlannerSpec:
     replan_belief_change: float = 0.10
     max_plans_per_step: int = 0
     route_in_background: bool = False
+    plans_in_background: bool = False
     belief: BeliefParams = field(default_factory=BeliefParams)
     ugv: UgvParams = field(default_factory=UgvParams)
     reward: RewardParams = field(default_factory=RewardParams)
@@ -357,6 +361,7 @@ def controller_config(m: MissionFile, world: MissionWorld) -> ControllerConfig:
             seed=p.seed,
             max_plans_per_step=p.max_plans_per_step,
             route_in_background=p.route_in_background,
+            plans_in_background=p.plans_in_background,
         )
     except ValidationError as exc:
         raise m.fail("planner", str(exc)) from None
@@ -635,6 +640,7 @@ def _planner(r: _Reader, p: Any) -> PlannerSpec:
         replan_belief_change=r.number(p, "replan_belief_change", "planner.", 0.10, 0.0, 100.0),
         max_plans_per_step=r.integer(p, "max_plans_per_step", "planner.", 0, 0, 10000),
         route_in_background=r.flag(p, "route_in_background", "planner.", False),
+        plans_in_background=r.flag(p, "plans_in_background", "planner.", False),
         **tables,
     )
 

@@ -388,7 +388,6 @@ def test_a_corrupt_chunk_is_not_called_truncated(capsys: pytest.CaptureFixture[s
     assert "GCS summary:" in out  # the summary record after the bad chunk was read
 
 
-
 def test_another_log_version_is_refused(capsys: pytest.CaptureFixture[str]) -> None:
     path = BAD / "mcap" / "log_version_2.mcap"
     code, _, err = run_cli(["replay", str(path)], capsys)

@@ -176,9 +176,9 @@ def test_small_belief_changes_do_not_replan_and_a_bad_threshold_is_refused() -> 
         ControllerConfig(start_cell=(0, 0), goal_cell=(1, 1), replan_belief_change=-0.1)
 
 
-def _lockstep_inputs(cfg: ControllerConfig, k: int, after_replans: int = 1) -> tuple[
-    list[tuple[float, list[Telemetry], list[Observation]]], list[object]
-]:
+def _lockstep_inputs(
+    cfg: ControllerConfig, k: int, after_replans: int = 1
+) -> tuple[list[tuple[float, list[Telemetry], list[Observation]]], list[object]]:
     """The inputs and results of a lockstep run of ``cfg`` on trial ``k`` of SMALL, up to one
     step past its ``after_replans``-th UGV replan."""
     from sim.local import FleetParams, LocalFleet
@@ -192,9 +192,7 @@ def _lockstep_inputs(cfg: ControllerConfig, k: int, after_replans: int = 1) -> t
         g, setup.truth, terrain.speed_fraction(), (float(ux), float(uy)),
         list(setup.uav_poses[: cfg.n_uavs]), FleetParams(),
     )  # fmt: skip
-    inputs: list[tuple[float, list[Telemetry], list[Observation]]] = [
-        (0.0, fleet.telemetry(), [])
-    ]
+    inputs: list[tuple[float, list[Telemetry], list[Observation]]] = [(0.0, fleet.telemetry(), [])]
     results = [ctl.step(0.0, inputs[0][1], [])]
     fleet.apply(results[0])
     extra = None
@@ -257,3 +255,38 @@ def test_a_route_change_that_failed_beside_the_step_fails_the_next_step() -> Non
             bg.step(*inp)
     with pytest.raises(ValidationError, match="route_in_background must be true or false"):
         replace(cfg, route_in_background=1)  # type: ignore[arg-type]
+
+
+def test_uav_plans_beside_the_step_are_the_same_plans_one_step_later() -> None:
+    """``plans_in_background``: every UAV command is the in-step controller's of the step
+    before (the same inputs, trees and seeds), for the whole run, route changes included."""
+    terrain = load_terrain(SMALL)
+    setup = setup_trial(SMALL, terrain, 0, 2)
+    cfg = ControllerConfig(start_cell=setup.start, goal_cell=setup.goal, n_uavs=2)
+    inputs, in_step = _lockstep_inputs(cfg, 0, after_replans=2)
+    bg = MissionController(terrain, replace(cfg, plans_in_background=True))
+    out = [bg.step(*inp) for inp in inputs]
+    assert out[0].uavs == () and len(in_step[0].uavs) == 2  # type: ignore[attr-defined]
+    sent = 0
+    for k in range(1, len(inputs)):
+        assert out[k].uavs == in_step[k - 1].uavs  # type: ignore[attr-defined]
+        assert (out[k].ugv is None) == (in_step[k].ugv is None)  # type: ignore[attr-defined]
+        sent += len(out[k].uavs)
+    assert sent >= 4 and bg.replans == 2
+
+
+def test_a_plan_grown_beside_the_step_is_not_sent_to_a_uav_held_since() -> None:
+    from gcs.controller import HoldUav
+
+    ctl, setup = _controller()
+    ctl = MissionController(ctl.terrain, replace(ctl.config, plans_in_background=True))
+    g = ctl.grid
+    ux, uy = g.cell_to_world(*setup.start)
+    tel = [Telemetry(0, float(ux), float(uy), 0.0)] + [
+        Telemetry(i + 1, x, y, yaw, 120.0) for i, (x, y, yaw) in enumerate(setup.uav_poses)
+    ]
+    assert ctl.step(0.0, tel).uavs == ()  # both plans growing
+    held = ctl.step(0.5, tel, operator=[HoldUav(1, 1)])
+    assert [c.uav for c in held.uavs] == [1, 2]  # UAV 1's hold; UAV 2's plan as grown
+    assert len(held.uavs[0].waypoints_xyz) == 1  # the hold: where it was
+    assert len(held.uavs[1].waypoints_xyz) > 1

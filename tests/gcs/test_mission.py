@@ -85,7 +85,8 @@ def test_the_whole_country_mission_is_one_world_with_a_road_route() -> None:
     w = mission_world(m)
     assert w.grid.rows * w.grid.cols > 3_000_000
     c = controller_config(m, w)
-    assert c.n_uavs == 24 and c.max_plans_per_step == 3 and c.route_in_background
+    assert c.n_uavs == 24 and c.max_plans_per_step == 3
+    assert c.route_in_background and c.plans_in_background
     assert w.terrain.classes[w.start_cell] == TerrainClass.ROAD
     assert w.terrain.classes[w.goal_cell] == TerrainClass.ROAD
 
@@ -375,6 +376,7 @@ uav_alt_m = 90
 semantic_threat_cost = 12.0
 max_plans_per_step = 4
 route_in_background = true
+plans_in_background = true
 
 [planner.belief]
 kappa_sigma = 0.5
@@ -402,7 +404,7 @@ def test_planner_values_reach_the_controller_config(tmp_path: Path) -> None:
         Method.SEMANTIC, 2, 7, 2.5, 90.0,
     )  # fmt: skip
     assert c.semantic_threat_cost == 12.0 and c.reward.kind is RewardKind.ADDITIVE
-    assert c.max_plans_per_step == 4 and c.route_in_background is True
+    assert c.max_plans_per_step == 4 and c.route_in_background is c.plans_in_background is True
     assert c.coordination.regime is Regime.HARD and c.coordination.t_ta_s == 15.0
     assert (c.belief.kappa_sigma, c.belief.alpha, c.ugv.beta_s) == (0.5, 2.0, 900.0)
     assert (c.ipp.n_samples, c.ipp.budget_m) == (50, 4000.0)
@@ -441,6 +443,7 @@ def test_reward_and_regime_as_tables(tmp_path: Path) -> None:
         ("max_plans_per_step = 1.5", r"planner\.max_plans_per_step: must be an integer"),
         ("max_plans_per_step = -2", r"planner\.max_plans_per_step: -2 is not in 0\.\.10000"),
         ("route_in_background = 1", r"planner\.route_in_background: must be true or false, got 1"),
+        ("plans_in_background = 'yes'", r"planner\.plans_in_background: must be true or false"),
         ("[planner.belief]\nkappa = 1.0",
          r"planner\.belief\.kappa: unknown key \(known: mu0, p_obs, gamma_s, kappa_sigma, kappa_"),
         ("[planner.belief]\nkappa_sigma = 1.5",

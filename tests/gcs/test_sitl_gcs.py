@@ -394,9 +394,13 @@ def test_a_gcs_killed_mid_mission_resumes_on_sitl_and_the_log_verifies(tmp_path:
                         data = read_log(out / "gcs.mcap", frames=False)
                     except Exception:  # not there yet, or caught mid-write
                         data = None
-                    flying = data is not None and bool(data.status) and all(
-                        v["mode"] == "AUTO" and v["armed"]
-                        for v in data.status[-1]["vehicles"].values()
+                    flying = (
+                        data is not None
+                        and bool(data.status)
+                        and all(
+                            v["mode"] == "AUTO" and v["armed"]
+                            for v in data.status[-1]["vehicles"].values()
+                        )
                     )  # every vehicle started: a start cut short is restarted, not kept
                     if flying and sum(len(o["uavs"]) for _, o in data.steps) >= 9:
                         break

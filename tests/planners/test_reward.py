@@ -293,8 +293,13 @@ def test_a_staged_corridor_is_what_set_corridor_makes_and_a_stale_one_is_made_ag
     np.testing.assert_array_equal(staged.values, before)  # staging changes nothing
     direct.set_corridor(P)
     staged.commit(s)
-    for a, b in ((direct.values, staged.values), (direct.values32, staged.values32),
-                 (direct.exposure, staged.exposure), (direct.corridor, staged.corridor)):  # fmt: skip
+    pairs = [
+        (direct.values, staged.values),
+        (direct.values32, staged.values32),
+        (direct.exposure, staged.exposure),
+        (direct.corridor, staged.corridor),
+    ]
+    for a, b in pairs:
         np.testing.assert_array_equal(a, b)
     # staged, then the belief moved: the commit computes it again on the new layers
     s = staged.stage_corridor(corridor_relevance(GRID, ROUTE, 250.0))

@@ -23,9 +23,7 @@ def test_hard_masking_cuts_redundancy_and_runs_are_repeatable() -> None:
     }
     none, hard = runs[Regime.NONE].stats, runs[Regime.HARD].stats
     assert hard["redundant_share"] < 0.5 * none["redundant_share"]
-    again = run_scouting(
-        ScoutConfig(uavs=3, regime=Regime.HARD, duration_s=150.0, samples=80)
-    )
+    again = run_scouting(ScoutConfig(uavs=3, regime=Regime.HARD, duration_s=150.0, samples=80))
     assert again.stats == hard
     np.testing.assert_array_equal(again.observed_by, runs[Regime.HARD].observed_by)
     assert all(s > 0 for s in hard["per_uav_observed_km2"])

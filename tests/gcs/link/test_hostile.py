@@ -97,8 +97,9 @@ def test_a_signed_fleet_takes_nothing_from_an_unsigned_attacker() -> None:
     no field decoded, the vehicle's state is its own."""
     with running_sim(SimVehicle("fixed_wing", "ardupilot", 4), speedup=10.0,
                      signing_key=KEY) as sim:  # fmt: skip
-        host, port = sim.endpoints[0].rpartition(":")[0].partition(":")[2], int(
-            sim.endpoints[0].rpartition(":")[2]
+        host, port = (
+            sim.endpoints[0].rpartition(":")[0].partition(":")[2],
+            int(sim.endpoints[0].rpartition(":")[2]),
         )
         phases = [Phase(k, 2000.0, 0.5) for k in KINDS]
         frames = HostileFrames(seed=5, victim=4, others=(1, 2, 3))
@@ -118,7 +119,8 @@ def test_a_signed_fleet_takes_nothing_from_an_unsigned_attacker() -> None:
                 assert fleet.collisions == []  # no one claimed another vehicle's id
                 assert [x.sysid for x in fleet.vehicles()] == [4]
                 assert fleet.payload_messages() == [] or all(
-                    m.sysid == 4 for m in fleet.payload_messages()  # type: ignore[attr-defined]
+                    m.sysid == 4
+                    for m in fleet.payload_messages()  # type: ignore[attr-defined]
                 )
                 st = v.state()
                 assert v.link_up and st.latitude_deg is not None and not st.armed
