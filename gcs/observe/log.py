@@ -115,7 +115,6 @@ import os
 import re
 import struct
 import threading
-import warnings
 import weakref
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -124,6 +123,7 @@ from types import MappingProxyType, ModuleType
 from typing import Any, NamedTuple
 
 import foxglove
+import numba
 import numpy as np
 from foxglove.channels import GeoJsonChannel, GridChannel, LocationFixChannel, LogChannel
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
@@ -1395,13 +1395,33 @@ def display_grid(
         return a, 1
     if categorical:
         return np.ascontiguousarray(a[::k, ::k]), k
-    R, C = -(-rows // k) * k, -(-cols // k) * k
-    pad = np.full((R, C), np.nan, dtype=np.float32)
-    pad[:rows, :cols] = a
-    with warnings.catch_warnings():  # an all-NaN block stays NaN
-        warnings.simplefilter("ignore", RuntimeWarning)
-        out = np.nanmean(pad.reshape(R // k, k, C // k, k), axis=(1, 3))
-    return np.ascontiguousarray(out, dtype="<f4"), k
+    return _block_means(np.ascontiguousarray(a, dtype=np.float32), k), k
+
+
+@numba.njit(cache=True, nogil=True)
+def _block_means(a: NDArray[np.float32], k: int) -> NDArray[np.float32]:
+    """The mean of the non-NaN cells of each ``k x k`` block (the last
+    blocks cut at the edge), NaN for a block of NaN only: ``np.nanmean`` of the blocks, in one
+    pass (summed in float64; numpy's took 60 ms a layer on 3.2 M cells, and the live GCS
+    shows three of them every layer period)."""
+    rows, cols = a.shape
+    br = -(-rows // k)
+    bc = -(-cols // k)
+    s = np.zeros((br, bc))
+    n = np.zeros((br, bc), dtype=np.int64)
+    for r in range(rows):
+        i = r // k
+        for c in range(cols):
+            v = a[r, c]
+            if v == v:
+                j = c // k
+                s[i, j] += v
+                n[i, j] += 1
+    out = np.empty((br, bc), dtype=np.float32)
+    for i in range(br):
+        for j in range(bc):
+            out[i, j] = s[i, j] / n[i, j] if n[i, j] > 0 else np.nan
+    return out
 
 
 class _Protobuf:

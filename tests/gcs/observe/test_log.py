@@ -404,3 +404,13 @@ def test_big_layers_are_shown_in_blocks_that_keep_north_up() -> None:
     own = np.arange(600 * 500, dtype=np.float32).reshape(600, 500)
     cat, k = display_grid(own, categorical=True)
     assert cat[1, 1] == own[3, 3]  # a block's value is one of its cells, never a mean
+    # a block's mean is of its cells that are not NaN (NaN if none); the edge blocks are cut
+    rng = np.random.default_rng(4)
+    b = rng.random((601, 517)).astype(np.float32)
+    b[rng.random(b.shape) < 0.2] = np.nan
+    b[:4, :4] = np.nan
+    out, k = display_grid(b)
+    assert k == 3 and out.shape == (201, 173) and np.isnan(out[0, 0])
+    for i, j in ((1, 1), (200, 172), (37, 100)):
+        block = b[3 * i : 3 * i + 3, 3 * j : 3 * j + 3]
+        assert out[i, j] == pytest.approx(float(np.nanmean(block.astype(np.float64))), rel=1e-6)
