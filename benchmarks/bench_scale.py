@@ -223,6 +223,7 @@ def child_route_change(grid: str, repeat: int = 5) -> dict[str, Any]:
     import numpy as np
     import scipy.ndimage
 
+    from benchmarks.common import time_call
     from gcs.experiments.spec import Condition, ExperimentSpec
     from gcs.experiments.trial import setup_trial
     from planners.coordination import Regime
@@ -255,13 +256,8 @@ def child_route_change(grid: str, repeat: int = 5) -> dict[str, Any]:
     w = RewardParams().corridor_width_m
 
     def median_ms(fn: Any) -> tuple[float, Any]:
-        out = fn()
-        ts = []
-        for _ in range(repeat):
-            t0 = time.perf_counter()
-            out = fn()
-            ts.append(time.perf_counter() - t0)
-        return 1e3 * float(np.median(ts)), out
+        s, out = time_call(fn, repeat=repeat)
+        return 1e3 * s, out
 
     def corridor_scipy() -> Any:
         off = np.ones(g.shape, dtype=bool)
