@@ -594,6 +594,7 @@ class GcsResult:
     payload: dict[str, int]
     resume: dict[str, Any] | None = None  # a resumed GCS: what it found and did
     step_ms: dict[str, float] = field(default_factory=dict)  # latency_summary of the steps
+    step_parts_ms: dict[str, dict[str, float]] = field(default_factory=dict)  # of their parts
     links: dict[str, dict[str, int]] = field(default_factory=dict)  # _link_counts
     missed_cycles: int = 0  # planning periods UAVs waited for others (max_plans_per_step)
     plan_wait_max_s: float = 0.0
@@ -617,6 +618,7 @@ class GcsResult:
             "errors": self.errors,
             "payload": self.payload,
             "step_ms": self.step_ms,
+            "step_parts_ms": self.step_parts_ms,
             "links": self.links,
             "missed_cycles": self.missed_cycles,
             "plan_wait_max_s": round(self.plan_wait_max_s, 3),
@@ -698,6 +700,7 @@ class LiveGcs:
         self._perf = WallClock()
         self._unix = UnixClock()
         self.step_ms: list[float] = []
+        self.step_parts_ms: dict[str, list[float]] = {}
         self._step_ms_max_since_status = 0.0
         self._route_versions = 0
         self._uav_plans = 0
@@ -1070,7 +1073,10 @@ class LiveGcs:
         ctl = self.controller
         ugv_before = next((t for t in telemetry if t.vehicle == 0), None)
         ops: list[OperatorInput] = self.desk.take() if self.desk is not None else []
+        t0 = self._perf.now()
         result = ctl.step(now, telemetry, obs, ops)
+        t1 = self._perf.now()
+        self._part("controller", t1 - t0)
         self._steps += 1
         if self.log is not None or self.view is not None:
             inp, out = encode_input(now, telemetry, obs, ops), encode_output(now, result)
@@ -1091,7 +1097,10 @@ class LiveGcs:
             # written ahead: a command is on disk before any vehicle can have it, so a GCS
             # resumed after a crash knows every command the vehicles may be flying
             self.log.flush()
+        t2 = self._perf.now()
+        self._part("log", t2 - t1)
         self._dispatch(now, result, start=start)
+        self._part("dispatch", self._perf.now() - t2)
         if result.ended:
             self.request_stop(f"ended by the operator: {ctl.ended}")
         if ugv_before is not None and ugv_armed:
@@ -1103,7 +1112,14 @@ class LiveGcs:
             if now >= self.opt.layers_full_rate_s:  # a long mission: layers less often
                 period = max(period, self.opt.layers_period_long_s)
             self._next_layers = now + period
+            t3 = self._perf.now()
             self._layers(now)
+            self._part("layers", self._perf.now() - t3)
+
+    def _part(self, name: str, seconds: float) -> None:
+        """A part of a step's time (summary ``step_parts_ms``: controller, log, dispatch, and
+        layers for the steps that logged the belief layers)."""
+        self.step_parts_ms.setdefault(name, []).append(1e3 * seconds)
 
     def _dispatch(self, now: float, result: StepResult, *, start: bool) -> None:
         if result.ugv is not None:
@@ -1536,6 +1552,7 @@ class LiveGcs:
             payload=self._payload_counts(),
             resume=self.resume_report,
             step_ms=latency_summary(self.step_ms),
+            step_parts_ms={k: latency_summary(v) for k, v in self.step_parts_ms.items()},
             links=self._link_counts(),
             missed_cycles=ctl.missed_cycles,
             plan_wait_max_s=ctl.plan_wait_max_s,

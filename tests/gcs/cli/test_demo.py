@@ -298,6 +298,9 @@ def test_a_team_planning_in_turn_starts_every_uav_and_replays(tmp_path: Path) ->
     assert s["reached_goal"] is True and s["errors"] == []
     assert isinstance(s["missed_cycles"], int) and s["plan_wait_max_s"] >= 0
     assert s["replans"] >= 1  # a threat detected on the way: a route change beside the step
+    parts = s["step_parts_ms"]  # where the steps' time went
+    assert parts["controller"]["n"] == parts["log"]["n"] == parts["dispatch"]["n"] == s["steps"]
+    assert 1 <= parts["layers"]["n"] < s["steps"]
     data = read_log(out / "gcs.mcap", frames=False)
     outs = [out_rec for _, out_rec in data.steps]
     k = next(i for i, o in enumerate(outs) if o["replanned"])  # the first route change
