@@ -636,6 +636,61 @@ def _rss_max_mb() -> float:
     return kb / 1024.0 if sys.platform != "darwin" else kb / 2**20
 
 
+class _LayersJob:
+    """The belief layers of one step, logged and shown on a thread: float32 copies of
+    ``sources`` first (then :attr:`copied` is set, and the controller may change them again),
+    the coverage figure, then :meth:`MissionLog.layers` (which hands its display grids and
+    compression to a thread of its own) and :meth:`MissionView.layers` (colour images: 0.3 s
+    on a whole-country grid). An error is kept for the loop (:meth:`raise_error`)."""
+
+    def __init__(
+        self,
+        now: float,
+        sources: Mapping[str, np.ndarray],
+        coverage: np.ndarray,
+        est_exposure: float,
+        log: Any,
+        view: Any,
+    ) -> None:
+        self.copied = threading.Event()
+        self.error: BaseException | None = None
+        self.thread = threading.Thread(
+            target=self._run,
+            args=(now, sources, coverage, est_exposure, log, view),
+            name="gcs-layers",
+            daemon=True,
+        )
+        self.thread.start()
+
+    def _run(
+        self,
+        now: float,
+        sources: Mapping[str, np.ndarray],
+        coverage: np.ndarray,
+        est_exposure: float,
+        mission_log: Any,
+        view: Any,
+    ) -> None:
+        try:
+            try:
+                layers = {k: np.array(v, dtype=np.float32) for k, v in sources.items()}
+                cov = float(np.mean(coverage > 0.5))
+            finally:
+                self.copied.set()
+            if mission_log is not None:
+                mission_log.layers(now, layers, copy=False)
+            if view is not None:
+                view.layers(now, layers)
+                view.scalars(now, {"coverage": cov, "estimated_exposure": est_exposure})
+        except BaseException as exc:  # kept for the loop, which raises it
+            self.error = exc
+
+    def raise_error(self) -> None:
+        if self.error is not None:
+            exc, self.error = self.error, None
+            raise exc
+
+
 class LiveGcs:
     """One mission over MAVLink (see the module docstring)."""
 
@@ -707,6 +762,7 @@ class LiveGcs:
         self._est_exposure = 0.0
         self._est_last_s: float | None = None
         self._next_layers = 0.0
+        self._layers_job: _LayersJob | None = None
         self._next_fix = [0.0] * len(vehicles)
         self._next_status = 0.0
         self._link_up = [True] * len(vehicles)
@@ -1074,6 +1130,7 @@ class LiveGcs:
         ugv_before = next((t for t in telemetry if t.vehicle == 0), None)
         ops: list[OperatorInput] = self.desk.take() if self.desk is not None else []
         t0 = self._perf.now()
+        self._layers_copied()
         result = ctl.step(now, telemetry, obs, ops)
         t1 = self._perf.now()
         self._part("controller", t1 - t0)
@@ -1361,23 +1418,38 @@ class LiveGcs:
             )
 
     def _layers(self, now: float) -> None:
+        """Log and show the belief layers, on a thread (:class:`_LayersJob`): the step waits
+        only for the layers of the last layer step to be copied (before the controller
+        changes them), never for their display grids, images or compression."""
         if self.log is None and self.view is None:
             return
+        self._join_layers()  # the one before (30 s ago), if it is still being written
         ctl = self.controller
-        layers: dict[str, np.ndarray] = {
+        own = ctl.coordinator.ownership
+        sources: dict[str, np.ndarray] = {
             "exposure": np.asarray(ctl.belief.lambda_risk),
             "entropy": np.asarray(ctl.belief.entropy),
             "reward": np.asarray(ctl.rewards.values),
         }
-        own = ctl.coordinator.ownership
         if own is not None:
-            layers["ownership"] = np.asarray(own.cell_owner, dtype=np.float64)
-        cov = self.coverage()
-        if self.log is not None:
-            self.log.layers(now, layers)
-        if self.view is not None:
-            self.view.layers(now, layers)
-            self.view.scalars(now, {"coverage": cov, "estimated_exposure": self._est_exposure})
+            sources["ownership"] = np.asarray(own.cell_owner)
+        self._layers_job = _LayersJob(
+            now, sources, np.asarray(ctl.belief.coverage), self._est_exposure, self.log, self.view
+        )
+
+    def _layers_copied(self) -> None:
+        """Wait until the layer job (if any) has its copies: the controller may change them."""
+        job = self._layers_job
+        if job is not None:
+            job.copied.wait()
+            job.raise_error()
+
+    def _join_layers(self) -> None:
+        """Wait for the layer job (if any) to be done, and raise what failed in it."""
+        job, self._layers_job = self._layers_job, None
+        if job is not None:
+            job.thread.join()
+            job.raise_error()
 
     def coverage(self) -> float:
         """Share of the grid the UAVs have observed (coverage > 0.5)."""
@@ -1452,7 +1524,12 @@ class LiveGcs:
 
     # -- end --
     def _finish(self) -> None:
-        """UAVs return to launch, the UGV holds; wait (10 s at most) for the senders."""
+        """UAVs return to launch, the UGV holds; wait (10 s at most) for the senders; the last
+        belief layers are written."""
+        try:
+            self._join_layers()
+        except Exception:  # the log or view failed under it: said, and the vehicles come home
+            log.exception("the last belief layers could not be written")
         if self.desk is not None:
             self.desk.close(self._abort_reason or "the mission ended")
         if not self.senders:

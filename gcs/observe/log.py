@@ -69,7 +69,9 @@ they came.
 other than ``A-Z a-z 0-9 _ . : -`` replaced by ``_``.
 
 Grid layers larger than 256 cells a side are shown in blocks (:func:`display_grid`: block
-means, the block's first cell for ``ownership``); the snapshot keeps every cell.
+means, the block's first cell for ``ownership``); the snapshot keeps every cell. Both are made
+on a thread from copies of the layers and written when ready, at the latest mission time logged
+by then (a Grid's ``timestamp`` is the layers' own time, as is the snapshot's ``_now_s``).
 
 Size (measured: ``outrider demo`` on the default mission, 500 x 500 grid, 3 UAVs, 1079 s of
 mission, steps every ~0.5 s, fixes at 1 Hz, 4 layers every 30 s, flushed every second): 60 MB
@@ -123,7 +125,6 @@ from types import MappingProxyType, ModuleType
 from typing import Any, NamedTuple
 
 import foxglove
-import numba
 import numpy as np
 from foxglove.channels import GeoJsonChannel, GridChannel, LocationFixChannel, LogChannel
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
@@ -144,6 +145,7 @@ from foxglove.messages import Grid as FoxgloveGrid
 from numpy.typing import NDArray
 
 from gcs.clock import WallClock
+from gcs.observe.raster import block_means
 from gcs.records import RECORD_VERSION
 from gcs.wire.frame import HEADER_V2, IFLAG_SIGNED, SIGNATURE_LEN, STX_V2
 from planners.errors import OutriderError, ValidationError
@@ -183,6 +185,9 @@ SUMMARY_TOPIC = "/gcs/summary"
 STATUS_TOPIC = "/gcs/status"
 LOG_TOPIC = "/gcs/log"
 _NOW_KEY = "_now_s"
+# the layers made off the caller's thread: (name, display grid, block factor) per layer, and
+# the compressed snapshot (MissionLog.layers)
+_Layers = tuple[list[tuple[str, "NDArray[np.float32]", int]], bytes]
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_\-]*$")
 _TOPIC = re.compile(r"^(/[A-Za-z0-9_.:\-]+)+$")
 _LINK_UNSAFE = re.compile(r"[^A-Za-z0-9_.:\-]")
@@ -654,7 +659,7 @@ class MissionLog:
         self._unflushed: list[tuple[int, bytes, bytes]] = []  # steps since the last flush
         self._kick = threading.Event()
         # a layer snapshot being compressed (its thread, and the box its bytes go into)
-        self._snapshot_job: tuple[threading.Thread, list[bytes]] | None = None
+        self._snapshot_job: tuple[threading.Thread, int, list[_Layers]] | None = None
         mission = {
             "mission_text": mission_text,
             "mission_source": mission_source,
@@ -1111,10 +1116,14 @@ class MissionLog:
             ch = self._channel(topic, lambda: GeoJsonChannel(topic, context=self._ctx))
             ch.log(GeoJson(geojson=text), log_time=ns)
 
-    def layers(self, now_s: float, layers: Mapping[str, NDArray[Any]]) -> None:
+    def layers(
+        self, now_s: float, layers: Mapping[str, NDArray[Any]], *, copy: bool = True
+    ) -> None:
         """Belief layers (2-D arrays of the grid's shape, e.g. ``exposure``, ``entropy``,
         ``reward``, ``ownership``): each as a foxglove.Grid on ``/belief/<name>`` and all of
-        them as one compressed snapshot on ``/belief/snapshot`` (module docstring)."""
+        them as one compressed snapshot on ``/belief/snapshot`` (module docstring). They are
+        copied (float32) before this returns; ``copy=False``: float32 arrays are taken as they
+        are, and the caller does not change them afterwards."""
         g = self.grid
         arrays: dict[str, NDArray[np.float32]] = {}
         for name, a in layers.items():
@@ -1123,69 +1132,80 @@ class MissionLog:
             arr = np.asarray(a)
             if arr.shape != g.shape:
                 raise ValidationError(f"layer {name!r} has shape {arr.shape}, the grid {g.shape}")
-            arrays[name] = np.ascontiguousarray(arr, dtype="<f4")
+            if copy or arr.dtype != np.dtype("<f4") or not arr.flags.c_contiguous:
+                arr = np.array(arr, dtype="<f4", order="C")
+            arrays[name] = arr
         members: dict[str, Any] = {_NOW_KEY: np.float64(now_s), **arrays}
         with self._lock:
             self._open()
             ns = self._ns(now_s)
-            for name, full in arrays.items():
-                arr, factor = display_grid(full, categorical=name == "ownership")
-                cs = float(g.cell_size_m) * factor
-                topic = f"/belief/{name}"
-                ch = self._channel(topic, lambda t=topic: GridChannel(t, context=self._ctx))
-                ch.log(
-                    FoxgloveGrid(
-                        timestamp=_timestamp(ns),
-                        frame_id=FRAME,
-                        pose=Pose(
-                            position=Vector3(x=0.0, y=0.0, z=0.0),
-                            orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0),
-                        ),
-                        column_count=arr.shape[1],
-                        cell_size=Vector2(x=cs, y=cs),
-                        row_stride=4 * arr.shape[1],
-                        cell_stride=4,
-                        fields=[
-                            PackedElementField(
-                                name="value", offset=0, type=PackedElementFieldNumericType.Float32
-                            )
-                        ],
-                        data=arr[::-1].tobytes(),
-                    ),
-                    log_time=ns,
-                )
-            # the full-resolution snapshot is compressed off the caller's thread (zlib lets
-            # go of the GIL: 0.7 s for the 3.2 M cells of a whole-country world) and written
-            # when it is ready, at the latest mission time logged by then (its own time is
-            # inside it): a controller step never waits for it
+            # the display grids (a pass over every cell of each layer) and the full-resolution
+            # snapshot (zlib: 0.7 s for the 3.2 M cells of a whole-country world) are made off
+            # the caller's thread, from the copies above (both let go of the GIL), and written
+            # when they are ready (:meth:`_write_snapshot`): a controller step never waits for
+            # them. The Grids' own timestamp is the layers' time; all of it is logged at the
+            # latest mission time logged by then, so the file's log times never go back.
             self._write_snapshot(wait=True)  # the one before, if it is still being made
-            box: list[bytes] = []
+            box: list[_Layers] = []
             job = threading.Thread(
-                target=self._compress_snapshot, args=(members, box), name="log-snapshot",
+                target=self._prepare_layers, args=(members, box), name="log-layers",
                 daemon=True,
             )  # fmt: skip
-            self._snapshot_job = (job, box)
+            self._snapshot_job = (job, ns, box)
             job.start()
 
-    def _compress_snapshot(self, members: dict[str, Any], box: list[bytes]) -> None:
-        """The snapshot thread: compress, put the bytes in ``box``, wake the flusher (no lock:
-        the writer of the log may be waiting for this thread while it holds it)."""
+    def _prepare_layers(self, members: dict[str, Any], box: list[_Layers]) -> None:
+        """The layers' thread: the display grids and the compressed snapshot into ``box``, then
+        wake the flusher (no lock: the writer of the log may be waiting for this thread while it
+        holds it)."""
+        grids = [
+            (name, *display_grid(a, categorical=name == "ownership"))
+            for name, a in members.items()
+            if name != _NOW_KEY
+        ]
         buf = io.BytesIO()
         np.savez_compressed(buf, **members)
-        box.append(buf.getvalue())
+        box.append((grids, buf.getvalue()))
         self._kick.set()
 
     def _write_snapshot(self, *, wait: bool = False) -> None:
-        """Write the layer snapshot if it is compressed (lock held); ``wait``: wait for it."""
+        """Write the layers' Grids and snapshot if they are made (lock held); ``wait``: wait for
+        them."""
         if self._snapshot_job is None:
             return
-        job, box = self._snapshot_job
+        job, ns, box = self._snapshot_job
         if wait:
             job.join()
         if not box:
             return
         self._snapshot_job = None
-        data = box[0]
+        grids, data = box[0]
+        log_ns = self._ns(self._last_now_s or 0.0)
+        cell = float(self.grid.cell_size_m)
+        for name, arr, factor in grids:
+            topic = f"/belief/{name}"
+            ch = self._channel(topic, lambda t=topic: GridChannel(t, context=self._ctx))
+            ch.log(
+                FoxgloveGrid(
+                    timestamp=_timestamp(ns),
+                    frame_id=FRAME,
+                    pose=Pose(
+                        position=Vector3(x=0.0, y=0.0, z=0.0),
+                        orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0),
+                    ),
+                    column_count=arr.shape[1],
+                    cell_size=Vector2(x=cell * factor, y=cell * factor),
+                    row_stride=4 * arr.shape[1],
+                    cell_stride=4,
+                    fields=[
+                        PackedElementField(
+                            name="value", offset=0, type=PackedElementFieldNumericType.Float32
+                        )
+                    ],
+                    data=arr[::-1].tobytes(),
+                ),
+                log_time=log_ns,
+            )
         ch = self._channel(
             SNAPSHOT_TOPIC,
             lambda: foxglove.Channel(
@@ -1195,7 +1215,7 @@ class MissionLog:
                 context=self._ctx,
             ),
         )
-        ch.log(data, log_time=self._ns(self._last_now_s or 0.0))
+        ch.log(data, log_time=log_ns)
 
     @property
     def context(self) -> foxglove.Context:
@@ -1395,33 +1415,7 @@ def display_grid(
         return a, 1
     if categorical:
         return np.ascontiguousarray(a[::k, ::k]), k
-    return _block_means(np.ascontiguousarray(a, dtype=np.float32), k), k
-
-
-@numba.njit(cache=True, nogil=True)
-def _block_means(a: NDArray[np.float32], k: int) -> NDArray[np.float32]:
-    """The mean of the non-NaN cells of each ``k x k`` block (the last
-    blocks cut at the edge), NaN for a block of NaN only: ``np.nanmean`` of the blocks, in one
-    pass (summed in float64; numpy's took 60 ms a layer on 3.2 M cells, and the live GCS
-    shows three of them every layer period)."""
-    rows, cols = a.shape
-    br = -(-rows // k)
-    bc = -(-cols // k)
-    s = np.zeros((br, bc))
-    n = np.zeros((br, bc), dtype=np.int64)
-    for r in range(rows):
-        i = r // k
-        for c in range(cols):
-            v = a[r, c]
-            if v == v:
-                j = c // k
-                s[i, j] += v
-                n[i, j] += 1
-    out = np.empty((br, bc), dtype=np.float32)
-    for i in range(br):
-        for j in range(bc):
-            out[i, j] = s[i, j] / n[i, j] if n[i, j] > 0 else np.nan
-    return out
+    return block_means(a, k).astype(np.float32), k
 
 
 class _Protobuf:

@@ -100,6 +100,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from gcs.clock import WallClock
 from gcs.net.ports import check_port_free, free_ports
+from gcs.observe.raster import block_means
 from planners.errors import ValidationError
 from planners.grid import Grid
 from planners.terrain import TerrainClass, TerrainMap
@@ -204,23 +205,6 @@ def downsample_factor(shape: tuple[int, int], max_px: int) -> int:
     return max(1, math.ceil(max(shape) / max(1, int(max_px))))
 
 
-def _block_mean(a: NDArray[np.float64], f: int) -> NDArray[np.float64]:
-    """Mean of the finite values in each ``f x f`` block (NaN where a block has none)."""
-    if f == 1:
-        return a
-    rows, cols = a.shape
-    nr, nc = math.ceil(rows / f), math.ceil(cols / f)
-    padded = np.full((nr * f, nc * f), np.nan)
-    padded[:rows, :cols] = a
-    blocks = padded.reshape(nr, f, nc, f)
-    ok = np.isfinite(blocks)
-    total = np.where(ok, blocks, 0.0).sum(axis=(1, 3))
-    count = ok.sum(axis=(1, 3))
-    out = np.full((nr, nc), np.nan)
-    np.divide(total, count, out=out, where=count > 0)
-    return out
-
-
 def _block_sample(a: NDArray[Any], f: int) -> NDArray[Any]:
     """The centre cell of each ``f x f`` block (for categorical rasters)."""
     if f == 1:
@@ -279,7 +263,11 @@ def colour_index(
         own = np.where(np.isfinite(own), own, -1).astype(np.int64)
         idx = np.where(own < 0, _TRANSPARENT, np.minimum(own, 254)).astype(np.uint8)
         return idx, -1.0, float(own.max(initial=-1))
-    a = _block_mean(np.asarray(values, dtype=np.float64), factor)
+    a = (
+        np.asarray(values, dtype=np.float64)
+        if factor == 1
+        else block_means(values, factor, finite_only=True)
+    )
     if name == "exposure":
         ok = np.isfinite(a) & (a > 0)
         with np.errstate(divide="ignore", invalid="ignore"):

@@ -507,3 +507,47 @@ def test_warming_up_the_planners_leaves_the_controller_untouched() -> None:
     tel = [Telemetry(i, float(x) + 60.0 * i, float(y), 0.0, 120.0 * (i > 0)) for i in range(4)]
     a, b = ctl.step(0.0, tel, []), twin.step(0.0, tel, [])
     assert encode_output(0.0, a) == encode_output(0.0, b)  # same seeds, same decisions
+
+
+def test_the_layer_job_copies_the_layers_before_the_step_may_change_them() -> None:
+    """The live loop logs and draws the belief layers on a thread; the next controller step
+    waits only for the copies (``copied``), and what is written is the layers at their step,
+    whatever the controller does to its arrays afterwards. A failure reaches the loop."""
+    import threading
+
+    from gcs.live.loop import _LayersJob
+
+    release = threading.Event()
+    got: dict[str, Any] = {}
+
+    class SlowLog:
+        def layers(self, now: float, layers: dict[str, np.ndarray], *, copy: bool) -> None:
+            assert release.wait(30.0)
+            got.update(now=now, copy=copy, layers={k: v.copy() for k, v in layers.items()})
+
+    lam = np.full((3, 4), 2.0)
+    own = np.arange(12).reshape(3, 4)
+    cov = np.zeros((3, 4))
+    cov[0] = 1.0
+    job = _LayersJob(7.5, {"exposure": lam, "ownership": own}, cov, 0.25, SlowLog(), None)
+    assert job.copied.wait(30.0)
+    lam[:] = -1.0  # the controller's next step
+    own[:] = 99
+    assert job.thread.is_alive()  # still writing: the step did not wait for that
+    release.set()
+    job.thread.join(30.0)
+    job.raise_error()
+    assert got["now"] == 7.5 and got["copy"] is False
+    assert got["layers"]["exposure"].dtype == np.float32
+    assert np.array_equal(got["layers"]["exposure"], np.full((3, 4), 2.0))
+    assert np.array_equal(got["layers"]["ownership"], np.arange(12).reshape(3, 4))
+
+    class BrokenView:
+        def layers(self, now: float, layers: dict[str, np.ndarray]) -> None:
+            raise OSError("the viewer went away")
+
+    job = _LayersJob(8.0, {"exposure": lam}, cov, 0.0, None, BrokenView())
+    job.thread.join(30.0)
+    with pytest.raises(OSError, match="went away"):
+        job.raise_error()
+    job.raise_error()  # raised once

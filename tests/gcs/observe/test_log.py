@@ -177,6 +177,46 @@ def test_a_layer_snapshot_is_compressed_while_the_steps_go_on(
     assert len(data.steps) == 5
 
 
+def test_layers_are_copied_and_their_grids_keep_the_files_log_times_in_order(
+    tmp_path: Path,
+) -> None:
+    """A layer changed by the caller after ``layers()`` returns (the controller's next step)
+    is logged as it was; its display Grid, made on the log's thread, carries the layers' time
+    and is written at a log time no earlier than the records before it in the file."""
+    from mcap_protobuf.decoder import DecoderFactory
+
+    path = tmp_path / "gcs.mcap"
+    mlog = _small_log(path)
+    layer = np.arange(24, dtype=np.float32).reshape(GRID.shape)
+    kept = layer.copy()
+    mlog.step({"now_s": 2.5}, {"now_s": 2.5})
+    mlog.layers(2.0, {"exposure": layer})  # a layer time before the last step logged
+    layer += 100.0  # the caller goes on changing its own array
+    owned = np.full(GRID.shape, 7.0, dtype=np.float32)
+    mlog.layers(3.0, {"exposure": owned}, copy=False)  # handed over: not copied
+    mlog.step({"now_s": 3.5}, {"now_s": 3.5})
+    mlog.close()
+    data = read_log(path)
+    assert [now for now, _ in data.snapshots] == [2.0, 3.0]
+    assert np.array_equal(data.snapshots[0][1]["exposure"], kept)
+    assert np.array_equal(data.snapshots[1][1]["exposure"], owned)
+    with path.open("rb") as f:
+        times = [m.log_time for _, _, m in make_reader(f).iter_messages(log_time_order=False)]
+    assert times == sorted(times)
+    with path.open("rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        grids = [
+            (m.log_time, p)
+            for _, _, m, p in reader.iter_decoded_messages(topics=["/belief/exposure"])
+        ]
+    epoch_ns = int(EPOCH_S * 1e9)
+    stamps = [p.timestamp.seconds * 10**9 + p.timestamp.nanos - epoch_ns for _, p in grids]
+    assert stamps == [2 * 10**9, 3 * 10**9]
+    assert grids[0][0] - epoch_ns >= 2.5e9  # written after the step at 2.5 s
+    first = np.frombuffer(grids[0][1].data, dtype="<f4").reshape(GRID.shape)
+    assert np.array_equal(first, kept[::-1])
+
+
 # ---- crash safety -----------------------------------------------------------------------------
 
 _WRITER = textwrap.dedent(
