@@ -222,8 +222,9 @@ class Telemetry:
 @dataclass(frozen=True, eq=False)
 class Observation:
     """What a UAV's sensor reported: a footprint, with the observed base log-rates over its
-    window (or None: coverage only), and the threat zones it detected. ``radius_m`` 0 carries
-    detections only (no cell is observed)."""
+    window (or None: coverage only), and the threat zones it detected with the sensor's
+    confidence in each (:mod:`sim.sensor`). ``radius_m`` 0 carries detections only (no cell is
+    observed)."""
 
     uav: int
     x_m: float
@@ -231,6 +232,20 @@ class Observation:
     radius_m: float
     mu_obs: FloatArray | None = None
     threats: tuple[Threat, ...] = ()
+    confidences: tuple[float, ...] = ()  # the sensor's, one per threat; () = all 1
+
+    def __post_init__(self) -> None:
+        if self.confidences:
+            if len(self.confidences) != len(self.threats):
+                raise ValidationError(
+                    f"observation of UAV {self.uav}: {len(self.confidences)} confidences for "
+                    f"{len(self.threats)} threats"
+                )
+            for c in self.confidences:
+                if not (isinstance(c, (int, float)) and 0.0 <= c <= 1.0):
+                    raise ValidationError(
+                        f"observation of UAV {self.uav}: a confidence must be in [0, 1], got {c!r}"
+                    )
 
 
 # ---- operator inputs -------------------------------------------------------------------------

@@ -30,6 +30,21 @@ which v2 does only for ``version = 1`` files::
     observed_rate = "base"   # what the payload's footprints report: base (the base log-rate,
                              # PARAMETERS.md) | true (threat amplification included)
 
+    [sensor]                 # the simulated payload's sensor model (planners.sensor, sim.sensor;
+                             # docs/missions.md "Sensor model"); every default is noise-free
+    p_d_nadir = 1.0          # detection probability of a zone centred under the UAV, 0..1
+    p_d_edge = 1.0           # ... of one at the edge of detection range (linear between), 0..1
+    size_full_m = 0.0        # zones smaller than this radius are seen less (p_d x r / size); 0 off
+    false_alarms_per_km2 = 0.0           # Poisson false alarms per km^2 of footprint and look
+    false_alarm_radius_m = [150.0, 350.0]  # a false alarm's radius, uniform [m]
+    false_alarm_multiplier = [4.0, 12.0]   # its multiplier, log-uniform (>= 1)
+    sigma_obs = 0.0          # Gaussian noise on each observed log-rate (log scale)
+    position_sigma_m = 0.0   # a detection's centre error, per axis [m]
+    confidence_true = 1.0    # mean reported confidence of a real detection, (0, 1]
+    confidence_false = 0.5   # ... of a false alarm, (0, 1]
+    confidence_concentration = 20.0  # a + b of the Beta the confidences are drawn from
+    seed = 0                 # the sensors' random streams (one per vehicle, by system id)
+
     [ugv]                    # the UGV's task; default: road cells near the world's SW and NE
     start = [49.50, 11.25]   # [lat, lon] deg, snapped to the nearest passable cell (<= 200 m)
     goal = [49.53, 11.29]    # [lat, lon] deg, likewise; the UGV vehicle's default home is start
@@ -121,6 +136,7 @@ from planners.coordination import CoordinationParams
 from planners.errors import OutriderError, ValidationError
 from planners.ipp import IppParams
 from planners.reward import RewardKind, RewardParams
+from planners.sensor import SensorModel
 from planners.terrain import TerrainTable
 from planners.ugv import UgvParams
 
@@ -151,7 +167,7 @@ AUTOPILOTS = ("ardupilot", "px4")
 MISSION_METHODS = ("exposure", "semantic", "static")
 _ENDPOINT = re.compile(r"^(tcp|tcpin|udpin|udpout|udp):([A-Za-z0-9_.\-]*):(\d{1,5})$")
 _V1_TABLES = ("world", "truth", "sim", "vehicles")
-_TABLES = ("world", "truth", "sim", "ugv", "planner", "terrain", "link", "vehicles")
+_TABLES = ("world", "truth", "sim", "sensor", "ugv", "planner", "terrain", "link", "vehicles")
 _KNOWN = {
     "world": {"seed", "size_m", "road_mapping", "osm", "bbox", "place", "cell_size_m"},
     "truth": {"seed"},
@@ -289,6 +305,7 @@ class MissionFile:
     planner: PlannerSpec = field(default_factory=PlannerSpec)
     terrain_table: TerrainTable = field(default_factory=TerrainTable, compare=False)
     extensions: Mapping[str, Any] = field(default_factory=dict, compare=False, repr=False)
+    sensor: SensorModel = field(default_factory=SensorModel)  # the simulated payload's
 
     def fail(self, key: str, problem: str) -> MissionFileError:
         """An error about ``key`` of this file (for checks made after loading)."""
@@ -705,6 +722,7 @@ def parse_mission(
     world_spec = _world(r, world)
     ugv_start = ugv_goal = None
     planner = PlannerSpec()
+    sensor = SensorModel()
     terrain = TerrainTable()
     link_key: tuple[Path, bytes | None] | None = None
     if version >= 2:
@@ -717,6 +735,8 @@ def parse_mission(
             planner = _planner(r, data["planner"])
         if "terrain" in data:
             terrain = _terrain(r, data["terrain"])
+        if "sensor" in data:
+            sensor = _sensor(r, data["sensor"])
         link = r.table(data, "link")
         if "signing_key_file" in link:
             link_key = r.key_file(link["signing_key_file"], "link.signing_key_file")
@@ -798,7 +818,18 @@ def parse_mission(
         planner=planner,
         terrain_table=terrain,
         extensions=extensions,
+        sensor=sensor,
     )
+
+
+def _sensor(r: _Reader, table: Any) -> SensorModel:
+    """The ``[sensor]`` table: the simulated payload's sensor model (planners.sensor)."""
+    if not isinstance(table, dict):
+        raise r.fail("sensor", "must be a table")
+    try:
+        return SensorModel.from_mapping(table, "sensor")
+    except ValidationError as exc:
+        raise MissionFileError(f"{r.source}: {exc}") from None
 
 
 def load_mission(path: str | Path) -> MissionFile:

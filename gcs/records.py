@@ -149,6 +149,12 @@ def encode_observation(o: Observation) -> Record:
         "radius_m": _num(o.radius_m, "observation radius_m"),
         "mu_obs": None if o.mu_obs is None else _array_to(o.mu_obs),
         "threats": [encode_threat(t) for t in o.threats],
+        # only from a noisy sensor (a record of the noise-free one is as it always was)
+        **(
+            {"confidences": [_num(c, "observation confidence") for c in o.confidences]}
+            if any(c != 1.0 for c in o.confidences)
+            else {}
+        ),
     }
 
 
@@ -161,6 +167,7 @@ def decode_observation(r: Mapping[str, Any]) -> Observation:
         radius_m=float(r["radius_m"]),
         mu_obs=None if mu is None else _array_from(mu, "observation mu_obs"),
         threats=tuple(decode_threat(t) for t in r.get("threats", ())),
+        confidences=tuple(float(c) for c in r.get("confidences", ())),
     )
 
 

@@ -6,9 +6,16 @@ commands are applied before the next step. Vehicles use the same kinematic model
 (:mod:`sim.vehicles`) and sensor model as the MAVLink simulator:
 
 * nadir sensor: every ``sensor_period_s`` each UAV observes a disc of ``footprint_radius_m``
-  under it; it reports the true base log-rates over the footprint's window (noise-free;
-  ``observed_rate="true"``: the true log-rates, threat amplification included) and detects
-  every threat zone whose centre the disc covers (PARAMETERS.md).
+  under it; it reports the base log-rates over the footprint's window (``observed_rate="true"``:
+  the true log-rates, threat amplification included) and the threat zones the world's
+  detection rule gives (PARAMETERS.md), through the sensor model of :mod:`sim.sensor`
+  (``FleetParams.sensor``; noise-free by default: exactly the truth). Each UAV's sensor draws
+  from its own stream, seeded by the model's seed, ``stream`` and the UAV's index.
+* sharing (``FleetParams.sharing``, :class:`SharingParams`): a UAV's observation reaches the
+  controller ``delay_s`` later plus an exponential delay of mean ``jitter_s``, in the order it
+  was made (a link keeps its order), and is lost with probability ``loss``, each UAV on a
+  stream of its own; by default at once and always (the paper's instantaneous, lossless
+  sharing: no random number drawn).
 
 :func:`run_trial` drives one mission to its end (UGV at its goal, or ``max_time_s``) and
 returns a :class:`TrialLog` with what the metrics need.
@@ -16,6 +23,7 @@ returns a :class:`TrialLog` with what the metrics need.
 
 from __future__ import annotations
 
+import collections
 import math
 from dataclasses import dataclass, field
 
@@ -26,6 +34,7 @@ from gcs.controller import MissionController, Observation, StepResult, Telemetry
 from planners.belief import Footprint
 from planners.errors import ValidationError
 from planners.grid import Grid
+from sim.sensor import SensorModel, SensorNoise
 from sim.vehicles import (
     FixedWingParams,
     Target,
@@ -37,11 +46,37 @@ from sim.vehicles import (
 )
 from sim.world import GroundTruth
 
-__all__ = ["OBSERVED_RATES", "FleetParams", "LocalFleet", "TrialLog", "run_trial"]
+__all__ = ["OBSERVED_RATES", "FleetParams", "LocalFleet", "SharingParams", "TrialLog", "run_trial"]
 
 # what the footprint's log-rates are: "base" the base exposure (PARAMETERS.md), "true" the
 # true exposure, threat amplification included (a sensor that measures the hazard itself)
 OBSERVED_RATES = ("base", "true")
+
+
+@dataclass(frozen=True)
+class SharingParams:
+    """How the UAVs' observations reach the controller (module docstring)."""
+
+    delay_s: float = 0.0
+    jitter_s: float = 0.0
+    loss: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("delay_s", "jitter_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < math.inf:
+                raise ValidationError(f"sharing.{name} must be a finite number >= 0, got {v!r}")
+        v = self.loss
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < 1:
+            raise ValidationError(f"sharing.loss must be in [0, 1), got {v!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValidationError(f"sharing.seed must be an integer >= 0, got {self.seed!r}")
+
+    @property
+    def instant(self) -> bool:
+        """At once and lossless (the paper's sharing)."""
+        return self.delay_s == 0 and self.jitter_s == 0 and self.loss == 0
 
 
 @dataclass(frozen=True)
@@ -54,6 +89,8 @@ class FleetParams:
     uav_acceptance_m: float = 40.0
     goal_tolerance_m: float = 15.0
     observed_rate: str = "base"
+    sensor: SensorModel = field(default_factory=SensorModel)
+    sharing: SharingParams = field(default_factory=SharingParams)
 
     def __post_init__(self) -> None:
         if self.observed_rate not in OBSERVED_RATES:
@@ -93,6 +130,8 @@ class LocalFleet:
         ugv_start_xy: tuple[float, float],
         uav_starts: list[tuple[float, float, float]],
         params: FleetParams | None = None,
+        *,
+        stream: tuple[int, ...] = (),
     ) -> None:
         self.grid = grid
         self.truth = truth
@@ -110,6 +149,17 @@ class LocalFleet:
         self._observed = (
             truth.base_log_rate if self.p.observed_rate == "base" else np.log(truth.rate())
         )
+        self.sensors = [SensorNoise(self.p.sensor, i + 1, stream=stream) for i in range(n)]
+        sh = self.p.sharing
+        self._links = (
+            None
+            if sh.instant
+            else [np.random.default_rng([sh.seed, *stream, i + 1]) for i in range(n)]
+        )
+        self._in_flight: list[collections.deque[tuple[float, Observation]]] = [
+            collections.deque() for _ in range(n)
+        ]
+        self.observations_lost = 0  # by the links (SharingParams.loss)
         self.seen_by = np.zeros((n, *grid.shape), dtype=np.int16)
         self.first_seen = np.full(grid.shape, np.inf)
 
@@ -160,12 +210,34 @@ class LocalFleet:
                 self.seen_by[i, fp.rows, fp.cols] += fp.mask
                 first = self.first_seen[fp.rows, fp.cols]
                 first[fp.mask & np.isinf(first)] = self.t
-                obs.append(
-                    Observation(
-                        i + 1, s.x_m, s.y_m, r, mu, tuple(self.truth.detect(s.x_m, s.y_m, r))
-                    )
-                )
-        return obs
+                zones = self.truth.detect(s.x_m, s.y_m, r)
+                reach = [self.truth.detect_reach_m(t, r) for t in zones]
+                look = self.sensors[i].look(s.x_m, s.y_m, r, mu, zones, reach)
+                conf = look.confidences if any(c != 1.0 for c in look.confidences) else ()
+                obs.append(Observation(i + 1, s.x_m, s.y_m, r, look.log_rates, look.threats, conf))
+        return obs if self._links is None else self._share(obs)
+
+    def _share(self, made: list[Observation]) -> list[Observation]:
+        """The observations that reach the controller by now: those made now go onto their
+        UAV's link (lost, or due after its delay, never before the one ahead of them)."""
+        assert self._links is not None
+        sh = self.p.sharing
+        for o in made:
+            rng, queue = self._links[o.uav - 1], self._in_flight[o.uav - 1]
+            if sh.loss > 0 and rng.random() < sh.loss:
+                self.observations_lost += 1
+                continue
+            due = self.t + sh.delay_s
+            if sh.jitter_s > 0:
+                due += float(rng.exponential(sh.jitter_s))
+            if queue:
+                due = max(due, queue[-1][0])
+            queue.append((due, o))
+        out: list[Observation] = []
+        for queue in self._in_flight:
+            while queue and queue[0][0] <= self.t + 1e-9:
+                out.append(queue.popleft()[1])
+        return out
 
 
 def run_trial(

@@ -147,6 +147,11 @@ class GroundTruth:
             if math.hypot(t.x_m - x_m, t.y_m - y_m) <= radius_m + self.reach_m(t)
         ]
 
+    def detect_reach_m(self, t: Threat, radius_m: float) -> float:
+        """The farthest zone ``t``'s centre can be from a footprint of ``radius_m`` and be
+        detected (:meth:`detect`)."""
+        return radius_m if self.detection == "centre" else radius_m + self.reach_m(t)
+
     def zones_on(self, cells: NDArray[np.intp]) -> list[Threat]:
         """Threat zones that cover at least one of ``cells`` (a route)."""
         x, y = self.grid.cell_to_world(cells[:, 0], cells[:, 1])

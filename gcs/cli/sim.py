@@ -215,7 +215,7 @@ def sim_config(cfg: SimCmdConfig, mission: Any = None) -> Any:
         fault_seed=cfg.fault_seed,
         signing_key=key,
         signing_timestamp_file=ts_file,
-        sensor=SensorParams(observed_rate=m.observed_rate),
+        sensor=SensorParams(observed_rate=m.observed_rate, model=m.sensor),
     )
 
 
@@ -315,7 +315,7 @@ def run_payload_only(cfg: SimCmdConfig) -> int:
     payload = PayloadOnly(
         channel,
         truth=world.truth,
-        params=SensorParams(observed_rate=m.observed_rate),
+        params=SensorParams(observed_rate=m.observed_rate, model=m.sensor),
         sysid=cfg.sysid,
         encoding=cfg.payload_encoding,
     )

@@ -44,6 +44,13 @@ An experiment is a TOML file (``missions/experiments/*.toml``)::
     [experiment.sensing]         # optional
     observed_rate = "base"       # base: footprints report the base log-rate (PARAMETERS.md);
                                  # true: the true log-rate, threat amplification included
+    p_d_nadir = 1.0              # and any field of the sensor model (planners.sensor,
+    false_alarms_per_km2 = 0.0   # docs/missions.md "Sensor model"); the defaults: noise-free
+
+    [experiment.sharing]         # optional: how observations reach the controller (sim.local)
+    delay_s = 0.0                # fixed delay [s]
+    jitter_s = 0.0               # plus an exponential delay of this mean [s]
+    loss = 0.0                   # each observation lost with this probability, [0, 1)
 
     [[condition]]                # one or more; every field but name is optional
     name = "Soft-regional"
@@ -55,6 +62,8 @@ An experiment is a TOML file (``missions/experiments/*.toml``)::
     semantic_threat_cost = 20.0  # terrain-semantic: risk per beta inside detected zones
     ipp_params = { budget_m = 6000.0 }  # IppParams fields for this condition (B_i, ...)
     reward_params = { delta_f = 0.1 }   # RewardParams fields for this condition
+    sensor = { sigma_obs = 0.3 }        # sensor model fields for this condition
+    sharing = { delay_s = 5.0 }         # sharing fields for this condition
 
 Each trial draws, from ``numpy.random.default_rng([seed, k])``: the UGV start and goal (road
 cells of the largest passable component, their distance in ``start_goal_m``), the UAV initial
@@ -83,6 +92,8 @@ from gcs.experiments.report import ExperimentResult, write_atomic, write_results
 from gcs.experiments.spec import V1_SETUP, Condition, ExperimentSpec
 from gcs.experiments.trial import run_trial_condition
 from planners.errors import ValidationError
+from planners.sensor import SensorModel
+from sim.local import SharingParams
 
 
 def _trial_file(out: Path, condition: Condition, k: int) -> Path:
@@ -235,9 +246,14 @@ def _check_same_experiment(spec: ExperimentSpec, out: Path) -> None:
 
 def _spec_dict(spec: ExperimentSpec) -> dict[str, Any]:
 
-    d = {k: v for k, v in spec.__dict__.items() if k not in ("conditions", "belief", "setup")}
+    skip = ("conditions", "belief", "setup", "sensor", "sharing")
+    d = {k: v for k, v in spec.__dict__.items() if k not in skip}
     d["belief"] = dataclasses.asdict(spec.belief)
     d["setup"] = dataclasses.asdict(spec.setup)
+    if spec.sensor != SensorModel():  # (noise-free: as every experiment before it was stored)
+        d["sensor"] = dataclasses.asdict(spec.sensor)
+    if spec.sharing != SharingParams():
+        d["sharing"] = dataclasses.asdict(spec.sharing)
     if spec.osm is not None:  # trials on an OSM world depend on how its tags were mapped
         from planners.osm import TAG_MAPPING_VERSION  # heavy: osmnx (OSM worlds only)
 
@@ -253,6 +269,8 @@ def _spec_dict(spec: ExperimentSpec) -> dict[str, Any]:
             "semantic_threat_cost": c.semantic_threat_cost,
             "ipp_params": dict(c.ipp_params),
             "reward_params": dict(c.reward_params),
+            **({"sensor": dict(c.sensor_params)} if c.sensor_params else {}),
+            **({"sharing": dict(c.sharing_params)} if c.sharing_params else {}),
         }
         for c in spec.conditions
     ]

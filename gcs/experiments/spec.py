@@ -17,7 +17,8 @@ from planners.coordination import Regime
 from planners.errors import ValidationError
 from planners.ipp import IppParams
 from planners.reward import RewardKind, RewardParams
-from sim.local import OBSERVED_RATES
+from planners.sensor import SensorModel
+from sim.local import OBSERVED_RATES, SharingParams
 from sim.world import DETECTION_MODES, WorldParams
 
 
@@ -34,6 +35,10 @@ class Condition:
     # controller's (20: a step inside costs 1 + 1500 * 20 * 0.003 = 91 times its time)
     semantic_threat_cost: float | None = None
     ipp_params: tuple[tuple[str, Any], ...] = ()  # IppParams overrides (B_i = budget_m, ...)
+    # SensorModel overrides of the experiment's sensing (planners.sensor: p_d, false alarms, ...)
+    sensor_params: tuple[tuple[str, Any], ...] = ()
+    # SharingParams overrides of the experiment's sharing (sim.local: delay, loss)
+    sharing_params: tuple[tuple[str, Any], ...] = ()
 
     @property
     def slug(self) -> str:
@@ -128,6 +133,20 @@ class ExperimentSpec:
     belief: BeliefParams = field(default_factory=BeliefParams)
     observed_rate: str = "base"
     setup: SetupParams = field(default_factory=SetupParams)
+    sensor: SensorModel = field(default_factory=SensorModel)  # [experiment.sensing]
+    sharing: SharingParams = field(default_factory=SharingParams)  # [experiment.sharing]
+
+    def sharing_of(self, condition: Condition) -> SharingParams:
+        """How a condition's observations reach the controller (the experiment's, overridden)."""
+        if not condition.sharing_params:
+            return self.sharing
+        return dataclasses.replace(self.sharing, **dict(condition.sharing_params))
+
+    def sensor_of(self, condition: Condition) -> SensorModel:
+        """The sensor model a condition's trials run with (the experiment's, overridden)."""
+        if not condition.sensor_params:
+            return self.sensor
+        return dataclasses.replace(self.sensor, **dict(condition.sensor_params))
 
 
 # ---- loading --------------------------------------------------------------------------------
@@ -208,7 +227,7 @@ def _parse(data: dict[str, Any], source: str) -> ExperimentSpec:
         raise ValidationError("missing [experiment] table")
     known = {
         "name", "trials", "seed", "table", "max_time_s", "world", "trial", "belief", "sensing",
-        "setup",
+        "setup", "sharing",
     }  # fmt: skip
     extra = sorted(set(exp) - known)
     if extra:
@@ -257,15 +276,19 @@ def _parse(data: dict[str, Any], source: str) -> ExperimentSpec:
     belief = _belief(_get(exp, "belief", dict, "experiment", {}))
     setup = _setup(_get(exp, "setup", dict, "experiment", {}))
     sensing = _get(exp, "sensing", dict, "experiment", {})
-    extra = sorted(set(sensing) - {"observed_rate"})
-    if extra:
-        raise ValidationError(f"experiment.sensing: unknown key(s) {', '.join(extra)}")
     observed = _get(sensing, "observed_rate", str, "experiment.sensing", "base")
+    sensor = SensorModel.from_mapping(
+        {k: v for k, v in sensing.items() if k != "observed_rate"}, "experiment.sensing"
+    )
     if observed not in OBSERVED_RATES:
         raise ValidationError(
             f"experiment.sensing.observed_rate: must be one of {', '.join(OBSERVED_RATES)}, "
             f"got {observed!r}"
         )
+    sharing_t = _get(exp, "sharing", dict, "experiment", {})
+    sharing = dataclasses.replace(
+        SharingParams(), **dict(_model_overrides(SharingParams(), sharing_t, "experiment.sharing"))
+    )
     conds_raw = data.get("condition")
     if not isinstance(conds_raw, list) or not conds_raw:
         raise ValidationError("at least one [[condition]] is required")
@@ -286,6 +309,8 @@ def _parse(data: dict[str, Any], source: str) -> ExperimentSpec:
                 "reward_params",
                 "semantic_threat_cost",
                 "ipp_params",
+                "sensor",
+                "sharing",
             }
         )
         if extra:
@@ -311,6 +336,15 @@ def _parse(data: dict[str, Any], source: str) -> ExperimentSpec:
             )
         except ValidationError as exc:
             raise ValidationError(f"{where}: {exc}") from None
+        cond = dataclasses.replace(
+            cond,
+            sensor_params=_model_overrides(
+                sensor, _get(c, "sensor", dict, where, {}), f"{where}.sensor"
+            ),
+            sharing_params=_model_overrides(
+                sharing, _get(c, "sharing", dict, where, {}), f"{where}.sharing"
+            ),
+        )
         if not 0 <= cond.uavs <= 16:
             raise ValidationError(f"{where}.uavs: must be 0..16, got {cond.uavs}")
         conditions.append(cond)
@@ -335,6 +369,8 @@ def _parse(data: dict[str, Any], source: str) -> ExperimentSpec:
         belief=belief,
         observed_rate=observed,
         setup=setup,
+        sensor=sensor,
+        sharing=sharing,
     )
 
 
@@ -384,6 +420,28 @@ def _overrides(
     except ValidationError as exc:
         raise ValidationError(f"{where}: {exc}") from None
     return out
+
+
+def _model_overrides(base: Any, t: dict[str, Any], where: str) -> tuple[tuple[str, Any], ...]:
+    """A condition's ``sensor`` or ``sharing`` table: fields of ``base``'s dataclass over it
+    (lists as tuples), checked together with it; errors name ``where`` and the key. The
+    dataclass's own messages start with its table's name (``sensor.``, ``sharing.``)."""
+    cls = type(base)
+    names = {f.name for f in dataclasses.fields(cls)}
+    extra = sorted(set(t) - names)
+    if extra:
+        known = ", ".join(sorted(names))
+        raise ValidationError(f"{where}: unknown key(s) {', '.join(extra)} (known: {known})")
+    kw = {k: tuple(v) if isinstance(v, list) else v for k, v in sorted(t.items())}
+    try:
+        dataclasses.replace(base, **kw)
+    except ValidationError as exc:
+        text = str(exc)
+        head = where.rsplit(".", 1)[-1] + "."
+        raise ValidationError(
+            f"{where}.{text[len(head) :]}" if text.startswith(head) else f"{where}: {text}"
+        ) from None
+    return tuple(kw.items())
 
 
 def _reward_params(t: dict[str, Any], where: str) -> tuple[tuple[str, Any], ...]:

@@ -130,7 +130,11 @@ def run_trial_full(
     truth = setup.truth
     known = truth.rate() if condition.method is Method.ORACLE else None
     controller = MissionController(terrain, config, known_rate=known)
-    fleet_params = FleetParams(observed_rate=spec.observed_rate)
+    fleet_params = FleetParams(
+        observed_rate=spec.observed_rate,
+        sensor=spec.sensor_of(condition),
+        sharing=spec.sharing_of(condition),
+    )
     ugv_x, ugv_y = terrain.grid.cell_to_world(*setup.start)
     fleet = LocalFleet(
         terrain.grid,
@@ -139,6 +143,7 @@ def run_trial_full(
         (float(ugv_x), float(ugv_y)),
         list(setup.uav_poses[:uavs]),
         fleet_params,
+        stream=(spec.seed, k),
     )
     h0 = controller.belief.entropy.copy()
     log = run_trial(controller, fleet, max_time_s=spec.max_time_s)
@@ -175,7 +180,8 @@ def run_trial_full(
         **m.as_dict(),
         "replans": log.replans,
         "belief_replans": log.belief_replans,
-        "detected": len(log.detections_s),
+        # real zones detected (a noisy sensor's false alarms are detections of ids no zone has)
+        "detected": sum(t.threat_id in log.detections_s for t in truth.threats),
         "plan_cycles": log.plan_cycles,
         "wall_s": wall.now(),
         "cum_exposure": [float(v) for v in cum[every - 1 :: every]],

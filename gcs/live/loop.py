@@ -99,7 +99,12 @@ class _Pending:
     fp: FootprintMsg
     uav: int
     chunks: dict[int, FootprintRates] = field(default_factory=dict)
-    threats: dict[int, Threat] = field(default_factory=dict)
+    threats: dict[int, tuple[Threat, float]] = field(default_factory=dict)  # with confidence
+
+
+def _confidences(values: Sequence[float]) -> tuple[float, ...]:
+    """An observation's confidences: () when all are 1 (the noise-free sensor's)."""
+    return tuple(values) if any(c != 1.0 for c in values) else ()
 
 
 class PayloadAssembler:
@@ -108,7 +113,9 @@ class PayloadAssembler:
 
     A footprint is complete when all its chunks and detections arrived; one still incomplete
     when the same payload's next footprint arrives (a message was lost) is applied with what
-    arrived: coverage only if a rate chunk is missing. Detections that arrive on their own
+    arrived: coverage only if a rate chunk is missing. Footprints never heard at all are counted
+    from the gaps in each payload's ``footprint_seq`` (``counts["missed"]``: what the link lost
+    of the sensing). Detections that arrive on their own
     are passed on with radius 0 (no cell observed). Rates for a window that is not this
     grid's footprint window (the payload uses another grid) are not used: coverage only, and a
     warning once.
@@ -119,7 +126,12 @@ class PayloadAssembler:
         self.uav_of_sysid = dict(uav_of_sysid)
         self._pending: dict[int, _Pending] = {}
         self._warned = False
-        self.counts = {"footprints": 0, "incomplete": 0, "detections": 0, "foreign": 0}
+        self._last_seq: dict[int, int] = {}  # per payload: the last footprint_seq heard
+        # missed: footprints never heard (gaps in footprint_seq; a payload that rebooted
+        # counts from 1 again)
+        self.counts = {
+            "footprints": 0, "incomplete": 0, "detections": 0, "foreign": 0, "missed": 0,
+        }  # fmt: skip
 
     def feed(self, messages: Sequence[object]) -> list[Observation]:
         out: list[Observation] = []
@@ -132,6 +144,10 @@ class PayloadAssembler:
             assert isinstance(sysid, int)
             pending = self._pending.get(sysid)
             if isinstance(m, FootprintMsg):
+                last = self._last_seq.get(sysid)
+                if last is not None and m.footprint_seq > last:
+                    self.counts["missed"] += m.footprint_seq - last - 1
+                self._last_seq[sysid] = m.footprint_seq
                 if pending is not None:
                     self.counts["incomplete"] += 1
                     out.append(self._observation(pending))
@@ -145,10 +161,15 @@ class PayloadAssembler:
                 threat = self._threat(m)
                 if threat is None:
                     continue
+                conf = float(m.confidence)
                 if pending is not None and abs(pending.fp.time_boot_s - m.time_boot_s) < 1e-3:
-                    pending.threats[threat.threat_id] = threat
+                    pending.threats[threat.threat_id] = (threat, conf)
                 else:
-                    out.append(Observation(uav, threat.x_m, threat.y_m, 0.0, None, (threat,)))
+                    out.append(
+                        Observation(
+                            uav, threat.x_m, threat.y_m, 0.0, None, (threat,), _confidences([conf])
+                        )
+                    )
                     continue
             else:
                 continue
@@ -183,7 +204,9 @@ class PayloadAssembler:
         mu = None
         if fp.rate_chunks > 0 and len(p.chunks) >= fp.rate_chunks:
             mu = self._rates(p, x, y)
-        return Observation(p.uav, x, y, fp.radius_m, mu, tuple(p.threats.values()))
+        threats = tuple(t for t, _ in p.threats.values())
+        conf = _confidences([c for _, c in p.threats.values()])
+        return Observation(p.uav, x, y, fp.radius_m, mu, threats, conf)
 
     def _rates(self, p: _Pending, x: float, y: float) -> np.ndarray | None:
         window = Footprint.disc(self.grid, x, y, p.fp.radius_m)

@@ -7,11 +7,17 @@ vehicle time, while the UAV is airborne, the sensor observes the nadir disc of
 * OUTRIDER_FOOTPRINT: where (centre, radius, sensor altitude), the detection probability
   (``quality``), the mean observed base log-rate over the disc, and how many detections and
   rate chunks follow;
-* OUTRIDER_FOOTPRINT_RATES: the observed base log-rates over the footprint's grid window
-  (noise-free: the truth), in chunks of 112 cells, log-rate x 1000 as int16, INT16_MAX outside
-  the disc;
-* OUTRIDER_THREAT_DETECTION: every threat zone whose centre the disc covers (noise-free), with
-  its id, centre, radius and multiplier -- again on every footprint that still covers it.
+* OUTRIDER_FOOTPRINT_RATES: the observed base log-rates over the footprint's grid window, in
+  chunks of 112 cells, log-rate x 1000 as int16, INT16_MAX outside the disc;
+* OUTRIDER_THREAT_DETECTION: every threat zone the world's detection rule gives, with its id,
+  centre, radius, multiplier and the sensor's confidence -- again on every footprint that still
+  sees it.
+
+What the sensor reports is the lockstep fleet's sensor model (:mod:`sim.sensor`,
+``SensorParams.model``, the mission's ``[sensor]`` table): noise-free by default (the truth,
+confidence ``SensorParams.confidence``), else with its detection probability, false alarms,
+log-rate noise and position error, drawn from a stream of the payload's own (seeded by the
+model's seed and the vehicle's system id; a reboot does not restart it).
 
 The component also sends its own HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER, autopilot INVALID)
 at 1 Hz and answers commands addressed to it with MAV_RESULT_UNSUPPORTED.
@@ -29,7 +35,7 @@ import collections
 import logging
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -38,6 +44,7 @@ from gcs.wire.dialect import outrider as mavlink
 from gcs.wire.tunnel import WRAPPED_IDS, Wrapper
 from planners.belief import Footprint
 from planners.grid import Grid
+from sim.sensor import SensorModel, SensorNoise
 from sim.world import GroundTruth
 
 __all__ = ["COMPID", "PayloadOnly", "SensorParams", "SensorPayload"]
@@ -58,6 +65,8 @@ class SensorParams:
     send_rates : also send the observed log-rates (OUTRIDER_FOOTPRINT_RATES).
     observed_rate : "base": the base log-rate (PARAMETERS.md); "true": the true log-rate,
         threat amplification included (as :class:`sim.local.FleetParams`).
+    model : the sensor model (:mod:`sim.sensor`); a noisy one reports its own confidence per
+        detection and its nadir p_d as ``quality``.
     """
 
     footprint_radius_m: float = 200.0
@@ -67,6 +76,7 @@ class SensorParams:
     confidence: float = 1.0
     send_rates: bool = True
     observed_rate: str = "base"
+    model: SensorModel = field(default_factory=SensorModel)
 
     def __post_init__(self) -> None:
         if self.observed_rate not in ("base", "true"):
@@ -83,6 +93,7 @@ class SensorPayload:
         send: Callable[[Any], None],
         params: SensorParams | None = None,
         counters: collections.Counter[str] | None = None,
+        stream: int = 1,
     ) -> None:
         self.truth = truth
         self.grid: Grid = truth.grid
@@ -90,6 +101,7 @@ class SensorPayload:
         self._send = send
         self.counters = counters if counters is not None else collections.Counter()
         self._true_log_rate: np.ndarray | None = None
+        self.noise = SensorNoise(self.p.model, stream)
         self.reset(0.0)
 
     def _observed(self) -> np.ndarray:
@@ -143,12 +155,19 @@ class SensorPayload:
         fp = Footprint.disc(g, float(cx), float(cy), r)
         mean = math.nan
         window: np.ndarray | None = None
-        if fp is not None:
-            mu = self._observed()[fp.rows, fp.cols]
+        zones = self.truth.detect(x_m, y_m, r)
+        true_mu = None if fp is None else self._observed()[fp.rows, fp.cols]
+        look = self.noise.look(
+            x_m, y_m, r, true_mu, zones, [self.truth.detect_reach_m(t, r) for t in zones]
+        )
+        if fp is not None and look.log_rates is not None:
+            mu = look.log_rates
             mean = float(mu[fp.mask].mean())
             window = np.where(fp.mask, np.round(mu * 1000.0), INT16_MAX)
             window = np.clip(window, -32768, INT16_MAX).astype(np.int16)
-        threats = self.truth.detect(x_m, y_m, r)
+        threats = look.threats
+        noisy = not self.p.model.noise_free
+        quality = self.p.model.p_d_nadir if noisy else self.p.quality
         chunks = 0
         if (
             self.p.send_rates
@@ -167,7 +186,7 @@ class SensorPayload:
                 round(float(lon) * 1e7),
                 float(alt_m),
                 float(r),
-                float(self.p.quality),
+                float(quality),
                 mean,
                 min(len(threats), 255),
                 chunks,
@@ -193,7 +212,7 @@ class SensorPayload:
                         values,
                     )
                 )
-        for t in threats[:255]:
+        for t, conf in zip(threats[:255], look.confidences, strict=False):
             tlat, tlon = g.world_to_latlon(t.x_m, t.y_m)
             self.detection_seq += 1
             self._send(
@@ -205,7 +224,7 @@ class SensorPayload:
                     round(float(tlon) * 1e7),
                     float(t.radius_m),
                     float(t.multiplier),
-                    float(self.p.confidence),
+                    float(conf if noisy else self.p.confidence),
                 )
             )
             self.counters["payload_detections"] += 1
@@ -253,8 +272,9 @@ class PayloadOnly:
         self.truth = truth
         self.counters = channel.counters
         self.sensor = SensorPayload(
-            truth=truth, send=self._send, params=params, counters=self.counters
-        )
+            truth=truth, send=self._send, params=params, counters=self.counters,
+            stream=sysid or 1,
+        )  # fmt: skip
         self.position: tuple[float, float, float] | None = None  # x, y, alt over home
         self.time_boot_ms: int | None = None
         self._armed = False

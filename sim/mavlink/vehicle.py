@@ -302,6 +302,7 @@ class MavlinkVehicle:
                 send=lambda m: self.channel.send(m, compid=PAYLOAD_COMPID),
                 params=sensor,
                 counters=self.counters,
+                stream=spec.sysid,
             )
         self.handlers: dict[str, Callable[[Any, float], None]] = {
             "HEARTBEAT": self._on_heartbeat,

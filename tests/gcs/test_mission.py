@@ -601,3 +601,27 @@ def test_the_simulated_sensor_can_measure_the_hazard(tmp_path: Path) -> None:
     assert load(tmp_path, '[sim]\nobserved_rate = "true"\n' + UGV).observed_rate == "true"
     with pytest.raises(MissionFileError, match=r"m\.toml: sim\.observed_rate: must be one of"):
         load(tmp_path, '[sim]\nobserved_rate = "radar"\n' + UGV)
+
+
+def test_the_sensor_table_sets_the_simulated_payloads_sensor_model(tmp_path: Path) -> None:
+    from planners.sensor import SensorModel
+
+    assert load(tmp_path, UGV).sensor == SensorModel() and load(tmp_path, UGV).sensor.noise_free
+    m = load(
+        tmp_path,
+        "[sensor]\np_d_nadir = 0.8\nfalse_alarms_per_km2 = 0.5\nsigma_obs = 0.3\n"
+        "false_alarm_radius_m = [100, 200]\nseed = 4\n" + UGV,
+    )
+    assert m.sensor == SensorModel(
+        p_d_nadir=0.8, false_alarms_per_km2=0.5, sigma_obs=0.3,
+        false_alarm_radius_m=(100, 200), seed=4,
+    )  # fmt: skip
+    for text, message in (
+        ("[sensor]\np_d = 0.5", r"m\.toml: sensor: unknown key\(s\) p_d \(known: "),
+        ("[sensor]\np_d_nadir = 1.2", r"m\.toml: sensor\.p_d_nadir must be in \[0, 1\]"),
+        ("[sensor]\nsigma_obs = 'high'", r"m\.toml: sensor\.sigma_obs must be a finite number"),
+        ("sensor = 3", r"m\.toml: sensor: must be a table"),
+        ("[sensor]\nfalse_alarm_radius_m = 100", r"m\.toml: sensor\.false_alarm_radius_m must"),
+    ):
+        with pytest.raises(MissionFileError, match=message):
+            load(tmp_path, text + "\n" + UGV)

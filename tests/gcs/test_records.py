@@ -119,3 +119,20 @@ def test_wire_log_rates_are_stored_small_and_read_back_exactly() -> None:
     odd = mu + 1e-9  # not thousandths: kept as float64
     rec = encode_observation(Observation(1, 0.0, 0.0, 10.0, odd))
     assert "f8" in rec["mu_obs"]
+
+
+def test_a_noisy_sensors_confidences_are_kept_and_a_noise_free_record_is_unchanged() -> None:
+    t = (Threat(3, 10.0, 20.0, 150.0, 5.0), Threat(2**31 + 7, 30.0, 40.0, 200.0, 4.0))
+    noisy = Observation(1, 0.0, 0.0, 200.0, None, t, (0.9, 0.35))
+    clean = Observation(1, 0.0, 0.0, 200.0, None, t)
+    rec = json.loads(json.dumps(encode_input(2.0, [], [noisy, clean], [])))
+    assert rec["observations"][0]["confidences"] == [0.9, 0.35]
+    assert "confidences" not in rec["observations"][1]  # as every record before it
+    _, _, back, _ = decode_input(rec)
+    assert back[0].confidences == (0.9, 0.35)
+    assert back[1].confidences == ()
+    assert back[0].threats[1].threat_id == 2**31 + 7
+    with pytest.raises(ValidationError, match=r"1 confidences for 2 threats"):
+        Observation(1, 0.0, 0.0, 200.0, None, t, (0.5,))
+    with pytest.raises(ValidationError, match=r"confidence must be in \[0, 1\]"):
+        Observation(1, 0.0, 0.0, 200.0, None, t, (0.5, 1.5))

@@ -25,8 +25,10 @@ from gcs.experiments.trial import load_terrain, run_trial_full, setup_trial
 from missions import experiment_names, experiment_path
 from planners.coordination import Regime
 from planners.errors import ValidationError
+from planners.sensor import SensorModel
 from planners.terrain import TerrainClass
 from planners.ugv import Route, UgvPlanner
+from sim.local import SharingParams
 
 V1_EXPERIMENTS = {
     "coordination", "exposure", "exposure_sensed", "reward", "reward_sensed", "reward_tuned",
@@ -432,3 +434,68 @@ def test_the_environment_names_the_libraries_and_numpys_simd_loops() -> None:
     assert simd is None or (isinstance(simd, list) and all(isinstance(x, str) for x in simd))
     if env["machine"] in ("x86_64", "AMD64"):
         assert simd  # every x86-64 numpy build dispatches on some extension beyond baseline
+
+
+def test_a_noisy_sensor_reaches_the_trials_and_is_part_of_the_experiments_identity(
+    tmp_path: Path,
+) -> None:
+    """[experiment.sensing] takes the sensor model's fields and a condition's ``sensor`` table
+    overrides them; the trials run with it (false alarms reach the controller as detections of
+    their own ids, and the metrics count the real zones only); a noise-free experiment's stored
+    identity is what it always was, a noisy one's names its sensor."""
+    from gcs.experiments.runner import _spec_dict
+    from sim.sensor import FALSE_ALARM_ID0
+
+    f = tmp_path / "e.toml"
+    f.write_text(
+        "[experiment]\nname = 'x'\n[experiment.sensing]\np_d_nadir = 0.8\nsigma_obs = 0.3\n"
+        "[[condition]]\nname = 'a'\n"
+        "[[condition]]\nname = 'b'\nsensor = { false_alarms_per_km2 = 40.0, p_d_nadir = 0.6 }\n"
+    )
+    spec = load_experiment(f)
+    a, b = spec.conditions
+    assert spec.sensor_of(a) == SensorModel(p_d_nadir=0.8, sigma_obs=0.3)
+    assert spec.sensor_of(b) == SensorModel(p_d_nadir=0.6, sigma_obs=0.3, false_alarms_per_km2=40.0)
+    assert "sensor" not in _spec_dict(TINY) and "sensor" not in _spec_dict(TINY)["conditions"][0]
+    d = _spec_dict(spec)
+    assert d["sensor"]["p_d_nadir"] == 0.8 and d["conditions"][1]["sensor"]["p_d_nadir"] == 0.6
+    noisy = replace(
+        TINY,
+        conditions=(replace(TINY.conditions[1], sensor_params=(("false_alarms_per_km2", 40.0),)),),
+        trials=1,
+    )
+    row, ctl, *_ = run_trial_full(noisy, noisy.conditions[0], 0)
+    _, ctl0, *_ = run_trial_full(TINY, TINY.conditions[1], 0)
+    assert any(t >= FALSE_ALARM_ID0 for t in ctl.detected)
+    assert not any(t >= FALSE_ALARM_ID0 for t in ctl0.detected)
+    assert row["detected"] <= len(ctl.detected) and math.isfinite(row["E"])
+    # late sharing: nothing reaches the controller before its delay
+    late = replace(
+        TINY,
+        conditions=(replace(TINY.conditions[1], sharing_params=(("delay_s", 20.0),)),),
+        trials=1,
+    )
+    assert late.sharing_of(late.conditions[0]) == SharingParams(delay_s=20.0)
+    assert _spec_dict(late)["conditions"][0]["sharing"] == {"delay_s": 20.0}
+    _, ctl_late, *_ = run_trial_full(late, late.conditions[0], 0)
+    assert ctl_late.detected and min(ctl_late.detected.values()) >= 20.0
+    assert min(ctl0.detected.values()) < 20.0
+    for text, message in (
+        (
+            "[[condition]]\nname = 'a'\nsensor = {p_d_edge = 2}",
+            r"\[0\]\.sensor\.p_d_edge must be in",
+        ),
+        ("[[condition]]\nname = 'a'\nsensor = {pd = 2}", r"\[0\]\.sensor: unknown key\(s\) pd"),
+        (
+            "[experiment.sensing]\nsigma_obs = -1\n[[condition]]\nname = 'a'",
+            r"experiment\.sensing\.sigma_obs must be",
+        ),
+        ("[[condition]]\nname = 'a'\nsharing = {loss = 1.5}", r"\[0\]\.sharing\.loss must be in"),
+        (
+            "[experiment.sharing]\ndelay = 3\n[[condition]]\nname = 'a'",
+            r"experiment\.sharing: unknown",
+        ),
+    ):
+        f.write_text("[experiment]\nname = 'x'\n" + text + "\n")
+        with pytest.raises(ValidationError, match=message):
+            load_experiment(f)

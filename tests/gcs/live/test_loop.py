@@ -113,6 +113,30 @@ def test_a_lost_rate_chunk_gives_coverage_only_and_detections_still_pass() -> No
     assert asm.counts["incomplete"] == 1
 
 
+def test_footprints_the_link_lost_are_counted_from_the_payloads_sequence() -> None:
+    """The payload numbers its footprints; the GCS counts those it never heard (gaps), and a
+    payload that rebooted (numbering from 1 again) is not a gap."""
+    w = link_sim.world()
+    x, y = _threat_xy(w)
+    raw: list[Any] = []
+    payload = SensorPayload(truth=w.truth, send=raw.append)
+    mav = dialect.MAVLink(None, srcSystem=2, srcComponent=191)
+    per_look: list[list[object]] = []
+    for k in range(8):
+        raw.clear()
+        payload.observe(1000 * (k + 1), x + 50.0 * k, y, 120.0)
+        per_look.append([decode(p) for m in raw for p in mav.parse_buffer(m.pack(mav)) or ()])
+    asm = PayloadAssembler(w.grid, {2: 1})
+    for k in (0, 1, 4, 5, 7):  # looks 3, 4 and 7 (seq) lost whole
+        asm.feed(per_look[k])
+    assert asm.counts["missed"] == 3
+    payload.reset(9.0)  # a reboot: footprint_seq starts again at 1
+    raw.clear()
+    payload.observe(9000, x, y, 120.0)
+    asm.feed([decode(p) for m in raw for p in mav.parse_buffer(m.pack(mav)) or ()])
+    assert asm.counts["missed"] == 3
+
+
 def test_a_detection_without_its_footprint_observes_no_cell() -> None:
     w = link_sim.world()
     x, y = _threat_xy(w)
