@@ -786,6 +786,7 @@ class LiveGcs:
         self._est_last_s: float | None = None
         self._next_layers = 0.0
         self._layers_job: _LayersJob | None = None
+        self._outbox: list[tuple[_Sender, _Job]] = []  # a step's jobs, handed over at its end
         self._next_fix = [0.0] * len(vehicles)
         self._next_status = 0.0
         self._link_up = [True] * len(vehicles)
@@ -1149,6 +1150,35 @@ class LiveGcs:
         start: bool,
         ugv_armed: bool = True,
     ) -> None:
+        """One controller step and everything around it; the commands it made are handed to
+        the vehicles' senders at its end (a sender thread woken mid-step would take the GIL
+        from the rest of the step), in the order they were made."""
+        try:
+            self._step_work(now, telemetry, obs, start=start, ugv_armed=ugv_armed)
+        finally:
+            t = self._perf.now()
+            self._hand_off()
+            self._part("hand_off", self._perf.now() - t)
+
+    def _post(self, sender: _Sender, job: _Job) -> None:
+        if job.kind == "start":
+            sender.start_submitted = True  # (a second command this step is a plan after it)
+        self._outbox.append((sender, job))
+
+    def _hand_off(self) -> None:
+        jobs, self._outbox = self._outbox, []
+        for sender, job in jobs:
+            sender.submit(job)
+
+    def _step_work(
+        self,
+        now: float,
+        telemetry: list[Telemetry],
+        obs: list[Observation],
+        *,
+        start: bool,
+        ugv_armed: bool = True,
+    ) -> None:
         ctl = self.controller
         ugv_before = next((t for t in telemetry if t.vehicle == 0), None)
         ops: list[OperatorInput] = self.desk.take() if self.desk is not None else []
@@ -1197,8 +1227,9 @@ class LiveGcs:
             self._part("layers", self._perf.now() - t3)
 
     def _part(self, name: str, seconds: float) -> None:
-        """A part of a step's time (summary ``step_parts_ms``: controller, log, dispatch, and
-        layers for the steps that logged the belief layers)."""
+        """A part of a step's time (summary ``step_parts_ms``: controller, log, dispatch (the
+        commands made into mission items, logged and exported), layers for the steps that
+        logged the belief layers, hand_off (the commands given to the senders))."""
         self.step_parts_ms.setdefault(name, []).append(1e3 * seconds)
 
     def _dispatch(self, now: float, result: StepResult, *, start: bool) -> None:
@@ -1207,12 +1238,12 @@ class LiveGcs:
             items = self._ugv_items(result.ugv.waypoints_xy)
             if start:
                 self._ugv_base = 0
-                self.senders[0].submit(_Job("start", items))
+                self._post(self.senders[0], _Job("start", items))
             else:
                 # the new route's first waypoint is the one the UGV was driving to
                 base = self._ugv_base + (result.ugv.continues_from or 0)
                 self._ugv_base = base
-                self.senders[0].submit(_Job("route", items, base=base))
+                self._post(self.senders[0], _Job("route", items, base=base))
             self._log_route(now, result.ugv.waypoints_xy)
             self._export_plan(0, items)
         started = {c.uav for c in result.uavs}
@@ -1223,9 +1254,9 @@ class LiveGcs:
             if not sender.started.is_set() and not sender.start_submitted:
                 # its first plan: at the first step, or later when max_plans_per_step made
                 # it wait for the others
-                sender.submit(_Job("start", items))
+                self._post(sender, _Job("start", items))
             else:
-                sender.submit(_Job("plan", items))
+                self._post(sender, _Job("plan", items))
             self._log_plan(now, cmd.uav, cmd.waypoints_xyz)
             self._export_plan(cmd.uav, items)
         if start:

@@ -185,7 +185,7 @@ class Records:
     def summary(self, data: dict[str, Any]) -> None:
         self.summary_data = dict(data)
 
-    def layers(self, now_s: float, layers: dict[str, Any]) -> None:
+    def layers(self, now_s: float, layers: dict[str, Any], *, copy: bool = True) -> None:
         self.layer_times.append(now_s)
 
     def geojson(self, *a: Any) -> None:
