@@ -77,7 +77,7 @@ def test_shipped_experiment_files_load() -> None:
     for name in experiment_names():
         spec = load_experiment(experiment_path(name))
         tuning = 30 if "tuning" in name else None  # tuning trials, seed 1
-        assert spec.trials == {"calibration": 20}.get(name, tuning or 100)
+        assert spec.trials == {"calibration": 20, "robustness_preview": 20}.get(name, tuning or 100)
         if tuning:
             assert spec.seed == 1
         assert spec.conditions
