@@ -199,6 +199,7 @@ def child_mission(
         "most_plans_in_a_step": int(plan_steps.max()),
         "missed_cycles": ctl.missed_cycles,
         "plan_wait_max_s": round(ctl.plan_wait_max_s, 2),
+        "first_plan_wait_max_s": round(ctl.first_plan_wait_max_s, 2),
         "ugv_replans": len(replan_ms),
         "replan_step_ms_max": round(max(replan_ms), 1) if replan_ms else None,
         "rss_gb": round(_rss_gb(), 3),

@@ -141,7 +141,9 @@ class ControllerConfig:
         team's plans spread over the steps instead of all landing in one (a live GCS's step
         latency); a UAV keeps flying its previous plan while it waits. A UAV held back a whole
         planning period or more counts as missed cycles (one per whole period;
-        :attr:`MissionController.missed_cycles`).
+        :attr:`MissionController.missed_cycles`); a UAV's wait for its first plan (the team
+        starting, 3 by 3) is not a cycle it missed (it has no plan to keep flying yet) and is
+        counted apart (:attr:`MissionController.first_plan_wait_max_s`).
     route_in_background : compute a UGV route change (the A* replan, the corridor layer, the
         region graph, the waypoints) beside the step instead of in it: from the belief and the
         UGV position of the step that asked for it, on a thread, and applied at the start of
@@ -544,6 +546,7 @@ class MissionController:
         self.plan_stats: list[CycleStats] = []
         self.missed_cycles = 0  # whole planning periods UAVs waited for others' plans
         self.plan_wait_max_s = 0.0  # the longest a due UAV waited for the others' plans [s]
+        self.first_plan_wait_max_s = 0.0  # ... for its first plan (the team starting) [s]
         self._waiting_since: dict[int, float] = {}  # UAV index -> when the cap first held it
         self._scales: list[RegionScale] = []  # each UAV's reward factors (Eq. 11), per ownership
         self._scales_of: object = None
@@ -1095,7 +1098,9 @@ class MissionController:
             self._odometer_at_plan[i] = t.odometer_m
             period = self.config.planning_period_s
             since = self._waiting_since.pop(i, None)
-            if since is not None:  # it waited for the others (max_plans_per_step)
+            if since is not None and last is None:  # its first plan waited for the others'
+                self.first_plan_wait_max_s = max(self.first_plan_wait_max_s, now_s - since)
+            elif since is not None:  # it waited for the others (max_plans_per_step)
                 waited = now_s - since
                 self.plan_wait_max_s = max(self.plan_wait_max_s, waited)
                 self.missed_cycles += int(waited / period + 1e-9)

@@ -621,6 +621,7 @@ class GcsResult:
     links: dict[str, dict[str, int]] = field(default_factory=dict)  # _link_counts
     missed_cycles: int = 0  # planning periods UAVs waited for others (max_plans_per_step)
     plan_wait_max_s: float = 0.0
+    first_plan_wait_max_s: float = 0.0  # the longest a UAV waited for its first plan
     rss_max_mb: float = 0.0  # the GCS process's peak resident memory
 
     def as_dict(self) -> dict[str, Any]:
@@ -645,6 +646,7 @@ class GcsResult:
             "links": self.links,
             "missed_cycles": self.missed_cycles,
             "plan_wait_max_s": round(self.plan_wait_max_s, 3),
+            "first_plan_wait_max_s": round(self.first_plan_wait_max_s, 3),
             "rss_max_mb": round(self.rss_max_mb, 1),
         }
 
@@ -1687,6 +1689,7 @@ class LiveGcs:
             links=self._link_counts(),
             missed_cycles=ctl.missed_cycles,
             plan_wait_max_s=ctl.plan_wait_max_s,
+            first_plan_wait_max_s=ctl.first_plan_wait_max_s,
             rss_max_mb=_rss_max_mb(),
         )
         if self.log is not None:

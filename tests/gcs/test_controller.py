@@ -88,7 +88,9 @@ def test_max_plans_per_step_spreads_a_team_over_the_steps_longest_waiting_first(
     ]
     planned = [{c.uav for c in ctl.step(t, tel).uavs} for t in (0.0, 0.5, 1.0, 1.5)]
     assert planned == [{1, 2}, {3, 4}, {5}, set()]  # two a step, then nobody is due
-    assert ctl.missed_cycles == 0 and ctl.plan_wait_max_s == pytest.approx(1.0)
+    # waiting for a first plan (the team starting) is not a missed cycle: counted apart
+    assert ctl.missed_cycles == 0 and ctl.first_plan_wait_max_s == pytest.approx(1.0)
+    assert ctl.plan_wait_max_s == 0.0
     # the spread holds: every UAV plans once a period, never more than two in a step
     seen: dict[int, list[float]] = {}
     for k in range(4, 4 + 40):
@@ -105,6 +107,7 @@ def test_max_plans_per_step_spreads_a_team_over_the_steps_longest_waiting_first(
     for k in range(12):
         slow.step(0.5 * k, tel)
     assert slow.missed_cycles > 0 and slow.plan_wait_max_s >= 1.0
+    assert slow.first_plan_wait_max_s == pytest.approx(2.0)  # UAV 5's first, 4 steps on
     with pytest.raises(ValidationError, match="max_plans_per_step must be an integer >= 0"):
         replace(cfg, max_plans_per_step=-1)
 
