@@ -72,7 +72,9 @@ trail segment, footprints, threats, route or plans; lat/lon points once a second
 time. Layers are colour-mapped here (matplotlib colormaps, the colours of :mod:`gcs.observe.plots`)
 into 8-bit palette PNGs (small, lossless, -1/NaN transparent), downsampled to at most
 MAX_LAYER_PX pixels a side, and a layer that did not change since the last call is not sent
-again. A view is used from one thread.
+again. A view's steps are logged from one thread; its layers and scalars may come from one
+other thread at a time (the live GCS draws them on its layers thread): rerun's time is set per
+thread, and the layers touch only their own state.
 """
 
 from __future__ import annotations
