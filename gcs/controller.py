@@ -248,6 +248,8 @@ class Observation:
                     raise ValidationError(
                         f"observation of UAV {self.uav}: a confidence must be in [0, 1], got {c!r}"
                     )
+            if all(c == 1.0 for c in self.confidences):  # the noise-free sensor's: kept as ()
+                object.__setattr__(self, "confidences", ())
 
 
 # ---- operator inputs -------------------------------------------------------------------------

@@ -152,7 +152,7 @@ def encode_observation(o: Observation) -> Record:
         # only from a noisy sensor (a record of the noise-free one is as it always was)
         **(
             {"confidences": [_num(c, "observation confidence") for c in o.confidences]}
-            if any(c != 1.0 for c in o.confidences)
+            if o.confidences
             else {}
         ),
     }

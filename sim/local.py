@@ -213,8 +213,11 @@ class LocalFleet:
                 zones = self.truth.detect(s.x_m, s.y_m, r)
                 reach = [self.truth.detect_reach_m(t, r) for t in zones]
                 look = self.sensors[i].look(s.x_m, s.y_m, r, mu, zones, reach)
-                conf = look.confidences if any(c != 1.0 for c in look.confidences) else ()
-                obs.append(Observation(i + 1, s.x_m, s.y_m, r, look.log_rates, look.threats, conf))
+                obs.append(
+                    Observation(
+                        i + 1, s.x_m, s.y_m, r, look.log_rates, look.threats, look.confidences
+                    )
+                )
         return obs if self._links is None else self._share(obs)
 
     def _share(self, made: list[Observation]) -> list[Observation]:

@@ -102,11 +102,6 @@ class _Pending:
     threats: dict[int, tuple[Threat, float]] = field(default_factory=dict)  # with confidence
 
 
-def _confidences(values: Sequence[float]) -> tuple[float, ...]:
-    """An observation's confidences: () when all are 1 (the noise-free sensor's)."""
-    return tuple(values) if any(c != 1.0 for c in values) else ()
-
-
 class PayloadAssembler:
     """Puts one footprint's report back together: OUTRIDER_FOOTPRINT, its
     OUTRIDER_FOOTPRINT_RATES chunks and the OUTRIDER_THREAT_DETECTIONs that follow it.
@@ -166,9 +161,7 @@ class PayloadAssembler:
                     pending.threats[threat.threat_id] = (threat, conf)
                 else:
                     out.append(
-                        Observation(
-                            uav, threat.x_m, threat.y_m, 0.0, None, (threat,), _confidences([conf])
-                        )
+                        Observation(uav, threat.x_m, threat.y_m, 0.0, None, (threat,), (conf,))
                     )
                     continue
             else:
@@ -205,7 +198,7 @@ class PayloadAssembler:
         if fp.rate_chunks > 0 and len(p.chunks) >= fp.rate_chunks:
             mu = self._rates(p, x, y)
         threats = tuple(t for t, _ in p.threats.values())
-        conf = _confidences([c for _, c in p.threats.values()])
+        conf = tuple(c for _, c in p.threats.values())
         return Observation(p.uav, x, y, fp.radius_m, mu, threats, conf)
 
     def _rates(self, p: _Pending, x: float, y: float) -> np.ndarray | None:
@@ -674,14 +667,14 @@ class _LayersJob:
         sources: Mapping[str, np.ndarray],
         coverage: np.ndarray,
         est_exposure: float,
-        log: Any,
+        mission_log: Any,
         view: Any,
     ) -> None:
         self.copied = threading.Event()
         self.error: BaseException | None = None
         self.thread = threading.Thread(
             target=self._run,
-            args=(now, sources, coverage, est_exposure, log, view),
+            args=(now, sources, coverage, est_exposure, mission_log, view),
             name="gcs-layers",
             daemon=True,
         )
@@ -1100,7 +1093,15 @@ class LiveGcs:
                 telemetry = [t for t in tel if t is not None]
                 obs, self._buffer = self._take(self._buffer, opt.observations_per_step)
                 t0 = self._perf.now()
-                self._step(now, telemetry, obs, start=first, ugv_armed=ugv.armed)
+                try:
+                    self._step(now, telemetry, obs, start=first, ugv_armed=ugv.armed)
+                finally:
+                    # the step's commands go to the vehicles' senders at its end, in the
+                    # order they were made: a sender thread woken mid-step would take the
+                    # GIL from the rest of the step
+                    t1 = self._perf.now()
+                    self._hand_off()
+                    self._part("hand_off", self._perf.now() - t1)
                 ms = 1e3 * (self._perf.now() - t0)
                 self.step_ms.append(ms)
                 self._step_ms_max_since_status = max(self._step_ms_max_since_status, ms)
@@ -1143,28 +1144,9 @@ class LiveGcs:
         self.observations_deferred += len(later)
         return now, later
 
-    def _step(
-        self,
-        now: float,
-        telemetry: list[Telemetry],
-        obs: list[Observation],
-        *,
-        start: bool,
-        ugv_armed: bool = True,
-    ) -> None:
-        """One controller step and everything around it; the commands it made are handed to
-        the vehicles' senders at its end (a sender thread woken mid-step would take the GIL
-        from the rest of the step), in the order they were made."""
-        try:
-            self._step_work(now, telemetry, obs, start=start, ugv_armed=ugv_armed)
-        finally:
-            t = self._perf.now()
-            self._hand_off()
-            self._part("hand_off", self._perf.now() - t)
-
     def _post(self, sender: _Sender, job: _Job) -> None:
-        if job.kind == "start":
-            sender.start_submitted = True  # (a second command this step is a plan after it)
+        """A command of this step, handed to ``sender`` at the step's end (:meth:`_hand_off`;
+        a sender gets one command a step at most)."""
         self._outbox.append((sender, job))
 
     def _hand_off(self) -> None:
@@ -1172,7 +1154,7 @@ class LiveGcs:
         for sender, job in jobs:
             sender.submit(job)
 
-    def _step_work(
+    def _step(
         self,
         now: float,
         telemetry: list[Telemetry],
