@@ -72,11 +72,18 @@ def test_a_killed_gcs_resumes_the_mission_to_the_goal_and_the_log_verifies(
     actions = {name: v["action"] for name, v in resume["vehicles"].items()}
     assert set(actions) == {"ugv", "uav1", "uav2", "uav3"}
     # a vehicle still flying its mission (AUTO) whose mission is the last command is left
-    # alone; one that stopped (ArduPilot Plane returns to launch when its plan runs out, as
+    # alone; one still flying an older mission (killed between logging a plan and finishing
+    # its upload: the log is written ahead of the link) gets the last command again, saying
+    # why; one that stopped (ArduPilot Plane returns to launch when its plan runs out, as
     # the simulator models it) is started again on its plan
     for v in resume["vehicles"].values():
         flying = v["mode"] == "AUTO" and v["armed"]
-        assert v["action"] == ("kept" if flying else "restarted"), resume
+        if not flying:
+            assert v["action"] == "restarted", resume
+        elif v["action"] == "re-uploaded":
+            assert "why" in v and v["onboard_items"] is not None, resume
+        else:
+            assert v["action"] == "kept", resume
     assert actions["ugv"] == "kept", resume  # its route runs to the goal: it drove on
     assert resume["uploads_avoided"] == list(actions.values()).count("kept") >= 1
     # one mission, read across both segments

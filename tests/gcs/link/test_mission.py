@@ -189,9 +189,13 @@ def test_retargeting_a_moving_vehicle_keeps_it_going() -> None:
             t0 = wall.now()
             while wall.now() - t0 < duration_s:
                 s = v.state()
-                samples.append((s.latitude_deg or 0.0, s.longitude_deg or 0.0,
-                                s.velocity_north_m_s or 0.0, s.velocity_east_m_s or 0.0,
-                                s.mission_index))  # fmt: skip
+                sample = (s.latitude_deg or 0.0, s.longitude_deg or 0.0,
+                          s.velocity_north_m_s or 0.0, s.velocity_east_m_s or 0.0,
+                          s.mission_index)  # fmt: skip
+                # a new telemetry message, not the same one read twice (a loaded machine
+                # may poll faster than the vehicle reports)
+                if not samples or sample != samples[-1]:
+                    samples.append(sample)
                 poll(lambda: False, timeout_s=0.005)
 
         record(0.1)
