@@ -60,6 +60,7 @@ from typing import ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
+from planners.bayes import BELIEF_MODELS, BayesianBelief, BayesParams
 from planners.belief import BeliefParams, ExposureBelief, Footprint, Threat
 from planners.coordination import (
     CoordinationParams,
@@ -72,6 +73,7 @@ from planners.coordination import (
 from planners.errors import ValidationError
 from planners.ipp import CycleStats, IppParams, IppPlan, IppPlanner, IppWorkspace, RegionScale
 from planners.reward import RewardMap, RewardParams, StagedCorridor, corridor_relevance
+from planners.sensor import SensorModel
 from planners.terrain import TerrainMap, TerrainTable
 from planners.ugv import (
     NoPath,
@@ -177,8 +179,15 @@ class ControllerConfig:
     max_plans_per_step: int = 0
     route_in_background: bool = False
     plans_in_background: bool = False
+    belief_model: str = "paper"
+    sensor: SensorModel = field(default_factory=SensorModel)
+    bayes: BayesParams = field(default_factory=BayesParams)
 
     def __post_init__(self) -> None:
+        if self.belief_model not in BELIEF_MODELS:
+            raise ValidationError(
+                f"belief_model must be one of {', '.join(BELIEF_MODELS)}, got {self.belief_model!r}"
+            )
         for name in ("route_in_background", "plans_in_background"):
             if not isinstance(getattr(self, name), bool):
                 raise ValidationError(f"{name} must be true or false, got {getattr(self, name)!r}")
@@ -226,7 +235,8 @@ class Observation:
     """What a UAV's sensor reported: a footprint, with the observed base log-rates over its
     window (or None: coverage only), and the threat zones it detected with the sensor's
     confidence in each (:mod:`sim.sensor`). ``radius_m`` 0 carries detections only (no cell is
-    observed)."""
+    observed); ``complete`` False: some of the look's detections never arrived (so the
+    measurement-likelihood belief counts no miss from it)."""
 
     uav: int
     x_m: float
@@ -235,6 +245,7 @@ class Observation:
     mu_obs: FloatArray | None = None
     threats: tuple[Threat, ...] = ()
     confidences: tuple[float, ...] = ()  # the sensor's, one per threat; () = all 1
+    complete: bool = True  # False: some of the look's detections were lost on the way
 
     def __post_init__(self) -> None:
         if self.confidences:
@@ -511,7 +522,17 @@ class MissionController:
         if method is Method.ORACLE and known_rate is None:
             raise ValidationError("the oracle method needs the known exposure field")
         self.n_uavs = 0 if method in (Method.STATIC, Method.ORACLE) else config.n_uavs
-        self.belief = ExposureBelief.from_terrain(terrain, config.belief, config.terrain_table)
+        if config.belief_model == "bayes":
+            self.belief: ExposureBelief = BayesianBelief(
+                self.grid,
+                terrain.prior_log_mean(config.belief.mu0, config.terrain_table),
+                terrain.prior_log_sigma(config.terrain_table),
+                config.belief,
+                sensor=config.sensor,
+                bayes=config.bayes,
+            )
+        else:
+            self.belief = ExposureBelief.from_terrain(terrain, config.belief, config.terrain_table)
         speed = terrain.speed_fraction(config.terrain_table)
         floor = None if method is not Method.EXPOSURE else self.belief.lambda_risk_floor()
         self.ugv_planner = UgvPlanner(speed, self.grid.cell_size_m, config.ugv, lambda_floor=floor)
@@ -954,6 +975,23 @@ class MissionController:
             if self._pending_route is not None:
                 self._pending_route.step_over.set()
 
+    def _look(self, now_s: float, obs: Observation, changed: list[int]) -> None:
+        """One look weighed by the measurement-likelihood belief: the tracks whose k_eff moved
+        count as the paper's new detections (a replan); a track is detected once it is more
+        likely there than not, under every id its detections carried."""
+        belief = self.belief
+        assert isinstance(belief, BayesianBelief)
+        ids = belief.look(
+            obs.x_m, obs.y_m, obs.radius_m, obs.threats, obs.confidences, complete=obs.complete
+        )
+        changed.extend(ids)
+        self._dirty.extend(belief.take_repainted())
+        for tid in (*ids, *belief.last_hits):
+            track = belief.tracks[tid]
+            if track.p_exists >= 0.5:
+                for label in sorted(track.labels):
+                    self.detected.setdefault(label, now_s)
+
     def _step(
         self,
         now_s: float,
@@ -992,6 +1030,9 @@ class MissionController:
                 self.belief.observe(fp, mu)
                 self._dirty.append((fp.rows, fp.cols))
                 self._belief_moved = True
+            if isinstance(self.belief, BayesianBelief):
+                self._look(now_s, obs, new_threats)
+                continue
             for threat in obs.threats:
                 if self.belief.add_threat(threat):
                     new_threats.append(threat.threat_id)

@@ -65,8 +65,11 @@ which v2 does only for ``version = 1`` files::
                              # next step (big worlds: keeps the step short); false: in the step
     plans_in_background = false   # the same for the UAV plans: grown beside the step, sent at
                              # the next (big teams on big worlds); false: in the step
+    belief_model = "paper"   # paper (the paper's belief) | bayes (the measurement-likelihood
+                             # belief, planners.bayes: weighs looks with the [sensor] model)
 
     [planner.belief]         # any field of planners.belief.BeliefParams (kappa_sigma, ...)
+    [planner.bayes]          # any field of planners.bayes.BayesParams (expected_zones, p_drop...)
     [planner.ugv]            # any field of planners.ugv.UgvParams (beta_s, v_max_m_s, ...)
     [planner.ipp]            # any field of planners.ipp.IppParams (budget_m, ...)
     [planner.coordination]   # any field of planners.coordination.CoordinationParams (t_ta_s...)
@@ -131,6 +134,7 @@ from gcs.controller import ControllerConfig, Method, MissionController
 from gcs.files import read_text
 from gcs.wire.signing import KEY_BYTES, load_key_file
 from gcs.worlds import MissionWorld, mission_world
+from planners.bayes import BELIEF_MODELS, BayesParams
 from planners.belief import BeliefParams
 from planners.coordination import CoordinationParams
 from planners.errors import OutriderError, ValidationError
@@ -198,9 +202,11 @@ _PLANNER_SCALARS = {
     "max_plans_per_step",
     "route_in_background",
     "plans_in_background",
+    "belief_model",
 }
 _PLANNER_TABLES: dict[str, type] = {
     "belief": BeliefParams,
+    "bayes": BayesParams,
     "ugv": UgvParams,
     "reward": RewardParams,
     "ipp": IppParams,
@@ -278,7 +284,9 @@ class PlannerSpec:
     max_plans_per_step: int = 0
     route_in_background: bool = False
     plans_in_background: bool = False
+    belief_model: str = "paper"
     belief: BeliefParams = field(default_factory=BeliefParams)
+    bayes: BayesParams = field(default_factory=BayesParams)
     ugv: UgvParams = field(default_factory=UgvParams)
     reward: RewardParams = field(default_factory=RewardParams)
     ipp: IppParams = field(default_factory=IppParams)
@@ -379,6 +387,9 @@ def controller_config(m: MissionFile, world: MissionWorld) -> ControllerConfig:
             max_plans_per_step=p.max_plans_per_step,
             route_in_background=p.route_in_background,
             plans_in_background=p.plans_in_background,
+            belief_model=p.belief_model,
+            sensor=m.sensor,
+            bayes=p.bayes,
         )
     except ValidationError as exc:
         raise m.fail("planner", str(exc)) from None
@@ -541,10 +552,14 @@ class _Reader:
             if isinstance(v, bool) or not isinstance(v, int):
                 raise self.fail(key, f"must be an integer, got {v!r}")
             return v
-        if isinstance(default, float):
+        if isinstance(default, float) or default is None:  # None: an optional number
             if not _is_number(v) or not math.isfinite(_float(v)):
                 raise self.fail(key, f"must be a finite number, got {v!r}")
             return float(v)
+        if isinstance(default, str):
+            if not isinstance(v, str):
+                raise self.fail(key, f"must be a name (string), got {v!r}")
+            return v
         if isinstance(default, tuple):
             if not isinstance(v, list) or len(v) != len(default):
                 raise self.fail(key, f"must be a list of {len(default)} values, got {v!r}")
@@ -648,8 +663,15 @@ def _planner(r: _Reader, p: Any) -> PlannerSpec:
         tables["coordination"] = r.params(
             CoordinationParams, inner, "planner.coordination", {"regime": regime}
         )
+    belief_model = p.get("belief_model", "paper")
+    if belief_model not in BELIEF_MODELS:
+        raise r.fail(
+            "planner.belief_model",
+            f"must be one of {', '.join(BELIEF_MODELS)}, got {belief_model!r}",
+        )
     return PlannerSpec(
         method=method,
+        belief_model=belief_model,
         seed=r.integer(p, "seed", "planner.", 0, 0, 2**63 - 1),
         planning_period_s=r.number(p, "planning_period_s", "planner.", 5.0, 0.1, 3600.0),
         uav_alt_m=r.number(p, "uav_alt_m", "planner.", 120.0, 1.0, 10000.0),

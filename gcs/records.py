@@ -155,6 +155,7 @@ def encode_observation(o: Observation) -> Record:
             if o.confidences
             else {}
         ),
+        **({} if o.complete else {"complete": False}),  # some of its detections were lost
     }
 
 
@@ -168,6 +169,7 @@ def decode_observation(r: Mapping[str, Any]) -> Observation:
         mu_obs=None if mu is None else _array_from(mu, "observation mu_obs"),
         threats=tuple(decode_threat(t) for t in r.get("threats", ())),
         confidences=tuple(float(c) for c in r.get("confidences", ())),
+        complete=bool(r.get("complete", True)),
     )
 
 

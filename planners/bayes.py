@@ -99,7 +99,9 @@ class BayesParams:
     """The measurement-likelihood belief's own parameters (the sensor's are
     :class:`~planners.sensor.SensorModel`'s).
 
-    zone_density_per_km2 : prior density of threat zones (the world's: 10 zones over its area).
+    expected_zones : how many threat zones the grid is expected to hold (PARAMETERS.md: 10 per
+        trial); their prior density is this over the grid's area...
+    zone_density_per_km2 : ... unless given here (per km^2).
     zone_radius_m : a typical zone's radius [m], for the density of zones not yet detected.
     p_drop : a track below this existence probability is refuted (leaves k_tau).
     k_change : a track's k_eff moving by more than this share of (k - 1) is a change (replan).
@@ -110,7 +112,8 @@ class BayesParams:
     zone_edge_m : the zones' soft edge [m] ("overlap" reaches r + edge / 2).
     """
 
-    zone_density_per_km2: float = 0.1
+    expected_zones: float = 10.0
+    zone_density_per_km2: float | None = None
     zone_radius_m: float = 250.0
     p_drop: float = 0.05
     k_change: float = 0.05
@@ -127,7 +130,9 @@ class BayesParams:
                 raise ValidationError(f"bayes.{name} must be a finite number, got {v!r}")
             return float(v)
 
-        if num("zone_density_per_km2") <= 0:
+        if num("expected_zones") <= 0:
+            raise ValidationError(f"bayes.expected_zones must be > 0, got {self.expected_zones}")
+        if self.zone_density_per_km2 is not None and num("zone_density_per_km2") <= 0:
             raise ValidationError(
                 f"bayes.zone_density_per_km2 must be > 0, got {self.zone_density_per_km2}"
             )
@@ -224,10 +229,16 @@ class BayesianBelief(ExposureBelief):
         self.tracks: dict[int, ZoneTrack] = {}
         self._certain: set[int] = set()  # operator-reported zones: never weighed by looks
         self._painted: dict[int, Threat] = {}  # tracks in k_tau, with their k_eff
+        self._repainted: list[tuple[slice, slice]] = []  # windows k_tau changed in, not taken
         b, s = self.bayes, self.sensor
         self._gate_g = float(stats.chi2.ppf(b.gate_probability, 2))
         self._lam = s.false_alarms_per_km2 / 1e6  # per m^2
-        self._rho = b.zone_density_per_km2 / 1e6
+        area_m2 = grid.width_m * grid.height_m
+        self._rho = (
+            b.expected_zones / area_m2
+            if b.zone_density_per_km2 is None
+            else b.zone_density_per_km2 / 1e6
+        )
         # the density of zones not detected yet [1/m^2]: each look lowers it by (1 - p_d)
         self._rho_u = np.full(grid.shape, self._rho, dtype=np.float64)
         self._conf_beta: tuple[tuple[float, float], tuple[float, float]] | None = None
@@ -237,6 +248,7 @@ class BayesianBelief(ExposureBelief):
                 (s.confidence_true * k, (1.0 - s.confidence_true) * k),
                 (s.confidence_false * k, (1.0 - s.confidence_false) * k),
             )
+        self.last_hits: tuple[int, ...] = ()  # the tracks the last look's detections went to
         self.counts = {"looks": 0, "hits": 0, "misses": 0, "tracks": 0, "refuted": 0}
         super().__init__(grid, mu_prior, sigma_prior, p)
 
@@ -347,7 +359,7 @@ class BayesianBelief(ExposureBelief):
         b = self.bayes
         before = {i: self._painted[i].multiplier for i in self._painted}
         pairs = self._associate(detections)
-        hit_tracks: set[int] = set()
+        hit_tracks: dict[int, None] = {}  # in order
         for j, det in enumerate(detections):
             conf = float(confidences[j]) if confidences else 1.0
             tid = pairs.get(j)
@@ -358,7 +370,7 @@ class BayesianBelief(ExposureBelief):
             else:
                 t = self.tracks[tid]
                 self._merge(t, det)
-            hit_tracks.add(tid)
+            hit_tracks[tid] = None
             p = self._p_detect(t, x_m, y_m, radius_m, hit=True)
             self._add(t, self._hit_llr(p, t) + self._conf_llr(conf))
             t.hits += 1
@@ -374,6 +386,7 @@ class BayesianBelief(ExposureBelief):
                 t.misses += 1
                 self.counts["misses"] += 1
             self._searched(x_m, y_m, radius_m)
+        self.last_hits = tuple(hit_tracks)
         changed = self._repaint_changed(before)
         if changed:
             self.version += 1
@@ -516,11 +529,17 @@ class BayesianBelief(ExposureBelief):
             self._repaint(w)
         return changed
 
+    def take_repainted(self) -> list[tuple[slice, slice]]:
+        """The windows k_tau changed in since the last call (for a caller's own caches)."""
+        out, self._repainted = self._repainted, []
+        return out
+
     def _repaint(self, area: Threat) -> None:
         window = self.grid.disc_window(area.x_m, area.y_m, area.radius_m)
         if window is None:
             return
         rs, cs, _ = window
+        self._repainted.append((rs, cs))
         self._k_tau[rs, cs] = 1.0
         reach = area.radius_m + 2.0 * self.grid.cell_size_m
         for t in self._painted.values():

@@ -271,6 +271,7 @@ def _spec_dict(spec: ExperimentSpec) -> dict[str, Any]:
             "reward_params": dict(c.reward_params),
             **({"sensor": dict(c.sensor_params)} if c.sensor_params else {}),
             **({"sharing": dict(c.sharing_params)} if c.sharing_params else {}),
+            **({"belief_model": c.belief_model} if c.belief_model != "paper" else {}),
         }
         for c in spec.conditions
     ]

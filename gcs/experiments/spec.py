@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from gcs.controller import Method
+from planners.bayes import BELIEF_MODELS
 from planners.belief import BeliefParams
 from planners.coordination import Regime
 from planners.errors import ValidationError
@@ -39,6 +40,8 @@ class Condition:
     sensor_params: tuple[tuple[str, Any], ...] = ()
     # SharingParams overrides of the experiment's sharing (sim.local: delay, loss)
     sharing_params: tuple[tuple[str, Any], ...] = ()
+    # "paper" (the paper's belief) or "bayes" (planners.bayes: weighs looks with the sensor model)
+    belief_model: str = "paper"
 
     @property
     def slug(self) -> str:
@@ -311,6 +314,7 @@ def _parse(data: dict[str, Any], source: str) -> ExperimentSpec:
                 "ipp_params",
                 "sensor",
                 "sharing",
+                "belief_model",
             }
         )
         if extra:
@@ -333,6 +337,7 @@ def _parse(data: dict[str, Any], source: str) -> ExperimentSpec:
                         IppParams, _get(c, "ipp_params", dict, where, {}), f"{where}.ipp_params"
                     ).items()
                 ),
+                belief_model=_get(c, "belief_model", str, where, "paper"),
             )
         except ValidationError as exc:
             raise ValidationError(f"{where}: {exc}") from None
@@ -345,6 +350,11 @@ def _parse(data: dict[str, Any], source: str) -> ExperimentSpec:
                 sharing, _get(c, "sharing", dict, where, {}), f"{where}.sharing"
             ),
         )
+        if cond.belief_model not in BELIEF_MODELS:
+            raise ValidationError(
+                f"{where}.belief_model: must be one of {', '.join(BELIEF_MODELS)}, "
+                f"got {cond.belief_model!r}"
+            )
         if not 0 <= cond.uavs <= 16:
             raise ValidationError(f"{where}.uavs: must be 0..16, got {cond.uavs}")
         conditions.append(cond)

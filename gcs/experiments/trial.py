@@ -13,6 +13,7 @@ from gcs.clock import WallClock
 from gcs.controller import ControllerConfig, Method, MissionController
 from gcs.experiments.spec import Condition, ExperimentSpec
 from gcs.worlds import load_world, random_start_goal
+from planners.bayes import BayesParams
 from planners.belief import ExposureBelief
 from planners.coordination import CoordinationParams
 from planners.errors import ValidationError
@@ -92,6 +93,18 @@ def setup_trial(spec: ExperimentSpec, terrain: TerrainMap, k: int, max_uavs: int
     return TrialSetup(start, goal, tuple(poses), truth, route.cells)
 
 
+def _bayes_params(spec: ExperimentSpec) -> BayesParams:
+    """What the measurement-likelihood belief assumes of the zones: the setup's count, mean
+    radius and detection rule, the world's soft edge (what the trial's world is drawn with)."""
+    setup = spec.setup
+    return BayesParams(
+        expected_zones=float(max(setup.n_threats, 1)),
+        zone_radius_m=sum(setup.threat_radius_m) / 2,
+        detection=setup.detection,
+        zone_edge_m=WorldParams().soft_edge_m,
+    )
+
+
 def run_trial_condition(spec: ExperimentSpec, condition: Condition, k: int) -> dict[str, Any]:
     """Run condition ``condition`` on trial ``k``; returns one results row (plus the series)."""
     return run_trial_full(spec, condition, k)[0]
@@ -122,6 +135,9 @@ def run_trial_full(
         ipp=IppParams(**dict(condition.ipp_params)),
         belief=spec.belief,
         seed=int(np.random.default_rng([spec.seed, k, 1]).integers(2**62)),
+        belief_model=condition.belief_model,
+        sensor=spec.sensor_of(condition),
+        bayes=_bayes_params(spec),
     )
     if condition.replan_belief_change is not None:
         config = replace(config, replan_belief_change=condition.replan_belief_change)

@@ -199,7 +199,8 @@ class PayloadAssembler:
             mu = self._rates(p, x, y)
         threats = tuple(t for t, _ in p.threats.values())
         conf = tuple(c for _, c in p.threats.values())
-        return Observation(p.uav, x, y, fp.radius_m, mu, threats, conf)
+        complete = len(p.threats) >= fp.n_detections  # else a detection was lost on the way
+        return Observation(p.uav, x, y, fp.radius_m, mu, threats, conf, complete)
 
     def _rates(self, p: _Pending, x: float, y: float) -> np.ndarray | None:
         window = Footprint.disc(self.grid, x, y, p.fp.radius_m)

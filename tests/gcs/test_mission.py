@@ -436,7 +436,7 @@ def test_reward_and_regime_as_tables(tmp_path: Path) -> None:
         ("reward = 'best'", r"planner\.reward: unknown reward 'best' \(known: gated, "),
         ("regime = 'tight'", r"planner\.regime: unknown coordination regime 'tight'"),
         ("beta = 1500.0",
-         r"planner\.beta: unknown key \(known: belief, coordination, ipp, max_plans_per_step, m"),
+         r"planner\.beta: unknown key \(known: bayes, belief, belief_model, coordination, ipp, max_plans_per_step, m"),
         ("seed = -1", r"planner\.seed: -1 is not in 0\.\."),
         ("planning_period_s = 0", r"planner\.planning_period_s: 0 is not in 0\.1\.\.3600"),
         ("uav_alt_m = 'high'", r"planner\.uav_alt_m: must be a number"),
