@@ -174,7 +174,11 @@ def _paired_lines(spec: ExperimentSpec, rows: list[dict[str, Any]]) -> list[str]
     lines = [
         "Paired differences A - B over the trials both ran (mean ± 95% CI, the change relative "
         "to B's mean, and in how many trials A was lower"
-        + ("):" if len(names) <= 6 else "; conditions of the same team size, reward and method):"),
+        + (
+            "):"
+            if len(names) <= 6
+            else "; conditions of the same team size, reward, method, sensor and sharing):"
+        ),
         "",
         "| A - B | " + " | ".join(PAIRED_KEYS) + " |",
         "|---" * (len(PAIRED_KEYS) + 1) + "|",
@@ -186,7 +190,11 @@ def _paired_lines(spec: ExperimentSpec, rows: list[dict[str, Any]]) -> list[str]
         if c.uavs >= 2 and c.method not in (Method.STATIC, Method.ORACLE)
     }
     # many conditions (scalability, tuning): pair only those of the same team, reward and method
-    kind = {c.name: (c.uavs, c.reward, c.method) for c in spec.conditions}
+    # (and, in a robustness sweep, the same sensor and sharing: robustness.md pairs the rest)
+    kind = {
+        c.name: (c.uavs, c.reward, c.method, c.sensor_params, c.sharing_params)
+        for c in spec.conditions
+    }
     few = len(names) <= 6
     for i, a in enumerate(names):
         for b in names[:i]:

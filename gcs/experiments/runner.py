@@ -89,6 +89,7 @@ from pathlib import Path
 from typing import Any
 
 from gcs.experiments.report import ExperimentResult, write_atomic, write_results
+from gcs.experiments.robustness import sweep_of, write_sweep
 from gcs.experiments.spec import V1_SETUP, Condition, ExperimentSpec
 from gcs.experiments.trial import run_trial_condition
 from planners.errors import ValidationError
@@ -165,7 +166,12 @@ def run_experiment(
                 progress(done, len(todo))
     result.ran = len(todo)
     result.rows = [json.loads(_trial_file(out, c, k).read_text()) for c, k in jobs]
-    write_results(result, plots=plots)
+    # a robustness sweep's dozens of conditions: E and C_red against each axis say what the
+    # per-condition pictures would (robustness.md, robustness.png)
+    sweep = sweep_of(spec) is not None
+    write_results(result, plots=plots and not sweep)
+    if sweep:
+        write_sweep(result.out, spec, result.rows, plots=plots)
     return result
 
 

@@ -293,3 +293,63 @@ def test_a_plan_grown_beside_the_step_is_not_sent_to_a_uav_held_since() -> None:
     assert [c.uav for c in held.uavs] == [1, 2]  # UAV 1's hold; UAV 2's plan as grown
     assert len(held.uavs[0].waypoints_xyz) == 1  # the hold: where it was
     assert len(held.uavs[1].waypoints_xyz) > 1
+
+
+def test_the_bayesian_belief_refutes_a_false_alarm_on_the_route_and_the_route_comes_back() -> None:
+    """A noisy sensor's detection on the route ahead (a candidate zone, not a certain one)
+    moves the UGV off it; looks that then see nothing there refute it, and the replan takes
+    the UGV back onto the route it had."""
+    from planners.belief import Threat
+    from planners.sensor import SensorModel
+
+    terrain = load_terrain(SMALL)
+    setup = setup_trial(SMALL, terrain, 1, 0)
+    sensor = SensorModel(p_d_nadir=0.9, p_d_edge=0.9, false_alarms_per_km2=1.0)
+    cfg = ControllerConfig(
+        start_cell=setup.start, goal_cell=setup.goal, n_uavs=0, belief_model="bayes",
+        sensor=sensor, replan_belief_change=0.0,
+    )  # fmt: skip
+    ctl = MissionController(terrain, cfg)
+    ux, uy = ctl.grid.cell_to_world(*setup.start)
+    ugv = Telemetry(0, float(ux), float(uy), 0.0, waypoint_index=1)
+    first = ctl.step(0.0, [ugv])
+    assert first.ugv is not None and ctl.route is not None
+    planned = ctl.route.cells.copy()
+    mid = planned[len(planned) // 2]
+    x, y = (float(v) for v in ctl.grid.cell_to_world(*mid))
+    alarm = Threat(2**31, x, y, 250.0, 20.0)
+    seen = ctl.step(1.0, [ugv], [Observation(1, x + 50.0, y, 200.0, None, (alarm,), (0.6,))])
+    p = ctl.belief.existence()[2**31]  # type: ignore[attr-defined]
+    assert 0.05 < p < 0.95  # a candidate: one detection against 1 false alarm per km^2
+    assert seen.new_threats == (2**31,) and seen.replanned and seen.ugv is not None
+    assert ctl.belief.k_tau.max() == pytest.approx(1 + p * 19)
+    moved = ctl.route.cells.copy()
+    assert not np.array_equal(moved, planned)  # it went around the candidate
+    assert 2**31 not in ctl.detected or p >= 0.5
+    # two looks right over it that report nothing: refuted, k_tau is 1 again, replanned
+    t = 2.0
+    for dx in (0.0, 20.0):
+        result = ctl.step(t, [ugv], [Observation(1, x + dx, y, 200.0)])
+        t += 1.0
+        if ctl.belief.existence()[2**31] < 0.05:  # type: ignore[attr-defined]
+            break
+    assert ctl.belief.threats == () and np.all(ctl.belief.k_tau == 1.0)
+    assert result.new_threats == (2**31,) and result.replanned
+
+    # the route came back: through the refuted candidate again, as good as the rest of the
+    # first route from where the UGV now starts (A* may break a tie another way)
+    def through(cells: np.ndarray) -> bool:
+        cx, cy = ctl.grid.cell_to_world(cells[:, 0], cells[:, 1])
+        return bool((np.hypot(cx - x, cy - y) <= 250.0).any())
+
+    back = ctl.route.cells
+    assert through(planned) and not through(moved) and through(back)
+    start = int(np.flatnonzero((planned == back[0]).all(axis=1))[0])
+    lam = ctl.belief.lambda_risk
+    ev = ctl.ugv_planner.evaluate
+    assert ev(back, lam).exposure == pytest.approx(ev(planned[start:], lam).exposure, rel=1e-3)
+
+
+def test_a_bad_belief_model_is_refused() -> None:
+    with pytest.raises(ValidationError, match="belief_model must be one of paper, bayes"):
+        ControllerConfig(start_cell=(0, 0), goal_cell=(1, 1), belief_model="kalman")

@@ -436,7 +436,7 @@ def test_reward_and_regime_as_tables(tmp_path: Path) -> None:
         ("reward = 'best'", r"planner\.reward: unknown reward 'best' \(known: gated, "),
         ("regime = 'tight'", r"planner\.regime: unknown coordination regime 'tight'"),
         ("beta = 1500.0",
-         r"planner\.beta: unknown key \(known: bayes, belief, belief_model, coordination, ipp, max_plans_per_step, m"),
+         r"planner\.beta: unknown key \(known: bayes, belief, belief_model, coordination, ipp, m"),
         ("seed = -1", r"planner\.seed: -1 is not in 0\.\."),
         ("planning_period_s = 0", r"planner\.planning_period_s: 0 is not in 0\.1\.\.3600"),
         ("uav_alt_m = 'high'", r"planner\.uav_alt_m: must be a number"),
@@ -622,6 +622,39 @@ def test_the_sensor_table_sets_the_simulated_payloads_sensor_model(tmp_path: Pat
         ("[sensor]\nsigma_obs = 'high'", r"m\.toml: sensor\.sigma_obs must be a finite number"),
         ("sensor = 3", r"m\.toml: sensor: must be a table"),
         ("[sensor]\nfalse_alarm_radius_m = 100", r"m\.toml: sensor\.false_alarm_radius_m must"),
+    ):
+        with pytest.raises(MissionFileError, match=message):
+            load(tmp_path, text + "\n" + UGV)
+
+
+def test_the_bayesian_belief_is_chosen_in_the_planner_table_and_weighs_the_sensor_table(
+    tmp_path: Path,
+) -> None:
+    from gcs.controller import MissionController
+    from planners.bayes import BayesianBelief, BayesParams
+
+    m = load(tmp_path, UGV)
+    assert m.planner.belief_model == "paper" and m.planner.bayes == BayesParams()
+    m = load(
+        tmp_path,
+        '[planner]\nbelief_model = "bayes"\n[planner.bayes]\nexpected_zones = 4\n'
+        'detection = "centre"\n[sensor]\np_d_nadir = 0.7\nsigma_obs = 0.2\n' + UGV,
+    )
+    assert m.planner.belief_model == "bayes"
+    assert m.planner.bayes == BayesParams(expected_zones=4.0, detection="centre")
+    world = mission_world(m)
+    cfg = controller_config(m, world)
+    assert cfg.belief_model == "bayes" and cfg.sensor.p_d_nadir == 0.7
+    ctl = MissionController(world.terrain, cfg)
+    assert isinstance(ctl.belief, BayesianBelief) and ctl.belief.sigma_o == 0.2
+    for text, message in (
+        (
+            '[planner]\nbelief_model = "kalman"',
+            r"planner\.belief_model: must be one of paper, bayes",
+        ),
+        ("[planner.bayes]\np_drop = 2.0", r"planner\.bayes\.p_drop: bayes\.p_drop must be in"),
+        ("[planner.bayes]\ndetection = 3", r"planner\.bayes\.detection: must be a name"),
+        ("[planner.bayes]\ngate = 3", r"planner\.bayes\.gate: unknown key"),
     ):
         with pytest.raises(MissionFileError, match=message):
             load(tmp_path, text + "\n" + UGV)

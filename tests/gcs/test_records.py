@@ -132,6 +132,12 @@ def test_a_noisy_sensors_confidences_are_kept_and_a_noise_free_record_is_unchang
     assert back[0].confidences == (0.9, 0.35)
     assert back[1].confidences == ()
     assert back[0].threats[1].threat_id == 2**31 + 7
+    # a look whose detections did not all arrive says so; a whole one's record is as before
+    part = Observation(1, 0.0, 0.0, 200.0, None, t[:1], (), complete=False)
+    rec = json.loads(json.dumps(encode_input(3.0, [], [part, clean], [])))
+    assert rec["observations"][0]["complete"] is False and "complete" not in rec["observations"][1]
+    _, _, back, _ = decode_input(rec)
+    assert not back[0].complete and back[1].complete
     with pytest.raises(ValidationError, match=r"1 confidences for 2 threats"):
         Observation(1, 0.0, 0.0, 200.0, None, t, (0.5,))
     with pytest.raises(ValidationError, match=r"confidence must be in \[0, 1\]"):

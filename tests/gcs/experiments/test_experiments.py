@@ -77,7 +77,7 @@ def test_shipped_experiment_files_load() -> None:
     for name in experiment_names():
         spec = load_experiment(experiment_path(name))
         tuning = 30 if "tuning" in name else None  # tuning trials, seed 1
-        assert spec.trials == {"calibration": 20, "robustness_preview": 20}.get(name, tuning or 100)
+        assert spec.trials == {"calibration": 20, "robustness_preview": 20, "robustness": 20}.get(name, tuning or 100)
         if tuning:
             assert spec.seed == 1
         assert spec.conditions
@@ -499,3 +499,46 @@ def test_a_noisy_sensor_reaches_the_trials_and_is_part_of_the_experiments_identi
         f.write_text("[experiment]\nname = 'x'\n" + text + "\n")
         with pytest.raises(ValidationError, match=message):
             load_experiment(f)
+
+
+def test_a_condition_chooses_the_bayesian_belief_which_takes_false_alarms_as_candidates(
+    tmp_path: Path,
+) -> None:
+    """``belief_model = "bayes"`` in a condition: its trials weigh every look with the
+    condition's sensor model; a zone the false alarms put up is a candidate (k_eff below its
+    multiplier) until looks confirm or refute it; the experiment's identity names the belief
+    only when it is not the paper's."""
+    from gcs.experiments.runner import _spec_dict
+    from planners.bayes import BayesianBelief
+    from sim.sensor import FALSE_ALARM_ID0
+
+    f = tmp_path / "e.toml"
+    f.write_text(
+        "[experiment]\nname = 'x'\n[[condition]]\nname = 'a'\n"
+        "[[condition]]\nname = 'b'\nbelief_model = 'bayes'\n"
+    )
+    spec = load_experiment(f)
+    assert [c.belief_model for c in spec.conditions] == ["paper", "bayes"]
+    d = _spec_dict(spec)["conditions"]
+    assert "belief_model" not in d[0] and d[1]["belief_model"] == "bayes"
+    sensor = (("false_alarms_per_km2", 2.0), ("p_d_nadir", 0.8), ("p_d_edge", 0.6))
+    cond = replace(TINY.conditions[1], sensor_params=sensor, belief_model="bayes")
+    noisy = replace(TINY, conditions=(cond,), trials=1)
+    row, ctl, *_ = run_trial_full(noisy, cond, 0)
+    assert isinstance(ctl.belief, BayesianBelief) and math.isfinite(row["E"])
+    belief = ctl.belief
+    alarms = [t for i, t in belief.tracks.items() if i >= FALSE_ALARM_ID0]
+    assert alarms and belief.counts["misses"] > 0
+    assert any(t.p_exists < 0.05 for t in alarms)  # refuted by later looks
+    # the zones in k_tau are weighted by their existence: k_eff = 1 + P (k - 1)
+    for z in belief.threats:
+        t = belief.tracks[z.threat_id]
+        assert z.multiplier == pytest.approx(1 + t.p_exists * (t.multiplier - 1), rel=0.06)
+    # a track counts as detected once believed more likely than not: real zones did, and
+    # far fewer false alarms than the sensor made
+    assert row["detected"] >= 1
+    believed = sum(i >= FALSE_ALARM_ID0 for i in ctl.detected)
+    assert believed < len(alarms) / 2, (believed, len(alarms))
+    f.write_text("[experiment]\nname = 'x'\n[[condition]]\nname = 'a'\nbelief_model = 'kalman'\n")
+    with pytest.raises(ValidationError, match=r"\[0\]\.belief_model: must be one of paper, bayes"):
+        load_experiment(f)

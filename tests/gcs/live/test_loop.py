@@ -113,6 +113,24 @@ def test_a_lost_rate_chunk_gives_coverage_only_and_detections_still_pass() -> No
     assert asm.counts["incomplete"] == 1
 
 
+def test_a_footprint_whose_detection_was_lost_says_so() -> None:
+    """The footprint announces how many detections follow; one lost on the way makes the
+    look incomplete (the measurement-likelihood belief then counts no miss from it)."""
+    w = link_sim.world()
+    x, y = _threat_xy(w)
+    msgs = _payload_messages(w, x, y)
+    kinds = [type(m).__name__ for m in msgs]
+    assert "ThreatDetection" in kinds
+    whole = PayloadAssembler(w.grid, {2: 1}).feed(msgs)
+    assert len(whole) == 1 and whole[0].complete and whole[0].threats
+    lost = kinds.index("ThreatDetection")
+    asm = PayloadAssembler(w.grid, {2: 1})
+    assert asm.feed(msgs[:lost] + msgs[lost + 1 :]) == []  # waiting for it
+    first = asm.feed(_payload_messages(w, x + 500.0, y))[0]  # the next footprint arrives
+    assert first.radius_m > 0 and not first.complete
+    assert len(first.threats) == len(whole[0].threats) - 1
+
+
 def test_footprints_the_link_lost_are_counted_from_the_payloads_sequence() -> None:
     """The payload numbers its footprints; the GCS counts those it never heard (gaps), and a
     payload that rebooted (numbering from 1 again) is not a gap."""
