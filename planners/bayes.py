@@ -75,7 +75,7 @@ Deterministic: a pure function of the looks in the order given.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -108,6 +108,8 @@ class BayesParams:
     gate_probability : the association gate's chi-square probability (2 degrees of freedom).
     gate_min_m : the gate's smallest radius [m] (an exact sensor's repeated detections).
     log_odds_cap : |L| is kept at most this.
+    confirm_weight : the reward's value of looking again at a candidate zone: the entropy
+        layer is at least ``confirm_weight * h_b(P)`` over a track's disc (0: off, the default).
     detection : the sensor's detection rule, as the world's: "overlap" or "centre".
     zone_edge_m : the zones' soft edge [m] ("overlap" reaches r + edge / 2).
     """
@@ -120,6 +122,7 @@ class BayesParams:
     gate_probability: float = 0.99
     gate_min_m: float = 10.0
     log_odds_cap: float = 30.0
+    confirm_weight: float = 0.0
     detection: str = "overlap"
     zone_edge_m: float = 50.0
 
@@ -141,6 +144,10 @@ class BayesParams:
                 raise ValidationError(f"bayes.{name} must be in (0, 1), got {getattr(self, name)}")
         if num("zone_radius_m") <= 0:
             raise ValidationError(f"bayes.zone_radius_m must be > 0, got {self.zone_radius_m}")
+        if not 0.0 <= num("confirm_weight") <= 1.0:
+            raise ValidationError(
+                f"bayes.confirm_weight must be in [0, 1], got {self.confirm_weight}"
+            )
         for name in ("k_change", "gate_min_m", "zone_edge_m"):
             if num(name) < 0:
                 raise ValidationError(f"bayes.{name} must be >= 0, got {getattr(self, name)}")
@@ -188,6 +195,23 @@ def _sigmoid(x: float) -> float:
     return e / (1.0 + e)
 
 
+@dataclass(frozen=True)
+class _Disc:
+    """A disc painted into a layer with a value (``multiplier``: as a Threat's field)."""
+
+    x_m: float
+    y_m: float
+    radius_m: float
+    multiplier: float
+
+
+def _hb(p: float) -> float:
+    """Binary entropy in bits."""
+    if p <= 0.0 or p >= 1.0:
+        return 0.0
+    return -(p * math.log2(p) + (1.0 - p) * math.log2(1.0 - p))
+
+
 def _intersect(a: slice, b: slice) -> slice | None:
     lo, hi = max(a.start, b.start), min(a.stop, b.stop)
     return slice(lo, hi) if lo < hi else None
@@ -230,6 +254,10 @@ class BayesianBelief(ExposureBelief):
         self._certain: set[int] = set()  # operator-reported zones: never weighed by looks
         self._painted: dict[int, Threat] = {}  # tracks in k_tau, with their k_eff
         self._repainted: list[tuple[slice, slice]] = []  # windows k_tau changed in, not taken
+        # confirm_weight > 0: the largest h_b(P) of the candidate tracks over each cell, and
+        # the h_b each track was painted with
+        self._zone_h = np.zeros(grid.shape) if self.bayes.confirm_weight > 0 else None
+        self._h_painted: dict[int, _Disc] = {}
         b, s = self.bayes, self.sensor
         self._gate_g = float(stats.chi2.ppf(b.gate_probability, 2))
         self._lam = s.false_alarms_per_km2 / 1e6  # per m^2
@@ -259,7 +287,10 @@ class BayesianBelief(ExposureBelief):
         var = 1.0 / prec
         mu = self._wmean[rs, cs] * var
         sigma = np.maximum(np.sqrt(var), p.sigma_min)
-        self._entropy[rs, cs] = np.log1p(var / (self.sigma_o * self.sigma_o)) / self._info0[rs, cs]
+        h = np.log1p(var / (self.sigma_o * self.sigma_o)) / self._info0[rs, cs]
+        if self._zone_h is not None:
+            h = np.maximum(h, self.bayes.confirm_weight * self._zone_h[rs, cs])
+        self._entropy[rs, cs] = h
         self._sigma[rs, cs] = sigma
         self._mu[rs, cs] = mu
         self._lambda_risk[rs, cs] = risk_surrogate(mu, sigma, self._k_tau[rs, cs], p.alpha)
@@ -388,6 +419,8 @@ class BayesianBelief(ExposureBelief):
             self._searched(x_m, y_m, radius_m)
         self.last_hits = tuple(hit_tracks)
         changed = self._repaint_changed(before)
+        if self._zone_h is not None:
+            self._repaint_uncertainty()
         if changed:
             self.version += 1
         return changed
@@ -529,20 +562,64 @@ class BayesianBelief(ExposureBelief):
             self._repaint(w)
         return changed
 
+    def _repaint_uncertainty(self) -> None:
+        """Bring the candidates' existence entropy layer up to date (confirm_weight > 0): a
+        track's h_b(P) over its disc, refuted and operator tracks 0; only the windows of the
+        tracks whose h_b moved by more than 0.01 bit are painted again."""
+        assert self._zone_h is not None
+        moved: list[_Disc] = []  # where each moved track was painted, and is now
+        for tid, t in self.tracks.items():
+            p = t.p_exists
+            h = 0.0 if p < self.bayes.p_drop or tid in self._certain else _hb(p)
+            old = self._h_painted.get(tid)
+            if abs(h - (old.multiplier if old else 0.0)) <= 0.01:
+                continue
+            if old is not None:
+                moved.append(old)
+            now = _Disc(t.x_m, t.y_m, t.radius_m, h)
+            self._h_painted[tid] = now
+            moved.append(now)
+        discs = [d for d in self._h_painted.values() if d.multiplier > 0.0]
+        for area in moved:
+            window = self.grid.disc_window(area.x_m, area.y_m, area.radius_m)
+            if window is None:
+                continue
+            rs, cs, _ = window
+            self._paint_max(self._zone_h, rs, cs, 0.0, area, discs)
+            self._refresh(rs, cs)
+            self._repainted.append((rs, cs))
+        if moved:
+            self.version += 1
+
     def take_repainted(self) -> list[tuple[slice, slice]]:
         """The windows k_tau changed in since the last call (for a caller's own caches)."""
         out, self._repainted = self._repainted, []
         return out
 
     def _repaint(self, area: Threat) -> None:
+        """k_tau over ``area``'s window again: 1, raised to each painted track's k_eff."""
         window = self.grid.disc_window(area.x_m, area.y_m, area.radius_m)
         if window is None:
             return
         rs, cs, _ = window
         self._repainted.append((rs, cs))
-        self._k_tau[rs, cs] = 1.0
+        self._paint_max(self._k_tau, rs, cs, 1.0, area, self._painted.values())
+        self._refresh(rs, cs)
+
+    def _paint_max(
+        self,
+        layer: NDArray[np.float64],
+        rs: slice,
+        cs: slice,
+        floor: float,
+        area: Threat | _Disc,
+        discs: Iterable[Threat | _Disc],
+    ) -> None:
+        """``layer`` over the window set to ``floor``, then raised to each disc's
+        ``multiplier`` over the cells the disc covers (only discs near ``area`` looked at)."""
+        layer[rs, cs] = floor
         reach = area.radius_m + 2.0 * self.grid.cell_size_m
-        for t in self._painted.values():
+        for t in discs:
             if (
                 abs(t.x_m - area.x_m) > reach + t.radius_m
                 or abs(t.y_m - area.y_m) > reach + t.radius_m
@@ -559,6 +636,5 @@ class BayesianBelief(ExposureBelief):
                 r2.start - trs.start : r2.stop - trs.start,
                 c2.start - tcs.start : c2.stop - tcs.start,
             ]
-            k = self._k_tau[r2, c2]
-            k[sub] = np.maximum(k[sub], t.multiplier)
-        self._refresh(rs, cs)
+            v = layer[r2, c2]
+            v[sub] = np.maximum(v[sub], t.multiplier)

@@ -63,7 +63,10 @@ class SweepPoint:
 
 
 def _series_key(c: Condition) -> tuple[Any, ...]:
-    return (c.method, c.regime, c.belief_model, c.uavs, c.reward, c.reward_params, c.ipp_params)
+    return (
+        c.method, c.regime, c.belief_model, c.bayes_params, c.uavs, c.reward, c.reward_params,
+        c.ipp_params,
+    )  # fmt: skip
 
 
 def sweep_of(spec: ExperimentSpec) -> list[SweepPoint] | None:
@@ -78,7 +81,11 @@ def sweep_of(spec: ExperimentSpec) -> list[SweepPoint] | None:
         nominal = [c for c in conds if not c.sensor_params and not c.sharing_params]
         if len(nominal) != 1 or len(conds) < 2:
             continue
-        label = f"{conds[0].belief_model}, {conds[0].regime.value}"
+        first = conds[0]
+        belief = first.belief_model
+        if first.bayes_params:
+            belief += " (" + " ".join(f"{k} {v:g}" for k, v in first.bayes_params) + ")"
+        label = f"{belief}, {first.regime.value}"
         scouting = {c.method for c in spec.conditions if c.method not in _BASELINES and c.uavs}
         if len(scouting) > 1:
             label = f"{conds[0].method.value} {label}"
@@ -193,11 +200,13 @@ def _pairs(points: list[SweepPoint]) -> tuple[list[tuple[str, str]], list[tuple[
         for b, (bb, rb) in info.items()
         if ba == "bayes" and bb == "paper" and ra == rb
     ]
+    # the same belief: its label, parameters included (the series' name less its regime)
+    same = {s: s.rsplit(", ", 1)[0] for s in info}
     regimes = [
         (a, b)
-        for a, (ba, ra) in info.items()
-        for b, (bb, rb) in info.items()
-        if ra == "soft" and rb == "none" and ba == bb
+        for a, (_, ra) in info.items()
+        for b, (_, rb) in info.items()
+        if ra == "soft" and rb == "none" and same[a] == same[b]
     ]
     return beliefs, regimes
 
@@ -294,6 +303,7 @@ def plot_sweep(spec: ExperimentSpec, rows: list[dict[str, Any]], path: Path) -> 
     axes = _axes(spec, points)
     series = list(dict.fromkeys(p.series for p in points))
     static = next((c.name for c in spec.conditions if c.method is Method.STATIC), None)
+    kinds = {p.series: (p.belief, p.regime) for p in points}
     fig, grid = plt.subplots(
         2, len(axes), figsize=(3.3 * len(axes), 6.4), constrained_layout=True, squeeze=False
     )
@@ -313,10 +323,10 @@ def plot_sweep(spec: ExperimentSpec, rows: list[dict[str, Any]], path: Path) -> 
                         xs.append(level)
                         ms.append(scale * m)
                         cs.append(scale * ci if math.isfinite(ci) else 0.0)
-                belief, regime = s.split(", ")[-2:]
+                belief, regime = kinds[s]
                 ax.errorbar(
                     xs, ms, yerr=cs, marker="o", capsize=3, label=s,
-                    color=colours.get(belief.split()[-1], None),
+                    color=colours.get(belief) if s.startswith(belief + ",") else None,
                     linestyle="-" if regime == "soft" else "--",
                 )  # fmt: skip
             if key == "E" and static:

@@ -278,6 +278,7 @@ def _spec_dict(spec: ExperimentSpec) -> dict[str, Any]:
             **({"sensor": dict(c.sensor_params)} if c.sensor_params else {}),
             **({"sharing": dict(c.sharing_params)} if c.sharing_params else {}),
             **({"belief_model": c.belief_model} if c.belief_model != "paper" else {}),
+            **({"bayes": dict(c.bayes_params)} if c.bayes_params else {}),
         }
         for c in spec.conditions
     ]

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from gcs.controller import Method
-from planners.bayes import BELIEF_MODELS
+from planners.bayes import BELIEF_MODELS, BayesParams
 from planners.belief import BeliefParams
 from planners.coordination import Regime
 from planners.errors import ValidationError
@@ -42,6 +42,8 @@ class Condition:
     sharing_params: tuple[tuple[str, Any], ...] = ()
     # "paper" (the paper's belief) or "bayes" (planners.bayes: weighs looks with the sensor model)
     belief_model: str = "paper"
+    # BayesParams overrides (planners.bayes: confirm_weight, p_drop, ...) for "bayes"
+    bayes_params: tuple[tuple[str, Any], ...] = ()
 
     @property
     def slug(self) -> str:
@@ -315,6 +317,7 @@ def _parse(data: dict[str, Any], source: str) -> ExperimentSpec:
                 "sensor",
                 "sharing",
                 "belief_model",
+                "bayes",
             }
         )
         if extra:
@@ -338,6 +341,14 @@ def _parse(data: dict[str, Any], source: str) -> ExperimentSpec:
                     ).items()
                 ),
                 belief_model=_get(c, "belief_model", str, where, "paper"),
+                bayes_params=tuple(
+                    _overrides(
+                        BayesParams,
+                        _get(c, "bayes", dict, where, {}),
+                        f"{where}.bayes",
+                        exclude=frozenset({"detection", "zone_density_per_km2"}),
+                    ).items()
+                ),
             )
         except ValidationError as exc:
             raise ValidationError(f"{where}: {exc}") from None

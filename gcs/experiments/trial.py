@@ -137,7 +137,7 @@ def run_trial_full(
         seed=int(np.random.default_rng([spec.seed, k, 1]).integers(2**62)),
         belief_model=condition.belief_model,
         sensor=spec.sensor_of(condition),
-        bayes=_bayes_params(spec),
+        bayes=replace(_bayes_params(spec), **dict(condition.bayes_params)),
     )
     if condition.replan_belief_change is not None:
         config = replace(config, replan_belief_change=condition.replan_belief_change)

@@ -308,3 +308,37 @@ def test_parameters_are_checked() -> None:
     with pytest.raises(ValidationError, match=r"needs sensor\.sigma_obs > 0 or belief\.sigma_min"):
         mu0 = np.zeros(GRID.shape)
         BayesianBelief(GRID, mu0, mu0 + 0.5, BeliefParams(sigma_min=0.0))
+
+
+def test_the_confirmation_value_draws_looks_to_an_unresolved_candidate_until_it_is_resolved() -> (
+    None
+):
+    """confirm_weight > 0: over a candidate zone's disc the entropy layer (what the UAV reward
+    values) is at least confirm_weight * h_b(P), the information a look would give about
+    whether it exists; once a look resolves it, the layer falls back to the cells' own."""
+    sensor = SensorModel(p_d_nadir=0.9, p_d_edge=0.9, false_alarms_per_km2=1.0, sigma_obs=0.2)
+    x, y = centre()
+    beliefs = {w: belief(sensor, zone_density_per_km2=1.0, confirm_weight=w) for w in (0.0, 0.8)}
+    for b in beliefs.values():
+        fp = Footprint.disc(GRID, x, y, 400.0)
+        assert fp is not None
+        for _ in range(3):  # the cells are well known
+            b.observe(fp, np.full(fp.mask.shape, math.log(0.003)))
+        b.look(x, y, 200.0, [zone_at(2**31, x + 20, y, r=150.0)])
+    r, c = (int(v) for v in GRID.world_to_cell(x + 20, y))
+    p = beliefs[0.8].existence()[2**31]
+    hb = -(p * math.log2(p) + (1 - p) * math.log2(1 - p))
+    assert 0.5 < hb <= 1.0
+    assert beliefs[0.0].entropy[r, c] < 0.2  # off: only the cells' own (well observed)
+    assert beliefs[0.8].entropy[r, c] == pytest.approx(0.8 * hb)
+    far = GRID.world_to_cell(x - 600, y)
+    assert beliefs[0.8].entropy[far] == beliefs[0.0].entropy[far] == 1.0
+    # a look that misses it refutes it: nothing left to resolve
+    b = beliefs[0.8]
+    b.look(x + 20, y, 200.0, [])
+    b.look(x + 25, y, 200.0, [])
+    assert b.existence()[2**31] < BayesParams().p_drop
+    assert b.entropy[r, c] == pytest.approx(beliefs[0.0].entropy[r, c], abs=0.05)
+    assert b.take_repainted()  # the windows a reward cache must refresh
+    with pytest.raises(ValidationError, match=r"bayes\.confirm_weight must be in \[0, 1\]"):
+        BayesParams(confirm_weight=2.0)

@@ -35,6 +35,10 @@ V1_EXPERIMENTS = {
     "reward_tuning", "scalability",
 }  # fmt: skip
 
+# experiments of fewer trials than the paper's 100: a calibration, and the robustness sweeps (45
+# conditions a world; their CIs say what 20 paired trials can)
+SHORT = {"calibration": 20, "robustness_preview": 20, "robustness": 20, "robustness_confirm": 20}
+
 TINY = ExperimentSpec(
     name="tiny",
     conditions=(
@@ -77,7 +81,7 @@ def test_shipped_experiment_files_load() -> None:
     for name in experiment_names():
         spec = load_experiment(experiment_path(name))
         tuning = 30 if "tuning" in name else None  # tuning trials, seed 1
-        assert spec.trials == {"calibration": 20, "robustness_preview": 20, "robustness": 20}.get(name, tuning or 100)
+        assert spec.trials == SHORT.get(name, tuning or 100)
         if tuning:
             assert spec.seed == 1
         assert spec.conditions
