@@ -205,6 +205,12 @@ class _Disc:
     multiplier: float
 
 
+def _log_beta_pdf(c: float, a: float, b: float) -> float:
+    """log Beta(c; a, b) (scipy.stats.beta.logpdf, without its per-call overhead)."""
+    log_norm = math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b)
+    return log_norm + (a - 1.0) * math.log(c) + (b - 1.0) * math.log1p(-c)
+
+
 def _hb(p: float) -> float:
     """Binary entropy in bits."""
     if p <= 0.0 or p >= 1.0:
@@ -251,6 +257,11 @@ class BayesianBelief(ExposureBelief):
         self._wmean = np.asarray(mu_prior, dtype=np.float64) * self._prec  # m_n / s_n^2
         self._info0 = np.log1p(s0 * s0 / (self.sigma_o * self.sigma_o))
         self.tracks: dict[int, ZoneTrack] = {}
+        # the tracks' centres, variances and radii as arrays (row k: self._ids[k]), so a look
+        # finds the few tracks near it without a Python loop over all of them
+        self._ids: list[int] = []
+        self._row: dict[int, int] = {}
+        self._xyvr = np.zeros((16, 4))
         self._certain: set[int] = set()  # operator-reported zones: never weighed by looks
         self._painted: dict[int, Threat] = {}  # tracks in k_tau, with their k_eff
         self._repainted: list[tuple[slice, slice]] = []  # windows k_tau changed in, not taken
@@ -362,8 +373,9 @@ class BayesianBelief(ExposureBelief):
             math.log(threat.multiplier), self.bayes.log_odds_cap, labels={threat.threat_id},
         )  # fmt: skip
         self._certain.add(threat.threat_id)
+        self._put(self.tracks[threat.threat_id])
         before.pop(threat.threat_id, None)  # repainted whatever it was
-        self._repaint_changed(before)
+        self._repaint_changed(before, [threat.threat_id])
         self.version += 1
         return old is None
 
@@ -406,24 +418,49 @@ class BayesianBelief(ExposureBelief):
             self._add(t, self._hit_llr(p, t) + self._conf_llr(conf))
             t.hits += 1
             self.counts["hits"] += 1
+        touched = list(hit_tracks)
         if complete and radius_m > 0:
-            for tid, t in self.tracks.items():
+            for tid in self._in_range(x_m, y_m, radius_m):
                 if tid in hit_tracks or tid in self._certain:
                     continue
+                t = self.tracks[tid]
                 p = self._p_detect(t, x_m, y_m, radius_m, hit=False)
                 if p <= 0.0:
                     continue
                 self._add(t, math.log1p(-p) if p < 1.0 else -b.log_odds_cap)
                 t.misses += 1
                 self.counts["misses"] += 1
+                touched.append(tid)
             self._searched(x_m, y_m, radius_m)
         self.last_hits = tuple(hit_tracks)
-        changed = self._repaint_changed(before)
+        changed = self._repaint_changed(before, touched)
         if self._zone_h is not None:
-            self._repaint_uncertainty()
+            self._repaint_uncertainty(touched)
         if changed:
             self.version += 1
         return changed
+
+    def _in_range(self, x_m: float, y_m: float, radius_m: float) -> list[int]:
+        """The tracks whose centre a look could have detected (a superset: the exact test is
+        :meth:`_p_detect`'s)."""
+        n = len(self._ids)
+        if n == 0:
+            return []
+        a = self._xyvr[:n]
+        pad = a[:, 3] + self.bayes.zone_edge_m / 2 if self.bayes.detection == "overlap" else 0.0
+        d2 = (a[:, 0] - x_m) ** 2 + (a[:, 1] - y_m) ** 2
+        reach = radius_m + pad
+        return [self._ids[k] for k in np.flatnonzero(d2 <= reach * reach)]
+
+    def _put(self, t: ZoneTrack) -> None:
+        """The track's row of the arrays, added or brought up to date."""
+        k = self._row.get(t.track_id)
+        if k is None:
+            k = self._row[t.track_id] = len(self._ids)
+            self._ids.append(t.track_id)
+            if k >= len(self._xyvr):
+                self._xyvr = np.concatenate([self._xyvr, np.zeros_like(self._xyvr)])
+        self._xyvr[k] = (t.x_m, t.y_m, t.pos_var_m2, t.radius_m)
 
     def _undetected(self, x_m: float, y_m: float) -> float:
         """The density of zones not detected yet at a point (floored: never certain)."""
@@ -464,16 +501,20 @@ class BayesianBelief(ExposureBelief):
 
     def _associate(self, detections: Sequence[Threat]) -> dict[int, int]:
         """Detection index -> track id: greedy nearest pairs inside each track's gate."""
-        if not detections or not self.tracks:
+        n = len(self._ids)
+        if not detections or n == 0:
             return {}
+        a = self._xyvr[:n]
+        gate = np.maximum(
+            self._gate_g * (self.sensor.position_sigma_m**2 + a[:, 2]), self.bayes.gate_min_m**2
+        )
         cand: list[tuple[float, int, int]] = []
         for j, det in enumerate(detections):
-            for tid, t in self.tracks.items():
-                if tid in self._certain:
-                    continue
-                d2 = (det.x_m - t.x_m) ** 2 + (det.y_m - t.y_m) ** 2
-                if d2 <= self._gate_r2(t):
-                    cand.append((d2, j, tid))
+            d2 = (a[:, 0] - det.x_m) ** 2 + (a[:, 1] - det.y_m) ** 2
+            for k in np.flatnonzero(d2 <= gate):
+                tid = self._ids[k]
+                if tid not in self._certain:
+                    cand.append((float(d2[k]), j, tid))
         cand.sort()
         out: dict[int, int] = {}
         used: set[int] = set()
@@ -493,6 +534,7 @@ class BayesianBelief(ExposureBelief):
             math.log(det.multiplier), 0.0, hits=0, labels={det.threat_id},
         )  # fmt: skip
         self.counts["tracks"] += 1
+        self._put(self.tracks[tid])
         return tid
 
     def _merge(self, t: ZoneTrack, det: Threat) -> None:
@@ -503,6 +545,7 @@ class BayesianBelief(ExposureBelief):
         t.radius_m += (det.radius_m - t.radius_m) / (n + 1)
         t.log_multiplier += (math.log(det.multiplier) - t.log_multiplier) / (n + 1)
         t.labels.add(det.threat_id)
+        self._put(t)
 
     def _p_detect(
         self, t: ZoneTrack, x_m: float, y_m: float, radius_m: float, *, hit: bool
@@ -531,13 +574,14 @@ class BayesianBelief(ExposureBelief):
             return 0.0
         c = min(max(c, 1e-6), 1.0 - 1e-6)
         (at, bt), (af, bf) = self._conf_beta
-        return float(stats.beta.logpdf(c, at, bt) - stats.beta.logpdf(c, af, bf))
+        return _log_beta_pdf(c, at, bt) - _log_beta_pdf(c, af, bf)
 
-    def _repaint_changed(self, before: dict[int, float]) -> list[int]:
-        """Bring k_tau up to date with the tracks' k_eff; the ids that changed."""
+    def _repaint_changed(self, before: dict[int, float], touched: Iterable[int]) -> list[int]:
+        """Bring k_tau up to date with the ``touched`` tracks' k_eff; the ids that changed."""
         b = self.bayes
         changed: list[int] = []
-        for tid, t in self.tracks.items():
+        for tid in sorted(set(touched), key=self._row.__getitem__):  # in the tracks' order
+            t = self.tracks[tid]
             k = t.k_eff(b.p_drop)
             old = before.get(tid, 1.0)
             scale = max(t.multiplier - 1.0, 1e-12)
@@ -562,13 +606,14 @@ class BayesianBelief(ExposureBelief):
             self._repaint(w)
         return changed
 
-    def _repaint_uncertainty(self) -> None:
+    def _repaint_uncertainty(self, touched: Iterable[int]) -> None:
         """Bring the candidates' existence entropy layer up to date (confirm_weight > 0): a
         track's h_b(P) over its disc, refuted and operator tracks 0; only the windows of the
-        tracks whose h_b moved by more than 0.01 bit are painted again."""
+        ``touched`` tracks whose h_b moved by more than 0.01 bit are painted again."""
         assert self._zone_h is not None
         moved: list[_Disc] = []  # where each moved track was painted, and is now
-        for tid, t in self.tracks.items():
+        for tid in sorted(set(touched), key=self._row.__getitem__):
+            t = self.tracks[tid]
             p = t.p_exists
             h = 0.0 if p < self.bayes.p_drop or tid in self._certain else _hb(p)
             old = self._h_painted.get(tid)

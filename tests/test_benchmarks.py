@@ -33,6 +33,16 @@ def test_ipp_benchmark_pieces_run() -> None:
     assert bench_dubins()["dubins_per_s"] > 0
 
 
+def test_belief_benchmark_runs_both_beliefs_on_the_same_looks() -> None:
+    from benchmarks.bench_belief import run
+
+    r = run(progress=False)
+    assert r["cells"] == 250_000 and r["paper_look_us"] > 0
+    # the candidates it was given, and more from its own looks' detections
+    assert r["tracks_500"] > r["tracks_100"] > r["tracks_0"] > 0
+    assert r["bayes_look_us_500_tracks"] > 0 and r["bayes_vs_paper_memory"] > 1
+
+
 def test_coordination_benchmark_runs() -> None:
     from benchmarks.bench_coordination import run
 

@@ -15,6 +15,10 @@ BENCHMARKS = {
     "ugv": ("benchmarks.bench_ugv", "UGV routing vs scipy Dijkstra, belief updates (issue 2)"),
     "ipp": ("benchmarks.bench_ipp", "UAV tree planner: edges/s, Dubins/s, plan quality, recycling"),
     "coordination": ("benchmarks.bench_coordination", "region assignment for 1-6 UAVs"),
+    "belief": (
+        "benchmarks.bench_belief",
+        "a look in the measurement-likelihood belief vs the paper's, 0-500 candidate zones",
+    ),
     "mission": (
         "benchmarks.bench_mission",
         "one default trial in the lockstep fleet vs mission time",

@@ -298,6 +298,15 @@ def test_existence_probabilities_are_calibrated_against_the_sensor_simulator(
     assert brier < 0.25 * taken_as_zones, (brier, taken_as_zones)
 
 
+def test_the_confidence_likelihood_is_the_beta_density() -> None:
+    from scipy import stats
+
+    from planners.bayes import _log_beta_pdf
+
+    for c, a, b in ((0.3, 17.0, 3.0), (0.9, 8.0, 12.0), (1e-6, 2.5, 2.5), (0.999999, 12.0, 8.0)):
+        assert _log_beta_pdf(c, a, b) == pytest.approx(float(stats.beta.logpdf(c, a, b)), rel=1e-12)
+
+
 def test_parameters_are_checked() -> None:
     with pytest.raises(ValidationError, match=r"bayes\.p_drop must be in"):
         BayesParams(p_drop=1.5)
