@@ -82,7 +82,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import stats
 
-from planners.belief import BeliefParams, ExposureBelief, Footprint, Threat, risk_surrogate
+from planners.belief import BeliefParams, ExposureBelief, Threat, risk_surrogate
 from planners.errors import ValidationError
 from planners.grid import Grid
 from planners.sensor import SensorModel
@@ -306,37 +306,15 @@ class BayesianBelief(ExposureBelief):
         self._mu[rs, cs] = mu
         self._lambda_risk[rs, cs] = risk_surrogate(mu, sigma, self._k_tau[rs, cs], p.alpha)
 
-    def observe(
-        self,
-        footprint: Footprint,
-        mu_obs: NDArray[np.float64] | None = None,
-        *,
-        p_obs: float | None = None,
+    def _observe_cells(
+        self, rs: slice, cs: slice, m: NDArray[np.bool_], obs: NDArray[np.float64]
     ) -> None:
-        """One look at every cell of ``footprint``: the conjugate update from its log-rates
-        (``mu_obs``; None: coverage only, no cell moves)."""
-        p = self.params.p_obs if p_obs is None else float(p_obs)
-        if not 0.0 <= p <= 1.0:
-            raise ValidationError(f"p_obs must be in [0, 1], got {p}")
-        rs, cs, m = footprint.rows, footprint.cols, footprint.mask
-        cov = self._cov[rs, cs]
-        if cov.shape != m.shape:
-            raise ValidationError(f"footprint mask {m.shape} does not match its window {cov.shape}")
-        obs = None
-        if mu_obs is not None:
-            obs = np.asarray(mu_obs, dtype=np.float64)
-            if obs.shape != m.shape:
-                raise ValidationError(f"mu_obs shape {obs.shape} != footprint window {m.shape}")
-            if not np.all(np.isfinite(obs[m])):
-                raise ValidationError("mu_obs must be finite inside the footprint")
-        cov[m] = 1.0 - (1.0 - cov[m]) * (1.0 - p)
-        if obs is not None:
-            w = 1.0 / (self.sigma_o * self.sigma_o)
-            self._prec[rs, cs][m] += w
-            self._wmean[rs, cs][m] += w * obs[m]
-            self._mu_obs[rs, cs][m] = obs[m]
-        self._refresh(rs, cs)
-        self.version += 1
+        """The conjugate update of a footprint's cells from their log-rates (a look that
+        reports coverage only moves no cell)."""
+        w = 1.0 / (self.sigma_o * self.sigma_o)
+        self._prec[rs, cs][m] += w
+        self._wmean[rs, cs][m] += w * obs[m]
+        self._mu_obs[rs, cs][m] = obs[m]
 
     def lambda_risk_floor(self, *, margin_sigmas: float = 4.0) -> NDArray[np.float64]:
         """A per-cell lower bound of later lambda_risk: the posterior mean is a weighted mean

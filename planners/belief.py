@@ -347,9 +347,15 @@ class ExposureBelief:
                 raise ValidationError("mu_obs must be finite inside the footprint")
         cov[m] = 1.0 - (1.0 - cov[m]) * (1.0 - p)
         if obs is not None:
-            self._mu_obs[rs, cs][m] = obs[m]
+            self._observe_cells(rs, cs, m, obs)
         self._refresh(rs, cs)
         self.version += 1
+
+    def _observe_cells(
+        self, rs: slice, cs: slice, m: NDArray[np.bool_], obs: NDArray[np.float64]
+    ) -> None:
+        """The observed log-rates of a footprint's cells (``m`` over its window), validated."""
+        self._mu_obs[rs, cs][m] = obs[m]
 
     def add_threat(self, threat: Threat) -> bool:
         """Record a detected threat zone; returns False if its id was already known.
