@@ -987,8 +987,8 @@ class MissionController:
         changed.extend(ids)
         self._dirty.extend(belief.take_repainted())
         for tid in (*ids, *belief.last_hits):
-            track = belief.tracks[tid]
-            if track.p_exists >= 0.5:
+            track = belief.tracks.get(tid)  # None: merged into another track by this look
+            if track is not None and track.p_exists >= 0.5:
                 for label in sorted(track.labels):
                     self.detected.setdefault(label, now_s)
 

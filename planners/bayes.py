@@ -288,7 +288,9 @@ class BayesianBelief(ExposureBelief):
                 (s.confidence_false * k, (1.0 - s.confidence_false) * k),
             )
         self.last_hits: tuple[int, ...] = ()  # the tracks the last look's detections went to
-        self.counts = {"looks": 0, "hits": 0, "misses": 0, "tracks": 0, "refuted": 0}
+        self.counts = {
+            "looks": 0, "hits": 0, "misses": 0, "tracks": 0, "refuted": 0, "merged": 0,
+        }  # fmt: skip
         super().__init__(grid, mu_prior, sigma_prior, p)
 
     # ---- cells ---------------------------------------------------------------------------
@@ -379,7 +381,7 @@ class BayesianBelief(ExposureBelief):
         self.counts["looks"] += 1
         b = self.bayes
         before = {i: self._painted[i].multiplier for i in self._painted}
-        pairs = self._associate(detections)
+        pairs, in_gate = self._associate(detections)
         hit_tracks: dict[int, None] = {}  # in order
         for j, det in enumerate(detections):
             conf = float(confidences[j]) if confidences else 1.0
@@ -397,10 +399,14 @@ class BayesianBelief(ExposureBelief):
             t.hits += 1
             self.counts["hits"] += 1
         touched = list(hit_tracks)
+        for tid in list(hit_tracks):  # two tracks of one zone (a detection far off) become one
+            touched += self._merge_near(tid)
         if complete and radius_m > 0:
             for tid in self._in_range(x_m, y_m, radius_m):
-                if tid in hit_tracks or tid in self._certain:
-                    continue
+                if tid in hit_tracks or tid in in_gate or tid in self._certain:
+                    continue  # a detection in its gate (a neighbour took it): not a miss
+                if tid not in self.tracks:
+                    continue  # merged away in this look
                 t = self.tracks[tid]
                 p = self._p_detect(t, x_m, y_m, radius_m, hit=False)
                 if p <= 0.0:
@@ -477,11 +483,12 @@ class BayesianBelief(ExposureBelief):
     def _gate_area(self, t: ZoneTrack) -> float:
         return math.pi * self._gate_r2(t)
 
-    def _associate(self, detections: Sequence[Threat]) -> dict[int, int]:
-        """Detection index -> track id: greedy nearest pairs inside each track's gate."""
+    def _associate(self, detections: Sequence[Threat]) -> tuple[dict[int, int], set[int]]:
+        """Detection index -> track id: greedy nearest pairs inside each track's gate; and
+        every track with a detection in its gate (paired or not: not missed)."""
         n = len(self._ids)
         if not detections or n == 0:
-            return {}
+            return {}, set()
         a = self._xyvr[:n]
         gate = np.maximum(
             self._gate_g * (self.sensor.position_sigma_m**2 + a[:, 2]), self.bayes.gate_min_m**2
@@ -501,7 +508,7 @@ class BayesianBelief(ExposureBelief):
                 continue
             out[j] = tid
             used.add(tid)
-        return out
+        return out, {tid for _, _, tid in cand}
 
     def _new_track(self, det: Threat) -> int:
         tid = det.threat_id
@@ -524,6 +531,43 @@ class BayesianBelief(ExposureBelief):
         t.log_multiplier += (math.log(det.multiplier) - t.log_multiplier) / (n + 1)
         t.labels.add(det.threat_id)
         self._put(t)
+
+    def _merge_near(self, tid: int) -> list[int]:
+        """Fold into track ``tid`` (if it still exists) the tracks whose centres lie inside
+        the gate of the two (the same zone seen twice, a detection once falling outside the
+        first gate): positions and sizes weighted by their detections, the larger log-odds,
+        hits and labels added. Returns the ids merged away (and ``tid`` if it was)."""
+        t = self.tracks.get(tid)
+        if t is None or tid in self._certain:
+            return []
+        n = len(self._ids)
+        a = self._xyvr[:n]
+        sigma2 = self.sensor.position_sigma_m**2
+        # two estimates of one centre differ by N(0, var_t + var_o) (each var = sigma^2 / n)
+        gate = np.maximum(self._gate_g * (t.pos_var_m2 + a[:, 2]), self.bayes.gate_min_m**2)
+        d2 = (a[:, 0] - t.x_m) ** 2 + (a[:, 1] - t.y_m) ** 2
+        near = [self._ids[k] for k in np.flatnonzero(d2 <= gate)]
+        near = [i for i in near if i != tid and i in self.tracks and i not in self._certain]
+        if not near:
+            return []
+        group = sorted([tid, *near], key=lambda i: (-self.tracks[i].hits, self._row[i]))
+        keep, gone = self.tracks[group[0]], group[1:]
+        for i in gone:
+            o = self.tracks.pop(i)
+            n0, n1 = keep.hits, o.hits
+            w = n1 / (n0 + n1) if n0 + n1 > 0 else 0.5
+            keep.x_m += w * (o.x_m - keep.x_m)
+            keep.y_m += w * (o.y_m - keep.y_m)
+            keep.radius_m += w * (o.radius_m - keep.radius_m)
+            keep.log_multiplier += w * (o.log_multiplier - keep.log_multiplier)
+            keep.log_odds = max(keep.log_odds, o.log_odds)
+            keep.hits, keep.misses = n0 + n1, min(keep.misses, o.misses)
+            keep.pos_var_m2 = sigma2 / max(keep.hits, 1)
+            keep.labels |= o.labels
+            self._xyvr[self._row[i]] = np.nan  # never near anything again
+            self.counts["merged"] += 1
+        self._put(keep)
+        return [keep.track_id, *gone]
 
     def _p_detect(
         self, t: ZoneTrack, x_m: float, y_m: float, radius_m: float, *, hit: bool
@@ -559,7 +603,11 @@ class BayesianBelief(ExposureBelief):
         b = self.bayes
         changed: list[int] = []
         for tid in sorted(set(touched), key=self._row.__getitem__):  # in the tracks' order
-            t = self.tracks[tid]
+            t = self.tracks.get(tid)
+            if t is None:  # merged into another
+                if tid in self._painted:
+                    changed.append(tid)
+                continue
             k = t.k_eff(b.p_drop)
             old = before.get(tid, 1.0)
             scale = max(t.multiplier - 1.0, 1e-12)
@@ -567,13 +615,13 @@ class BayesianBelief(ExposureBelief):
                 changed.append(tid)
         windows = []
         for tid in changed:
-            t = self.tracks[tid]
+            t = self.tracks.get(tid)
             old_threat = self._painted.pop(tid, None)
             if old_threat is not None:
                 windows.append(old_threat)
                 self._threats.pop(tid, None)
-            k = t.k_eff(b.p_drop)
-            if k > 1.0:
+            k = 1.0 if t is None else t.k_eff(b.p_drop)
+            if t is not None and k > 1.0:
                 new = Threat(tid, t.x_m, t.y_m, t.radius_m, k)
                 self._painted[tid] = new
                 self._threats[tid] = new
@@ -591,14 +639,17 @@ class BayesianBelief(ExposureBelief):
         assert self._zone_h is not None
         moved: list[_Disc] = []  # where each moved track was painted, and is now
         for tid in sorted(set(touched), key=self._row.__getitem__):
-            t = self.tracks[tid]
-            p = t.p_exists
+            t = self.tracks.get(tid)
+            p = 0.0 if t is None else t.p_exists  # None: merged into another
             h = 0.0 if p < self.bayes.p_drop or tid in self._certain else _hb(p)
             old = self._h_painted.get(tid)
             if abs(h - (old.multiplier if old else 0.0)) <= 0.01:
                 continue
             if old is not None:
                 moved.append(old)
+            if t is None:
+                self._h_painted.pop(tid, None)
+                continue
             now = _Disc(t.x_m, t.y_m, t.radius_m, h)
             self._h_painted[tid] = now
             moved.append(now)

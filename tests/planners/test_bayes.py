@@ -205,6 +205,29 @@ def test_a_real_zone_is_confirmed_by_repeated_detections_despite_false_alarms() 
     assert math.hypot(t.x_m - (x + 40), t.y_m - y) < 25.0  # the mean of four 20 m errors
 
 
+def test_a_zone_seen_twice_as_two_tracks_becomes_one_and_neither_is_missed_meanwhile() -> None:
+    """A detection far off its zone's track (outside the gate) starts a second track; a later
+    detection between them, inside both gates, is the same zone: the two become one, with
+    both tracks' detections. A track with a detection in its gate that went to its neighbour
+    is not missed (the look saw something there)."""
+    sensor = SensorModel(
+        p_d_nadir=0.7, p_d_edge=0.7, false_alarms_per_km2=1.0, position_sigma_m=10.0
+    )
+    b = belief(sensor, zone_density_per_km2=0.5)
+    x, y = centre()
+    b.look(x, y, 200.0, [zone_at(7, x, y)])
+    b.look(x, y, 200.0, [zone_at(7, x + 45.0, y)])  # 45 m off: outside the 10 m sensor's gate
+    assert len(b.tracks) == 2
+    first, second = (b.tracks[i] for i in sorted(b.tracks))
+    before = (first.log_odds, second.log_odds)
+    # between the two: inside both gates; it goes to the nearer, the other is not missed
+    b.look(x, y, 200.0, [zone_at(7, x + 25.0, y)])
+    assert len(b.tracks) == 1 and b.counts["merged"] == 1
+    (t,) = b.tracks.values()
+    assert t.hits == 3 and t.log_odds >= max(before) and x < t.x_m < x + 45.0
+    assert len(b.threats) == 1  # one zone in k_tau, not two
+
+
 def test_a_confident_detection_counts_for_more_than_an_unsure_one() -> None:
     sensor = SensorModel(
         false_alarms_per_km2=1.0, confidence_true=0.8, confidence_false=0.4, p_d_nadir=0.8
@@ -289,7 +312,7 @@ def test_existence_probabilities_are_calibrated_against_the_sensor_simulator(
     rows = [r for seed in range(40) for r in _run_trial(seed, model)]
     p = np.array([a for a, _ in rows])
     real = np.array([b for _, b in rows], dtype=np.float64)
-    assert len(p) > 200 and 0.2 < real.mean() < 0.8  # both kinds, plenty of each
+    assert len(p) > 150 and 0.2 < real.mean() < 0.8  # both kinds, plenty of each
     bins = np.minimum((p * 10).astype(int), 9)
     ece = sum(abs(p[bins == k].sum() - real[bins == k].sum()) for k in range(10)) / len(p)
     brier = float(((p - real) ** 2).mean())
