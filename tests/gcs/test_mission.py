@@ -658,3 +658,17 @@ def test_the_bayesian_belief_is_chosen_in_the_planner_table_and_weighs_the_senso
     ):
         with pytest.raises(MissionFileError, match=message):
             load(tmp_path, text + "\n" + UGV)
+
+
+def test_the_noisy_sensor_mission_weighs_its_looks_with_its_own_sensor_model() -> None:
+    from gcs.controller import MissionController
+    from planners.bayes import BayesianBelief
+
+    m = load_mission(mission_path("noisy_sensor"))
+    w = mission_world(m)
+    c = controller_config(m, w)
+    assert c.belief_model == "bayes" and c.sensor == m.sensor and not m.sensor.noise_free
+    # the same world and task as the default mission: only the sensing differs
+    assert (w.start_cell, w.goal_cell) == ((326, 171), (82, 412))
+    ctl = MissionController(w.terrain, c)
+    assert isinstance(ctl.belief, BayesianBelief) and ctl.belief.sensor.p_d_nadir == 0.8
