@@ -41,7 +41,10 @@ that a zone exists there. Detections are associated by position only (a real det
 no stable ids; the ids they carry are kept as a label): within one look, greedy nearest pairs
 whose distance ``d`` satisfies ``d^2 <= G (position_sigma_m^2 + var_track)`` (``G`` the
 chi-square gate of ``gate_probability`` with 2 degrees of freedom; at least ``gate_min_m``).
-A detection left over starts a new track.
+A detection left over starts a new track. Two tracks whose centres come within the gate of
+each other (``d^2 <= G (var_1 + var_2)``: one zone, a detection once outside the first gate)
+become one: centres, radii and multipliers weighted by their detections, the larger log-odds,
+the detections and labels pooled.
 
 Each look updates every track it could have detected (its centre within the look's detection
 range ``D = R + r + edge/2`` for ``detection = "overlap"``, ``R`` for ``"centre"``, less a
@@ -53,14 +56,19 @@ area ``A``, the events "a detection in the gate" (hit) and "none" (miss) have::
     P(miss | zone)   = (1 - p) exp(-lam A)           P(miss | no zone) = exp(-lam A)
 
 so a hit adds ``log[(1 - (1 - p) e^(-lam A)) / (1 - e^(-lam A))]`` to ``L`` and a miss adds
-``log(1 - p)``. The detection's confidence is a further likelihood ratio: the sensor's score is
-``Beta`` with mean ``confidence_true`` for a real zone and ``confidence_false`` for a false
-alarm (concentration ``kappa``), so a hit also adds ``log Beta(c; a_t, b_t) - log Beta(c; a_f,
-b_f)`` (not used when ``confidence_true`` is 1: a score of exactly 1 then says nothing more). A
-new track starts from the prior odds that a zone lies in the gate, ``rho A`` (``rho`` the zone
-density per m^2): after one hit its odds are ~ ``rho p / lam``, independent of the gate, and
-without false alarms (``lam = 0``) one hit makes the zone certain. ``L`` is kept within
-``+-log_odds_cap``.
+``log(1 - p)``. A track with a detection in its gate that another track took had no miss (there
+was a detection in its gate), and a look some of whose detections were lost on the way
+(``complete`` False) counts no miss at all. The detection's confidence is a further likelihood
+ratio: the sensor's score is ``Beta`` with mean ``confidence_true`` for a real zone and
+``confidence_false`` for a false alarm (concentration ``kappa``), so a hit also adds ``log
+Beta(c; a_t, b_t) - log Beta(c; a_f, b_f)`` (not used when ``confidence_true`` is 1: a score of
+exactly 1 then says nothing more). A new track starts from the prior odds that an undetected
+zone lies in the gate, ``rho_u A``: ``rho_u`` is the density of zones not detected yet, the
+prior ``rho`` (``expected_zones`` over the grid's area) lowered by ``(1 - p_d)`` at each cell by
+every look that could have seen a zone of the typical radius centred there (the undetected
+intensity of a Poisson point process of zones). After one hit in a place never looked at the
+odds are ~ ``rho p / lam``, independent of the gate, and without false alarms (``lam = 0``) one
+hit makes the zone certain. ``L`` is kept within ``+-log_odds_cap``.
 
 A track's effective multiplier is the expected one: ``k_eff = 1 + P (k - 1)``, ``P =
 sigmoid(L)``, and ``k_tau`` is the largest ``k_eff`` over the tracks covering a cell, as in the
@@ -68,6 +76,11 @@ paper. A track below ``p_drop`` is refuted: it leaves ``k_tau`` (and :attr:`thre
 UGV's route may come back through it; a later hit can bring it back. :meth:`look` returns the
 tracks whose ``k_eff`` moved by more than ``k_change`` of ``k - 1`` (born, confirmed, weakened,
 refuted), which the controller treats as the paper treats a new detection: a replan.
+
+**Confirmation value** (``confirm_weight`` > 0, off by default): the entropy layer is at least
+``confirm_weight * h_b(P)`` over each candidate track's disc, the information one look there
+would give about whether the zone exists, so the UAV reward (gated by the route's corridor:
+"near the route") values resolving it (docs/results/robustness, the ablation).
 
 Deterministic: a pure function of the looks in the order given.
 """
