@@ -6,9 +6,9 @@ conditions of one method, regime, belief, team and reward; its nominal is the on
 overrides. Each other condition of the series is a point on an *axis* (the fields it sets, e.g.
 ``p_d`` for ``p_d_nadir`` and ``p_d_edge`` set alike) at a *level* (their value).
 
-:func:`sweep_markdown` writes, per axis and level, E and C_red (mean +- 95 % CI) of every
-series and the paired differences that answer the questions (trial k of every condition is
-the same world and the same noise draws' seeds):
+:func:`sweep_markdown` writes, per axis and level, E, the mission time T and C_red (mean +- 95 %
+CI) of every series and the paired differences that answer the questions (trial k of every
+condition is the same world and the same noise draws' seeds):
 
 * the cost of the imperfection: each series against its own nominal;
 * Table II's claim (the exposure-aware method lowers E against the static baseline): each
@@ -18,8 +18,8 @@ the same world and the same noise draws' seeds):
   against the "none" one of the same belief;
 
 and a summary of where each claim holds significantly (the 95 % CI of the paired difference
-below 0), in direction only, or is reversed. :func:`plot_sweep` draws E and C_red against each
-axis (``robustness.png``).
+below 0), in direction only, or is reversed. :func:`plot_sweep` draws E, T and C_red against
+each axis (``robustness.png``).
 """
 
 from __future__ import annotations
@@ -136,6 +136,7 @@ def _at(
 
 
 _PCT = {"C_red"}
+_DIGITS = {"C_red": 1, "T": 1}
 
 
 def _fmt_mean(rows: list[dict[str, Any]], cond: str, key: str) -> str:
@@ -145,7 +146,7 @@ def _fmt_mean(rows: list[dict[str, Any]], cond: str, key: str) -> str:
     if not math.isfinite(mean):
         return "n/a"
     s = 100.0 if key in _PCT else 1.0
-    d = 1 if key in _PCT else 3
+    d = _DIGITS.get(key, 3)
     return f"{s * mean:.{d}f} ± {s * ci:.{d}f}" if math.isfinite(ci) else f"{s * mean:.{d}f}"
 
 
@@ -155,8 +156,8 @@ def _fmt_diff(rows: list[dict[str, Any]], key: str, a: str, b: str) -> str:
         return "n/a"
     mean, ci, lower, n = pd
     s = 100.0 if key in _PCT else 1.0
-    d = 1 if key in _PCT else 3
-    unit = " pt" if key in _PCT else ""
+    d = _DIGITS.get(key, 3)
+    unit = " pt" if key in _PCT else " s" if key == "T" else ""
     ref, _ = ci95(float(r[key]) for r in rows if r["condition"] == b and r.get(key) is not None)
     rel = f" ({100 * mean / ref:+.0f}%)" if ref and math.isfinite(ref) and key not in _PCT else ""
     ci_text = f" ± {s * ci:.{d}f}" if math.isfinite(ci) else ""
@@ -225,7 +226,8 @@ def sweep_markdown(spec: ExperimentSpec, rows: list[dict[str, Any]]) -> str:
     lines = [
         f"# {spec.name}: where the claims survive ({spec.trials} paired trials)",
         "",
-        "Per axis and level (ascending, the nominal's included): E and C_red, mean ± 95 % CI; "
+        "Per axis and level (ascending, the nominal's included): E, the mission time T and "
+        "C_red, mean ± 95 % CI; "
         "paired differences A - B (mean ± 95 % CI, relative to B, and in how many trials A was "
         "lower). Series: belief, coordination regime.",
         "",
@@ -239,12 +241,12 @@ def sweep_markdown(spec: ExperimentSpec, rows: list[dict[str, Any]]) -> str:
     summary += ["| " + " | ".join(head) + " |", "|---" * len(head) + "|"]
     for axis, levels in axes.items():
         lines += [f"## {axis}", ""]
-        for key in ("E", "C_red"):
+        for key in ("E", "T", "C_red"):
             cols = [f"{s}: {key}" for s in series]
             cols += [f"{s} - nominal" for s in series]
             if key == "E" and static:
                 cols += [f"{s} - static" for s in soft]
-            pairs = belief_pairs if key == "E" else regime_pairs
+            pairs = regime_pairs if key == "C_red" else belief_pairs
             cols += [f"{a} - {b}" for a, b in pairs]
             lines += [f"| {axis} | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
             for level in levels:
@@ -305,11 +307,11 @@ def plot_sweep(spec: ExperimentSpec, rows: list[dict[str, Any]], path: Path) -> 
     static = next((c.name for c in spec.conditions if c.method is Method.STATIC), None)
     kinds = {p.series: (p.belief, p.regime) for p in points}
     fig, grid = plt.subplots(
-        2, len(axes), figsize=(3.3 * len(axes), 6.4), constrained_layout=True, squeeze=False
+        3, len(axes), figsize=(3.3 * len(axes), 9.0), constrained_layout=True, squeeze=False
     )
     colours = {"paper": "tab:blue", "bayes": "tab:orange"}
     for j, (axis, levels) in enumerate(axes.items()):
-        for i, key in enumerate(("E", "C_red")):
+        for i, key in enumerate(("E", "T", "C_red")):
             ax = grid[i][j]
             scale = 100.0 if key in _PCT else 1.0
             for s in series:
@@ -335,11 +337,12 @@ def plot_sweep(spec: ExperimentSpec, rows: list[dict[str, Any]], path: Path) -> 
             ax.set_xlabel(axis)
             ax.set_xticks(levels)
             if j == 0:
-                ax.set_ylabel("E" if key == "E" else "C_red [%]")
+                ax.set_ylabel({"E": "E", "T": "T [s]", "C_red": "C_red [%]"}[key])
             ax.grid(alpha=0.3)
     grid[0][0].legend(fontsize=7)
     fig.suptitle(
-        f"{spec.name}: E and C_red against each imperfection (mean, 95 % CI, {spec.trials} trials)"
+        f"{spec.name}: E, mission time T and C_red against each imperfection "
+        f"(mean, 95 % CI, {spec.trials} trials)"
     )
     save_figure(fig, path)
     return True
