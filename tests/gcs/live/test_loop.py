@@ -398,9 +398,15 @@ def test_a_held_plane_stays_at_its_point_past_the_end_of_its_plan_and_flies_on_w
     applied = [o for _, o in rec.steps for o in o.get("operator", ()) if o["applied"]]
     assert [o["kind"] for o in applied] == ["hold_uav", "release_uav"], applied
     h, r = marks["hold"], marks["release"]
-    held = [s for s in seen if h + 60.0 <= s[0] < r]  # arrived at its point, plan long over
-    assert held and {s[1] for s in held} == {"AUTO"}, {s[1] for s in held}
-    assert {s[4] for s in held} == {17}  # NAV_LOITER_UNLIM
+    # from the hold to the release it never left AUTO (a plain waypoint at the end of its
+    # plan would have sent ArduPilot Plane home); once its point is the loiter item it stays
+    # there until released (how soon after the hold the upload lands is the machine's)
+    during_hold = [s for s in seen if h <= s[0] < r]
+    assert during_hold and {s[1] for s in during_hold} == {"AUTO"}, {s[1] for s in during_hold}
+    t_loiter = next((s[0] for s in during_hold if s[4] == 17), None)  # NAV_LOITER_UNLIM
+    assert t_loiter is not None and r - t_loiter >= 60.0, (h, t_loiter, r)
+    held = [s for s in during_hold if s[0] >= t_loiter]
+    assert {s[4] for s in held} == {17}
     cx, cy = np.mean([s[2] for s in held]), np.mean([s[3] for s in held])
     assert max(math.hypot(s[2] - cx, s[3] - cy) for s in held) < 400.0  # circling one point
     after = [s for s in seen if s[0] >= r + 60.0]
