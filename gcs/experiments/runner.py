@@ -64,6 +64,8 @@ An experiment is a TOML file (``missions/experiments/*.toml``)::
     reward_params = { delta_f = 0.1 }   # RewardParams fields for this condition
     sensor = { sigma_obs = 0.3 }        # sensor model fields for this condition
     sharing = { delay_s = 5.0 }         # sharing fields for this condition
+    belief_model = "paper"       # paper | bayes (planners.bayes: weighs looks with the sensor)
+    bayes = { confirm_weight = 0.5 }    # BayesParams fields for this condition ("bayes")
 
 Each trial draws, from ``numpy.random.default_rng([seed, k])``: the UGV start and goal (road
 cells of the largest passable component, their distance in ``start_goal_m``), the UAV initial
@@ -77,7 +79,10 @@ interrupted run resumes where it stopped), ``experiment.json`` (what ran), ``env
 (Python and library versions: rows are bit-identical for one seed on the same versions; other
 numpy/scipy/numba releases may differ in the last digits, and a trial then in its course),
 ``results.csv`` (one row per trial and condition),
-``table.md`` (ours beside the paper's, with 95% confidence intervals), and PNG plots.
+``table.md`` (ours beside the paper's, with 95% confidence intervals), and PNG plots. A
+robustness sweep (conditions that differ from a noise-free one only by one sensor or sharing
+field: :mod:`gcs.experiments.robustness`) writes ``robustness.md`` and ``robustness.png``
+instead of the per-condition pictures.
 """
 
 from __future__ import annotations
