@@ -14,7 +14,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.clock import WallClock
-from gcs.link import CommandFailed, MissionItem, MissionTransferFailed
+from gcs.link import CommandFailed, LinkTiming, MissionItem, MissionTransferFailed
 from gcs.link.errors import ConditionTimeout
 from gcs.link.events import MissionItemReachedEvent
 from gcs.link.stored import first_mismatch
@@ -61,10 +61,19 @@ def test_upload_download_clear_round_trip(autopilot: str) -> None:
 @pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
 def test_uploads_under_20_percent_loss_read_back_identical(autopilot: str) -> None:
     """The simulator drops 20% of the frames in each direction; 100 items go up and come
-    back as stored (how fast is `outrider bench mavlink`'s business, not this test's)."""
+    back as stored (how fast is `outrider bench mavlink`'s business, not this test's), and
+    commands get through by their re-sends.
+
+    A command attempt needs the command and its ACK through: 0.8^2 = 0.64. The default 5
+    re-sends leave a command failing 0.36^6 = 0.2 % of the time (a user's call fails, as with
+    any GCS on such a link: QGC and MAVSDK re-send fewer times); three of them failed a CI run
+    once. The test re-sends 12 times (0.36^13 = 2e-6 a command); without re-sends three
+    commands would all get through 0.64^3 = 26 % of the time, so a broken re-send still fails
+    it."""
+    timing = LinkTiming(command_retries=12)
     with (
         running_sim(SimVehicle("ugv", autopilot, 1), speedup=10.0) as sim,
-        fleet_for(sim) as fleet,
+        fleet_for(sim, timing=timing) as fleet,
     ):
         v = fleet.vehicle(1)
         st = v.wait_until(lambda s: s.latitude_deg is not None, timeout_s=5.0)
