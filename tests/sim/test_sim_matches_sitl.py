@@ -126,19 +126,28 @@ def test_uploads_are_refused_while_the_autopilot_starts(target: str) -> None:
     """A MISSION_COUNT already there when the autopilot starts is answered UNSUPPORTED (its
     mission protocols do not exist yet); one sent on its first HEARTBEAT NO_SPACE with "Only 0
     items are supported" (its storage is not up); the same upload is accepted a moment
-    later."""
+    later.
+
+    How far SITL's start has got when the count is read is up to the scheduler: on a machine
+    loaded beyond its cores the first count once met NO_SPACE. So on SITL the answers must
+    only go through those phases in order; the simulator (lockstep with its GCS connection)
+    must give the first two exactly."""
     items = _mission()
+    phases = (apm.MAV_MISSION_UNSUPPORTED, apm.MAV_MISSION_NO_SPACE, apm.MAV_MISSION_ACCEPTED)
 
     def count_at_once(g: Gcs) -> None:
         g.conn.mav.mission_count_send(1, 1, len(items), 0)
 
     with autopilot(target, "ugv", on_connected=count_at_once) as ap:
         first = ap.gcs.answer_requests(items, since=0)
-        assert first.ack == apm.MAV_MISSION_UNSUPPORTED, first
         second = ap.gcs.upload(items)
-        assert second.ack == apm.MAV_MISSION_NO_SPACE, second
-        said = ap.gcs.wait("STATUSTEXT", REPLY_TIMEOUT_S, lambda m: "items are" in m.text, 0)
-        assert said is not None and said.text == "Only 0 items are supported"
+        assert first.ack in phases[:2] and second.ack in phases, (first, second)
+        assert phases.index(first.ack) <= phases.index(second.ack), (first, second)
+        if target == "sim":
+            assert (first.ack, second.ack) == phases[:2], (first, second)
+        if apm.MAV_MISSION_NO_SPACE in (first.ack, second.ack):
+            said = ap.gcs.wait("STATUSTEXT", REPLY_TIMEOUT_S, lambda m: "items are" in m.text, 0)
+            assert said is not None and said.text == "Only 0 items are supported"
         ap.gcs.upload_when_booted(items, timeout=BOOT_TIMEOUT_S)
         assert len(ap.gcs.download()) == len(items)
 
