@@ -649,6 +649,9 @@ class MissionLog:
         self._backlog: list[tuple[int, bytes, bytes]] = []  # steps kept during a fault
         self._backlog_size = 0
         self._pending_summary: bytes | None = None
+        # the summary written into the current file but not yet flushed: a failed flush or
+        # close puts it back as pending, for the next segment
+        self._unflushed_summary: bytes | None = None
         self._retry_at = 0.0
         self._suspected = False
         self._last_now_s: float | None = None
@@ -756,6 +759,7 @@ class MissionLog:
                 self._enter_fault(self._problem(exc))
                 return
             self._unflushed.clear()
+            self._unflushed_summary = None
             t1 = self._wall.now()
             self.flush_wall_s += t1 - t0
             self.flush_count += 1
@@ -776,14 +780,21 @@ class MissionLog:
             self._write_snapshot(wait=True)  # the last layer snapshot, if one is being made
             if self._writer is not None and not self._same_file():
                 self._file_gone()  # deleted at the last moment: copied back, go on
-            if self._writer is None and (self._backlog or self._pending_summary is not None):
-                self._reopen()
-            if self._writer is not None:
+            # closing writes the file's index section (and what is unflushed): when that meets
+            # the limit, the steps and the summary it held go on in a next segment
+            for _ in range(3):
+                if self._writer is None and (self._backlog or self._pending_summary is not None):
+                    self._reopen()
+                if self._writer is None:
+                    break
                 try:
                     self._writer.close()
                 except Exception as exc:
                     self._enter_fault(self._problem(exc))
+                    continue
                 self._writer = None
+                self._unflushed_summary = None
+                break
             self._closed = True
             _OPEN_LOGS.discard(self)
             fault, self._fault = self._fault, None
@@ -887,7 +898,11 @@ class MissionLog:
             self._backlog[:0] = self._unflushed
             self._backlog_size += sum(len(a) + len(b) for _, a, b in self._unflushed)
             self._unflushed = []
+            if self._unflushed_summary is not None:
+                self._pending_summary, self._unflushed_summary = self._unflushed_summary, None
+                self._summary_written = False
         self._sink_error = None
+        self._suspected = False  # what foxglove said was about the file just left
         self._retry_at = self._wall.now() + self.retry_period_s
         if self._fault is not None:
             return
@@ -1294,6 +1309,7 @@ class MissionLog:
                         SUMMARY_METADATA, {"summary": payload.decode("utf-8")}
                     )
                     self._summary_written = True
+                    self._unflushed_summary = payload
                     return
                 except Exception as exc:
                     self._enter_fault(self._problem(exc))

@@ -142,6 +142,57 @@ def test_a_file_size_limit_splits_the_log_into_segments_that_read_back_as_one(
     _no_stray_files(run)
 
 
+_LIMITED_AT_CLOSE = textwrap.dedent(
+    """
+    import json, os, resource, signal, sys
+    from pathlib import Path
+    sys.path.insert(0, sys.argv[1])
+    from tests.support.mission_log import write_lockstep_log
+    path = Path(sys.argv[2])
+    logs = []
+    w = write_lockstep_log(path, max_time_s=30.0, summary=False, close=False,
+                           on_step=lambda now, mlog: logs.append(mlog))
+    m = logs[-1]
+    m.flush()
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    # room for the summary (~100 bytes) but not the file's index section (schemas, channels,
+    # chunk indexes: tens of kB)
+    limit = os.path.getsize(path) + 2048
+    resource.setrlimit(resource.RLIMIT_FSIZE, (limit, resource.RLIM_INFINITY))
+    m.summary({"now_s": 30.0, "replans": 1, "estimated_exposure": 1.25})
+    m.close()
+    print(json.dumps({"steps": w.steps, "faults": m.faults, "steps_lost": m.steps_lost}))
+    """
+)
+
+
+def test_a_file_size_limit_met_by_the_last_write_puts_the_summary_in_a_next_segment(
+    tmp_path: Path,
+) -> None:
+    """The limit reached by what closing the file writes (its index section) after the
+    summary went in: the summary goes on in the next segment, which the reader joins to the
+    first. (A CI run on a loaded machine met this: its last flush fell just under the limit.)"""
+    run = tmp_path / "run"
+    done = subprocess.run(
+        [sys.executable, "-c", _LIMITED_AT_CLOSE, str(REPO), str(run / "gcs.mcap")],
+        capture_output=True, text=True, timeout=600, cwd=REPO,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    out = json.loads(done.stdout.strip().splitlines()[-1])
+    (fault,) = out["faults"]
+    assert fault["problem"].startswith("the file size limit is reached"), fault
+    assert fault["ended"] == "went on in gcs.1.mcap", fault
+    assert out["steps_lost"] == 0
+    data = read_log(run / "gcs.mcap", frames=False)
+    assert [s.path.name for s in data.segments] == ["gcs.mcap", "gcs.1.mcap"]
+    assert data.segments[0].truncated
+    assert data.summary == {"now_s": 30.0, "replans": 1, "estimated_exposure": 1.25}
+    steps = [tuple(json.loads(json.dumps(x)) for x in s) for s in data.steps]
+    assert steps == [tuple(s) for s in out["steps"]]
+    assert verify(data, build_small).ok
+    _no_stray_files(run)
+
+
 def test_a_log_deleted_under_the_gcs_is_copied_back_and_goes_on(tmp_path: Path) -> None:
     run = tmp_path / "run"
     deleted: list[float] = []
