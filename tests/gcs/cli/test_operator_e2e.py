@@ -86,8 +86,16 @@ def test_foxglove_and_ctl_steer_a_live_mission_and_the_decisions_replay(tmp_path
             need = layout_topics - {"/operator/input"}
             if ctl.returncode == 1:
                 need.discard("/operator/no_go")
+
+            def arrived() -> bool | None:
+                # a channel advertised later (on a loaded machine the belief layers' first
+                # snapshot can come after the subscription above) is subscribed to as it
+                # comes, as Foxglove's panels do
+                c.subscribe(list(c.topics()))
+                return all(c.received(t) for t in need) or None
+
             try:
-                c.wait_for(lambda: all(c.received(t) for t in need) or None, timeout_s=240)
+                c.wait_for(arrived, timeout_s=240)
             except Exception as exc:  # say which topics never came, and what the GCS said
                 missing = sorted(t for t in need if not c.received(t))
                 pytest.fail(f"{exc!r}; never received: {missing}; {console.read_text()[-2000:]}")
