@@ -554,6 +554,7 @@ class MissionController:
         self.regions: RegionGraph | None = None
         self._wp_idx: list[int] = []
         self._wp_xy: list[tuple[float, float]] = []
+        self._leg_from = (0.0, 0.0)  # where the way to waypoint 0 starts: the route's first cell
         self._leg = 0
         self._next_plan_s = [0.0] * self.n_uavs
         self._odometer_at_plan: list[float | None] = [None] * self.n_uavs
@@ -607,22 +608,31 @@ class MissionController:
 
     # ---- helpers -------------------------------------------------------------------------------
     def _ugv_leg(self, t: Telemetry) -> int:
-        """Index of the waypoint (of the last route command) the UGV is driving to."""
+        """Index of the waypoint (of the last route command) the UGV is driving to.
+
+        Without the vehicle's word (``waypoint_index`` None) it is inferred: the nearest leg
+        from the last known one on (legs are straight segments; leg ``j`` ends at waypoint
+        ``j``). Leg 0 runs from the route's first cell to waypoint 0: a replanned route's
+        waypoint 0 is the one the UGV was driving to, the cell before it where the route
+        starts; the first route's waypoint 0 is the start cell itself (a leg of length 0).
+        A tie goes to the earlier leg: a waypoint taken as passed before it is would be
+        dropped by the next replan (:meth:`_route_change` keeps the waypoints from the leg
+        on), and the UGV sent past it."""
         n = len(self._wp_idx)
         if t.waypoint_index is not None:
             self._leg = min(max(int(t.waypoint_index), 0), n - 1)
             return self._leg
-        # inferred: the nearest leg from the last known one on (legs are straight segments)
         best, best_d = self._leg, math.inf
-        for j in range(max(self._leg, 1), min(n, self._leg + 8)):
-            (ax, ay), (bx, by) = self._wp_xy[j - 1], self._wp_xy[j]
+        for j in range(self._leg, min(n, self._leg + 8)):
+            (ax, ay) = self._wp_xy[j - 1] if j > 0 else self._leg_from
+            (bx, by) = self._wp_xy[j]
             vx, vy = bx - ax, by - ay
             L2 = vx * vx + vy * vy
             u = 0.0 if L2 == 0 else min(1.0, max(0.0, ((t.x_m - ax) * vx + (t.y_m - ay) * vy) / L2))
             d = math.hypot(ax + u * vx - t.x_m, ay + u * vy - t.y_m)
             if d < best_d - 1e-9:
                 best, best_d = j, d
-        self._leg = max(best, min(1, n - 1))
+        self._leg = best
         return self._leg
 
     def _command(
@@ -632,6 +642,8 @@ class MissionController:
         self._wp_idx = wp_idx
         x, y = self.grid.cell_to_world(cells[wp_idx, 0], cells[wp_idx, 1])
         self._wp_xy = [(float(a), float(b)) for a, b in zip(x, y, strict=True)]
+        fx, fy = self.grid.cell_to_world(int(cells[0, 0]), int(cells[0, 1]))
+        self._leg_from = (float(fx), float(fy))
         self._leg = 0
         self.route_version += 1
         return UgvRouteCommand(self.route_version, tuple(self._wp_xy), cells, continues_from)

@@ -431,15 +431,31 @@ class _Sender:
         return getattr(self.vehicle, "reached_count", None)
 
     def _send_route(self, job: _Job) -> None:
-        """The UGV: keep the items before ``base`` (driven), then the new route, whose first
-        waypoints are the ones it is driving on; carry on at the item it is driving to."""
+        """The UGV: the mission onboard up to where the new route joins it (:func:`_join`,
+        from the item the UGV drives to on), then the route from there; it carries on at the
+        item it is driving to, along the legs it was given (a waypoint is never cut: a UGV
+        turned toward a later waypoint from the middle of a leg can meet ground it cannot
+        cross). ``job.base`` (the item the GCS counted the route's first waypoint to be) is
+        where the route starts if it joins nowhere."""
         mark = self._reached_mark()
         old = list(self.vehicle.mission_items or ())
-        base = min(max(job.base, 0), len(old))
-        items = old[:base] + list(job.items)
+        route = list(job.items)
         st = self.vehicle.state()
-        current = st.mission_index if st.mission_index is not None else base
-        current = min(max(current, base), len(items) - 1)
+        base = min(max(job.base, 0), len(old))
+        c = st.mission_index
+        join = _join(old, route, base if c is None else max(c, 0))
+        if join is not None:
+            p, k = join
+            items = old[:p] + route[k:]
+        else:
+            if old and route:
+                log.warning(
+                    "%s: the new route shares no waypoint with the mission onboard from item %d "
+                    "on; it starts at item %d", self.name, c if c is not None else base, base,
+                )  # fmt: skip
+            items = old[:base] + route
+        current = c if c is not None else base
+        current = min(max(current, 0), len(items) - 1)
         self._upload(items, current, reached_mark=mark)
 
     def _send_uav(self, job: _Job) -> None:
@@ -467,6 +483,23 @@ class _Sender:
 
 _NAV_WAYPOINT = 16  # MAV_CMD_NAV_WAYPOINT
 _NAV_LOITER_UNLIM = 17  # MAV_CMD_NAV_LOITER_UNLIM: a held UAV's point (replaced on release)
+
+
+def _join(
+    onboard: Sequence[MissionItem], route: Sequence[MissionItem], start: int
+) -> tuple[int, int] | None:
+    """Where a UGV route joins a mission: the first item of ``onboard`` from ``start`` on
+    that is a waypoint of ``route`` (the same point; the frame may be the autopilot's stored
+    form), as (its index in ``onboard``, its index in ``route``); None if none is."""
+    at: dict[tuple[int, int, int], int] = {}
+    for k, it in enumerate(route):
+        at.setdefault((it.command, it.x, it.y), k)
+    for p in range(max(start, 0), len(onboard)):
+        it = onboard[p]
+        hit = at.get((it.command, it.x, it.y))
+        if hit is not None:
+            return p, hit
+    return None
 
 
 def _unpadded(items: list[MissionItem]) -> list[MissionItem]:
@@ -762,6 +795,7 @@ class LiveGcs:
         self._last_xy: list[tuple[float, float] | None] = [None] * len(vehicles)
         self._yaw = [math.pi / 2] * len(vehicles)
         self._ugv_base = 0
+        self._ugv_route: tuple[MissionItem, ...] = ()  # the last route command's items
         self._t0: float | None = None
         self._last_boot: float | None = None
         self._now = 0.0
@@ -811,6 +845,7 @@ class LiveGcs:
             self._route_versions = resume.route_versions
             self._uav_plans = resume.uav_plans
             self._ugv_base = resume.ugv_base
+            self._ugv_route = self._ugv_items(resume.route_xy)
             self._odo = list(resume.odometers)
             self._last_xy = list(resume.last_xy)
             self._est_exposure = resume.estimated_exposure
@@ -873,9 +908,7 @@ class LiveGcs:
         if last is not None:
             self._odo[i] += math.hypot(x - last[0], y - last[1])
         self._last_xy[i] = (x, y)
-        wp = None
-        if i == 0 and st.mission_index is not None and st.mission_index >= self._ugv_base:
-            wp = st.mission_index - self._ugv_base
+        wp = self._ugv_waypoint(st) if i == 0 else None
         yaw = (self._yaw[i] + math.pi) % (2 * math.pi) - math.pi
         return Telemetry(
             i,
@@ -888,6 +921,24 @@ class LiveGcs:
             active=bool(st.link_up) and not (i > 0 and self.senders and self.senders[i].failed),
             waypoint_index=wp,
         )
+
+    def _ugv_waypoint(self, st: VehicleState) -> int | None:
+        """The waypoint of the last route command the UGV drives to (Telemetry's
+        ``waypoint_index``), from the item its MISSION_CURRENT names in the mission last sent
+        to it: that item's place in the route, or, for an item before the route joins the
+        mission (:func:`_join`), the route's waypoint where it joins. The route may not be
+        onboard yet (its upload superseded or under way): a mission onboard and a route
+        share the waypoints of the committed prefix, but not always their numbering -- on a
+        slow link the UGV can drive past the prefix before the route lands, and the route's
+        rest is simplified anew. None: unknown (the controller infers the leg)."""
+        idx = st.mission_index
+        if idx is None:
+            return None
+        onboard = self.links[0].mission_items if self.links else None
+        if not onboard or not self._ugv_route or not 0 <= idx < len(onboard):
+            return max(idx - self._ugv_base, 0)
+        join = _join(onboard, self._ugv_route, idx)
+        return None if join is None else join[1]
 
     def _latlon(self, x: float, y: float) -> tuple[float, float]:
         lat, lon = self.grid.world_to_latlon(x, y)
@@ -1221,6 +1272,7 @@ class LiveGcs:
         if result.ugv is not None:
             self._route_versions += 1
             items = self._ugv_items(result.ugv.waypoints_xy)
+            self._ugv_route = items
             if start:
                 self._ugv_base = 0
                 self._post(self.senders[0], _Job("start", items))

@@ -132,6 +132,41 @@ def _scout_route_ahead(ctl: MissionController, now: float, every: int = 10) -> l
     return [Observation(1, float(a), float(b), 200.0) for a, b in zip(x, y, strict=True)]
 
 
+def test_without_a_mission_index_no_waypoint_is_taken_as_passed_before_it_is() -> None:
+    """A GCS that has not heard the UGV's MISSION_CURRENT (a UGV not started yet, a lossy
+    link) leaves the leg to the controller's geometry. Replans must not drop waypoints the
+    UGV has not reached: each one did so before (the nearest leg was never leg 0), and a UGV
+    waiting to start over a lossy link while the route changed every few seconds was sent
+    straight across the terrain to a waypoint far ahead, and stopped there for good."""
+    from planners.belief import Threat
+
+    ctl, _setup = _controller(n_uavs=0)
+    g = ctl.grid
+    first = ctl.step(0.0, [])
+    assert first.ugv is not None and ctl.route is not None
+    wps = first.ugv.waypoints_xy
+    ux, uy = wps[0]  # the first route starts at the UGV's cell
+
+    def replan(t: float, x: float, y: float) -> tuple[float, float]:
+        """A threat reported far from the route (a new id: the route is sent again)."""
+        far = Threat(1000 + int(t), float(g.width_m) - 5.0, float(g.height_m) - 5.0, 5.0, 2.0)
+        ugv = Telemetry(0, x, y, 0.0, waypoint_index=None)
+        result = ctl.step(t, [ugv], [Observation(1, 0.0, 0.0, 0.0, None, (far,), (1.0,))])
+        assert result.replanned and result.ugv is not None, t
+        return result.ugv.continues_from, result.ugv.waypoints_xy
+
+    for t in (1.0, 2.0, 3.0):  # standing at the start
+        cf, now = replan(t, ux, uy)
+        assert cf == 0 and now[0] == wps[0], (t, cf, now[:2])
+    # half way along the first leg: driving to waypoint 1, which the next route starts with
+    mx, my = (wps[0][0] + wps[1][0]) / 2, (wps[0][1] + wps[1][1]) / 2
+    cf, now = replan(4.0, mx, my)
+    assert cf == 1 and now[0] == wps[1]
+    for t in (5.0, 6.0):  # still there: still driving to it
+        cf, now = replan(t, mx, my)
+        assert cf == 0 and now[0] == wps[1], (t, cf, now[:2])
+
+
 @pytest.mark.parametrize("threshold", [0.10, 0.0])
 def test_a_belief_change_along_the_route_ahead_replans_the_ugv(threshold: float) -> None:
     """PARAMETERS.md's optional trigger: observing the route ahead lowers its lambda_risk

@@ -234,6 +234,24 @@ class Track:
             self.uav_items = max(self.uav_items, len(v.missions.items(0)))
 
 
+def _longest_standstill(track: Track) -> tuple[float, float]:
+    """The longest time [s of simulated time] the armed UGV stood still between its first
+    and last move, and when it ended."""
+    armed = np.flatnonzero(track.ugv_armed)
+    speed = np.asarray(track.ugv_speed)[armed]
+    moving = np.flatnonzero(speed > 0.05)
+    t = np.asarray(track.t)[armed]
+    span = slice(moving[0], moving[-1] + 1)
+    still = speed[span] <= 0.05
+    dt = float(np.median(np.diff(t)))
+    longest, run, where = 0, 0, 0.0
+    for k, s in enumerate(still):
+        run = run + 1 if s else 0
+        if run > longest:
+            longest, where = run, float(t[span][k])
+    return longest * dt, where
+
+
 def _fly(
     speedup: float,
     *,
@@ -247,6 +265,7 @@ def _fly(
     start_timeout_s: float = 120.0,
     desk: Any = None,
     options: dict[str, Any] | None = None,
+    controller: type[MissionController] = MissionController,
 ) -> tuple[Any, Records, Track, Simulator]:
     w = link_sim.world()
     specs = tuple(
@@ -270,9 +289,7 @@ def _fly(
             ),
             timing=LinkTiming(link_loss_s=max(3.0, speedup)),
         )
-        ctl = MissionController(
-            w.terrain, ControllerConfig(w.start_cell, w.goal_cell, n_uavs=3, seed=0)
-        )
+        ctl = controller(w.terrain, ControllerConfig(w.start_cell, w.goal_cell, n_uavs=3, seed=0))
         with MavlinkFleet(fc, clock=WallClock(speedup=speedup)) as fleet:
             gcs = LiveGcs(
                 ctl,
@@ -339,18 +356,8 @@ def test_the_gcs_flies_a_mission_to_the_goal_without_stopping_or_turning_back(
         assert back.size <= result.route_versions, (back.size, result.route_versions)
         for i in back:
             assert np.any(seq[i + 1 :] >= seq[i]), f"stepped back at {t_armed[i]:.1f} s for good"
-    speed = np.asarray(track.ugv_speed)[armed]
-    moving = np.flatnonzero(speed > 0.05)
-    t = np.asarray(track.t)[armed]
-    span = slice(moving[0], moving[-1] + 1)
-    still = speed[span] <= 0.05
-    dt = float(np.median(np.diff(t)))
-    longest, run, where = 0, 0, 0.0
-    for k, s in enumerate(still):
-        run = run + 1 if s else 0
-        if run > longest:
-            longest, where = run, float(t[span][k])
-    assert longest * dt <= 1.0, f"the UGV stood still {longest * dt:.1f} s, until {where:.1f} s"
+    longest, where = _longest_standstill(track)
+    assert longest <= 1.0, f"the UGV stood still {longest:.1f} s, until {where:.1f} s"
     # UAV missions are rebased: they do not grow with the mission
     assert track.uav_items <= 60, track.uav_items
     # inputs: time from the UGV, monotonic; every UAV planned many times
@@ -599,3 +606,101 @@ def test_the_layer_job_copies_the_layers_before_the_step_may_change_them() -> No
     with pytest.raises(OSError, match="went away"):
         job.raise_error()
     job.raise_error()  # raised once
+
+
+# ---- a route that outran its upload ------------------------------------------------------
+
+
+def test_a_route_joins_the_mission_onboard_without_cutting_the_ugvs_next_waypoint() -> None:
+    """On a slow link the UGV can drive past the committed prefix before a route lands; the
+    next route is then counted from a route that never got onboard, and its first waypoint
+    is not the one the UGV drives to (the GCS's count says item 2, onboard item 2 is a
+    waypoint of an older route the new one simplified away). The mission sent keeps what is
+    onboard up to where the route joins it: the UGV reaches the waypoint it was driving to
+    and then drives the route. (Before: the route replaced item 2, and the UGV turned from
+    the middle of its leg toward the next waypoint -- across ground the simulated rover
+    cannot cross, in the run that found it.)"""
+    from gcs.live.loop import _Job, _Sender
+
+    road = link_sim.road_mission(10, every=4)
+    with (
+        link_sim.running_sim(link_sim.SimVehicle("ugv", "ardupilot", 1), speedup=2.0) as sim,
+        link_sim.fleet_for(sim, names=["ugv"]) as fleet,
+    ):
+        v = fleet.vehicle("ugv")
+        v.wait_until(lambda s: s.latitude_deg is not None, timeout_s=5.0)
+        v.fly_mission(road)
+        v.wait_until(lambda s: s.mission_index == 2, timeout_s=60.0)
+        sender = _Sender("ugv", v, compact_after=24, takeoff_alt=0.0)
+        try:
+            sender.started.set()  # flying: routes go up as they come
+            route = tuple(road[3:])  # the route from waypoint 3: waypoint 2 is not in it
+            sender.submit(_Job("route", route, base=2))
+            assert link_sim.poll(lambda: sender.sent == 1 and sender.idle(), timeout_s=30.0)
+        finally:
+            sender.close()
+        assert sender.errors == []
+        back = v.download_mission()
+        assert [(i.x, i.y) for i in back] == [(i.x, i.y) for i in road], "a waypoint was cut"
+        ugv = sim.vehicles[0].autopilot
+        target = sim.vehicles[0].autopilot.item_xy(ugv.mission[3])  # road[2] (home is item 0)
+        assert target is not None
+        closest = math.inf
+
+        def passed() -> bool:
+            nonlocal closest
+            s = ugv.state
+            closest = min(closest, math.hypot(s.x_m - target[0], s.y_m - target[1]))
+            return ugv.seq >= 4
+
+        assert link_sim.poll(passed, timeout_s=60.0, period_s=0.002)
+        assert closest < 2.0, closest  # through the waypoint it was driving to
+
+
+class _Churning(MissionController):
+    """Sends the UGV its route again (the same cells, a new route command) every 3 s of
+    mission time: far more often than a route change takes to reach a UGV over a lossy link
+    at 25x (a false-alarm-ridden sensor made the paper's belief do about that)."""
+
+    _next_churn = 3.0
+
+    def _step(self, now_s: float, telemetry: Any, observations: Any, operator: Any) -> Any:
+        ugv = {t.vehicle: t for t in telemetry}.get(0)
+        idle = self._pending_route is None and self._done_route is None
+        if self.route is not None and ugv is not None and ugv.active and idle:
+            if now_s >= self._next_churn:
+                self._next_churn = now_s + 3.0
+                self._ugv_leg(ugv)
+                self._replan(ugv)
+        return super()._step(now_s, telemetry, observations, operator)
+
+
+@pytest.mark.slow
+def test_a_route_changed_every_few_seconds_over_a_lossy_link_is_driven_to_the_goal() -> None:
+    """Routes superseded before they land, uploads that land after the UGV drove past their
+    committed prefix, a start that waits on a lossy link while the route changes: the GCS
+    keeps knowing which waypoint of its route the UGV drives to, and the UGV drives on to
+    the goal without turning back. (Before: in 1 run of 3 the UGV was sent across ground it
+    could not cross and stood there until the mission's time ran out.)"""
+
+    def lossy(sim: Simulator) -> None:
+        sim.vehicles[0].faults.set(loss=0.2)
+
+    result, rec, track, _sim = _fly(25.0, before=lossy, controller=_Churning, max_time_s=1500.0)
+    assert result.reached_goal, result
+    assert result.errors == []
+    assert result.route_versions >= 60, result.route_versions  # it churned
+    armed = np.flatnonzero(track.ugv_armed)
+    seq = np.asarray(track.ugv_seq)[armed]
+    assert np.all(np.diff(seq) >= 0), "the UGV was sent back"
+    # the GCS knew the UGV's waypoint (from its MISSION_CURRENT) once it was driving
+    speed = np.asarray(track.ugv_speed)[armed]
+    t_moving = np.asarray(track.t)[armed][np.flatnonzero(speed > 0.05)[0]]
+    known = [
+        next(t for t in inp["telemetry"] if t["vehicle"] == 0)["waypoint_index"] is not None
+        for inp, _ in rec.steps
+        if inp["now_s"] > t_moving
+    ]
+    assert sum(known) >= 0.95 * len(known), (sum(known), len(known))
+    longest, where = _longest_standstill(track)
+    assert longest <= 1.0, f"the UGV stood still {longest:.1f} s, until {where:.1f} s"
