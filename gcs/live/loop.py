@@ -412,20 +412,32 @@ class _Sender:
         the flagged item, which may be one the vehicle reached while the upload ran: with
         ``confirm``, the item after the last one reported reached since ``reached_mark`` (the
         vehicle's :attr:`~gcs.link.vehicle.Vehicle.reached_count` when ``current`` was read)
-        is named with DO_SET_MISSION_CURRENT.
+        is named with DO_SET_MISSION_CURRENT -- before the read-back (``verify``), which on a
+        slow link takes as long as the upload, while the vehicle flies back to the flagged item.
         """
         v = self.vehicle
+        late_check = verify and confirm and v.autopilot is not Autopilot.ARDUPILOT
         if isinstance(v, Vehicle):
-            v.upload_mission(items, current_index=current, verify=verify)
+            v.upload_mission(items, current_index=current, verify=verify and not late_check)
         else:
             v.upload_mission(items, verify=verify)
+            late_check = False  # the MAVSDK backend verifies inside its upload
         if not confirm or v.autopilot is Autopilot.ARDUPILOT:
             return
         if isinstance(v, Vehicle) and reached_mark is not None:
             passed = [i for i in v.reached_since(reached_mark) if i >= current]
             if passed:
                 current = min(max(passed) + 1, len(items) - 1)
+        # a MISSION_CURRENT further on than that is the old mission's progress (a lost
+        # MISSION_ITEM_REACHED), at the same index in the new one
+        now_at = v.state().mission_index
+        if now_at is not None and current < now_at < len(items):
+            current = now_at
         v.set_mission_current(current)
+        if late_check:
+            why = first_mismatch(items, v.download_mission(), v.autopilot, v.kind)
+            if why is not None:
+                raise LinkError(f"{self.name}: the mission read back differs: {why}")
 
     def _reached_mark(self) -> int | None:
         return getattr(self.vehicle, "reached_count", None)

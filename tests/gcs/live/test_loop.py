@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from pymavlink.dialects.v20 import common as mavlink_common
 
 from gcs.clock import WallClock
 from gcs.controller import ControllerConfig, MissionController, Telemetry
@@ -704,3 +705,49 @@ def test_a_route_changed_every_few_seconds_over_a_lossy_link_is_driven_to_the_go
     assert sum(known) >= 0.95 * len(known), (sum(known), len(known))
     longest, where = _longest_standstill(track)
     assert longest <= 1.0, f"the UGV stood still {longest:.1f} s, until {where:.1f} s"
+
+
+def test_px4_is_told_the_item_to_fly_to_before_the_route_is_read_back() -> None:
+    """PX4 starts an uploaded mission at the flagged item, which the UGV may have passed while
+    the upload ran, and flies back to it until DO_SET_MISSION_CURRENT names the right one: so
+    that goes out as soon as the upload is accepted, and the read-back (as slow as the upload
+    on a lossy link) after it. (Before: after the read-back; on a 20 % lossy link at 25x the
+    churning mission above reached the goal in 0 of 8 runs on PX4, 6 of 8 after.)"""
+    from gcs.live.loop import _Job, _Sender
+
+    road = link_sim.road_mission(10, every=4)
+    with (
+        link_sim.running_sim(link_sim.SimVehicle("ugv", "px4", 1), speedup=2.0) as sim,
+        link_sim.fleet_for(sim, names=["ugv"]) as fleet,
+    ):
+        v = fleet.vehicle("ugv")
+        v.wait_until(lambda s: s.latitude_deg is not None, timeout_s=5.0)
+        v.fly_mission(road)
+        v.wait_until(lambda s: s.mission_index == 2, timeout_s=60.0)
+        sv = sim.vehicles[0]
+        order: list[str] = []
+        handle = sv.handle
+
+        def spy(msg: Any, now: float) -> None:
+            t = msg.get_type()
+            if t in ("COMMAND_LONG", "COMMAND_INT"):
+                if msg.command == mavlink_common.MAV_CMD_DO_SET_MISSION_CURRENT:
+                    order.append("set_current")
+            elif t in ("MISSION_COUNT", "MISSION_REQUEST_LIST", "MISSION_SET_CURRENT"):
+                order.append(t)
+            handle(msg, now)
+
+        sv.handle = spy  # type: ignore[method-assign]
+        sender = _Sender("ugv", v, compact_after=24, takeoff_alt=0.0)
+        try:
+            sender.started.set()
+            sender.submit(_Job("route", tuple(road[2:]), base=2))
+            assert link_sim.poll(lambda: sender.sent == 1 and sender.idle(), timeout_s=30.0)
+        finally:
+            sender.close()
+        assert sender.errors == []
+        first = [t for i, t in enumerate(order) if t not in order[:i]]
+        assert first[0] == "MISSION_COUNT", order
+        told = first.index("set_current" if "set_current" in first else "MISSION_SET_CURRENT")
+        assert told < first.index("MISSION_REQUEST_LIST"), order
+        assert [(i.x, i.y) for i in v.download_mission()] == [(i.x, i.y) for i in road]
