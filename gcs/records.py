@@ -161,6 +161,9 @@ def encode_observation(o: Observation) -> Record:
 
 def decode_observation(r: Mapping[str, Any]) -> Observation:
     mu = r.get("mu_obs")
+    complete = r.get("complete", True)
+    if not isinstance(complete, bool):  # "false" would read as true
+        raise ValidationError(f"observation complete must be true or false, got {complete!r}")
     return Observation(
         uav=int(r["uav"]),
         x_m=float(r["x_m"]),
@@ -169,7 +172,7 @@ def decode_observation(r: Mapping[str, Any]) -> Observation:
         mu_obs=None if mu is None else _array_from(mu, "observation mu_obs"),
         threats=tuple(decode_threat(t) for t in r.get("threats", ())),
         confidences=tuple(float(c) for c in r.get("confidences", ())),
-        complete=bool(r.get("complete", True)),
+        complete=complete,
     )
 
 

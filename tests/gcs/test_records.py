@@ -138,6 +138,9 @@ def test_a_noisy_sensors_confidences_are_kept_and_a_noise_free_record_is_unchang
     assert rec["observations"][0]["complete"] is False and "complete" not in rec["observations"][1]
     _, _, back, _ = decode_input(rec)
     assert not back[0].complete and back[1].complete
+    rec["observations"][0]["complete"] = "false"  # a hand-edited record: refused, not true
+    with pytest.raises(ValidationError, match="observation complete must be true or false"):
+        decode_input(rec)
     with pytest.raises(ValidationError, match=r"1 confidences for 2 threats"):
         Observation(1, 0.0, 0.0, 200.0, None, t, (0.5,))
     with pytest.raises(ValidationError, match=r"confidence must be in \[0, 1\]"):
