@@ -217,10 +217,16 @@ def run_demo(
     t0 = float(summary["t0_boot_s"])
     realised = exposure_between(truth, t0, t0 + float(summary["duration_s"]))
     n_threats = len(truth["threats"])
+    real = {int(t["id"]) for t in truth["threats"]}
+    taken = [int(k) for k in summary["detections"]]
     summary.update(
         {
             "realised_exposure": realised,
             "threats_total": n_threats,
+            # the simulator's ground truth on what the GCS took as zones: real ones, and a
+            # noisy sensor's false alarms (operator reports have ids below 0)
+            "threats_detected_real": sorted(k for k in taken if k in real),
+            "false_alarms_taken": sorted(k for k in taken if k >= 0 and k not in real),
             "truth": str(truth_path),
             "sim_log": str(sim_log),
             "out": str(out),
@@ -241,11 +247,16 @@ def print_summary(s: dict[str, Any], stream: TextIO) -> None:
         f"  realised exposure   E = {e['E']:.3f}  (base {e['E_base']:.3f}, threat "
         f"{e['E_threat']:.3f}; simulator ground truth)",
         f"  GCS's estimate      {s['estimated_exposure']:.3f}",
-        f"  threats detected    {sum(int(k) >= 0 for k in s['detections'])} of "
-        f"{s['threats_total']}"
+        f"  threats detected    {len(s['threats_detected_real'])} of {s['threats_total']}"
         + (
             f" (and {reported} reported by the operator)"
             if (reported := sum(int(k) < 0 for k in s["detections"]))
+            else ""
+        )
+        + (
+            f"; {fa} false alarm{'s' if fa != 1 else ''} taken as "
+            + ("a zone" if fa == 1 else "zones")
+            if (fa := len(s["false_alarms_taken"]))
             else ""
         ),
         f"  UGV replans         {s['replans']}  (route versions sent: {s['route_versions']})",

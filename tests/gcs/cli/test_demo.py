@@ -127,6 +127,10 @@ def test_the_demo_flies_to_the_goal_and_reports_the_true_exposure(
     truth = read_truth_log(out / "truth.json")
     assert s["threats_total"] == len(truth["threats"]) == 10
     assert isinstance(s["detections"], dict) and len(s["detections"]) >= 1
+    # the noise-free sensor reports real zones only: every one taken is in the truth
+    real = {t["id"] for t in truth["threats"]}
+    assert s["threats_detected_real"] == sorted(int(k) for k in s["detections"])
+    assert set(s["threats_detected_real"]) <= real and s["false_alarms_taken"] == []
     assert {"gcs.mcap", "view.rrd", "summary.json", "truth.json", "sim.log"} <= {
         p.name for p in out.iterdir()
     }
@@ -317,3 +321,26 @@ def test_a_team_planning_in_turn_starts_every_uav_and_replays(tmp_path: Path) ->
     v = _outrider("replay", str(out / "gcs.mcap"), "--verify", "--json")
     assert v.returncode == 0, v.stderr[-3000:]
     assert json.loads(v.stdout)["verify"]["mismatch"] is None
+
+
+def test_the_summary_tells_real_zones_from_false_alarms_and_operator_reports() -> None:
+    """A noisy sensor's false alarms taken as zones are not counted among the real ones the
+    GCS detected (the simulator's truth says which are real)."""
+    import io
+
+    from gcs.cli.demo import print_summary
+
+    s = {
+        "reached_goal": True, "aborted": None, "duration_s": 600.0, "ugv_distance_m": 5000.0,
+        "realised_exposure": {"E": 2.0, "E_base": 1.8, "E_threat": 0.2},
+        "estimated_exposure": 1.9, "detections": {"3": 10.0, "-1": 20.0, "2147483653": 30.0},
+        "threats_detected_real": [3], "false_alarms_taken": [2147483653], "threats_total": 10,
+        "replans": 4, "route_versions": 5, "uav_plans": 100, "coverage": 0.5, "log": "l",
+        "plans": "p", "truth": "t", "sim_log": "s", "errors": [],
+    }  # fmt: skip
+    out = io.StringIO()
+    print_summary(s, out)
+    line = next(x for x in out.getvalue().splitlines() if "threats detected" in x)
+    assert line.split(None, 2)[2] == (
+        "1 of 10 (and 1 reported by the operator); 1 false alarm taken as a zone"
+    ), line
