@@ -10,10 +10,12 @@ comes back.
 
 from __future__ import annotations
 
+import contextlib
 import io
 import itertools
 import math
 import re
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -612,6 +614,35 @@ def test_the_layer_job_copies_the_layers_before_the_step_may_change_them() -> No
 # ---- a route that outran its upload ------------------------------------------------------
 
 
+@contextlib.contextmanager
+def _ugv_on_the_road(autopilot: str) -> Iterator[tuple[Simulator, Any, list[Any]]]:
+    """A simulated UGV (2x) flying 10 waypoints along its road, driving to item 2."""
+    road = link_sim.road_mission(10, every=4)
+    with (
+        link_sim.running_sim(link_sim.SimVehicle("ugv", autopilot, 1), speedup=2.0) as sim,
+        link_sim.fleet_for(sim, names=["ugv"]) as fleet,
+    ):
+        v = fleet.vehicle("ugv")
+        v.wait_until(lambda s: s.latitude_deg is not None, timeout_s=5.0)
+        v.fly_mission(road)
+        v.wait_until(lambda s: s.mission_index == 2, timeout_s=60.0)
+        yield sim, v, road
+
+
+def _send_route(v: Any, route: tuple[Any, ...], base: int) -> Any:
+    """The GCS's sender for a flying ``v``, given one route job; returns it when done."""
+    from gcs.live.loop import _Job, _Sender
+
+    sender = _Sender("ugv", v, compact_after=24, takeoff_alt=0.0)
+    try:
+        sender.started.set()  # flying: routes go up as they come
+        sender.submit(_Job("route", route, base=base))
+        assert link_sim.poll(lambda: sender.sent == 1 and sender.idle(), timeout_s=30.0)
+    finally:
+        sender.close()
+    return sender
+
+
 def test_a_route_joins_the_mission_onboard_without_cutting_the_ugvs_next_waypoint() -> None:
     """On a slow link the UGV can drive past the committed prefix before a route lands; the
     next route is then counted from a route that never got onboard, and its first waypoint
@@ -621,25 +652,9 @@ def test_a_route_joins_the_mission_onboard_without_cutting_the_ugvs_next_waypoin
     and then drives the route. (Before: the route replaced item 2, and the UGV turned from
     the middle of its leg toward the next waypoint -- across ground the simulated rover
     cannot cross, in the run that found it.)"""
-    from gcs.live.loop import _Job, _Sender
-
-    road = link_sim.road_mission(10, every=4)
-    with (
-        link_sim.running_sim(link_sim.SimVehicle("ugv", "ardupilot", 1), speedup=2.0) as sim,
-        link_sim.fleet_for(sim, names=["ugv"]) as fleet,
-    ):
-        v = fleet.vehicle("ugv")
-        v.wait_until(lambda s: s.latitude_deg is not None, timeout_s=5.0)
-        v.fly_mission(road)
-        v.wait_until(lambda s: s.mission_index == 2, timeout_s=60.0)
-        sender = _Sender("ugv", v, compact_after=24, takeoff_alt=0.0)
-        try:
-            sender.started.set()  # flying: routes go up as they come
-            route = tuple(road[3:])  # the route from waypoint 3: waypoint 2 is not in it
-            sender.submit(_Job("route", route, base=2))
-            assert link_sim.poll(lambda: sender.sent == 1 and sender.idle(), timeout_s=30.0)
-        finally:
-            sender.close()
+    with _ugv_on_the_road("ardupilot") as (sim, v, road):
+        # the route from waypoint 3: waypoint 2 is not in it
+        sender = _send_route(v, tuple(road[3:]), base=2)
         assert sender.errors == []
         back = v.download_mission()
         assert [(i.x, i.y) for i in back] == [(i.x, i.y) for i in road], "a waypoint was cut"
@@ -713,17 +728,7 @@ def test_px4_is_told_the_item_to_fly_to_before_the_route_is_read_back() -> None:
     that goes out as soon as the upload is accepted, and the read-back (as slow as the upload
     on a lossy link) after it. (Before: after the read-back; on a 20 % lossy link at 25x the
     churning mission above reached the goal in 0 of 8 runs on PX4, 6 of 8 after.)"""
-    from gcs.live.loop import _Job, _Sender
-
-    road = link_sim.road_mission(10, every=4)
-    with (
-        link_sim.running_sim(link_sim.SimVehicle("ugv", "px4", 1), speedup=2.0) as sim,
-        link_sim.fleet_for(sim, names=["ugv"]) as fleet,
-    ):
-        v = fleet.vehicle("ugv")
-        v.wait_until(lambda s: s.latitude_deg is not None, timeout_s=5.0)
-        v.fly_mission(road)
-        v.wait_until(lambda s: s.mission_index == 2, timeout_s=60.0)
+    with _ugv_on_the_road("px4") as (sim, v, road):
         sv = sim.vehicles[0]
         order: list[str] = []
         handle = sv.handle
@@ -738,13 +743,7 @@ def test_px4_is_told_the_item_to_fly_to_before_the_route_is_read_back() -> None:
             handle(msg, now)
 
         sv.handle = spy  # type: ignore[method-assign]
-        sender = _Sender("ugv", v, compact_after=24, takeoff_alt=0.0)
-        try:
-            sender.started.set()
-            sender.submit(_Job("route", tuple(road[2:]), base=2))
-            assert link_sim.poll(lambda: sender.sent == 1 and sender.idle(), timeout_s=30.0)
-        finally:
-            sender.close()
+        sender = _send_route(v, tuple(road[2:]), base=2)
         assert sender.errors == []
         first = [t for i, t in enumerate(order) if t not in order[:i]]
         assert first[0] == "MISSION_COUNT", order
